@@ -1,0 +1,98 @@
+//! Sub-commands. Output is machine-readable (JSON lines, CSV); diagnostics go
+//! to stderr. Exit codes: 0 success, 1 the trajectory cannot be tracked or
+//! flown, 2 bad input or configuration.
+
+mod kin;
+mod track;
+
+use aeromanip::config::{Config, TrackerMethod};
+use anyhow::Context;
+use clap::{Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+pub const EXIT_NOT_FLYABLE: u8 = 1;
+pub const EXIT_BAD_INPUT: u8 = 2;
+
+#[derive(Debug, Parser)]
+#[command(name = "aeromanip", version, about = "Companion-computer software for a quadrotor with a 2-link arm")]
+pub struct Cli {
+    /// Vehicle configuration (TOML); the embedded config/pelican.toml if omitted.
+    #[arg(long, global = true)]
+    pub config: Option<PathBuf>,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Forward kinematics: q -> end-effector pose (JSON lines on stdin without --q).
+    Fk {
+        /// x,y,z,psi,theta,phi,th1,th2 (m, rad).
+        #[arg(long, allow_hyphen_values = true)]
+        q: Option<String>,
+    },
+    /// Inverse kinematics of single poses, JSON lines on stdin.
+    Ik,
+    /// Run the IK tracker over a trajectory and write a CSV.
+    IkTrack {
+        #[command(flatten)]
+        run: TrackArgs,
+        /// CSV output path.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Validate a trajectory (reachability, joint limits, tilt, thrust) without writing anything.
+    DryRun {
+        #[command(flatten)]
+        run: TrackArgs,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+pub struct TrackArgs {
+    /// Trajectory file (config/trajectories/*.toml).
+    #[arg(long)]
+    pub trajectory: PathBuf,
+    /// Replay factor; overrides the file's `speed`.
+    #[arg(long)]
+    pub speed: Option<f64>,
+    /// How the tracker differentiates; overrides ik.method.
+    #[arg(long, value_enum)]
+    pub method: Option<MethodArg>,
+    /// Tracker step, s; overrides ik.dt.
+    #[arg(long)]
+    pub dt: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum MethodArg {
+    Paper,
+    Exact,
+}
+
+impl From<MethodArg> for TrackerMethod {
+    fn from(m: MethodArg) -> Self {
+        match m {
+            MethodArg::Paper => TrackerMethod::Paper,
+            MethodArg::Exact => TrackerMethod::Exact,
+        }
+    }
+}
+
+fn load_config(path: &Option<PathBuf>) -> anyhow::Result<Config> {
+    match path {
+        Some(p) => Config::from_file(p).context("configuration refused"),
+        None => Ok(Config::embedded()),
+    }
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    let cfg = load_config(&cli.config)?;
+    match cli.command {
+        Command::Fk { q } => kin::fk(&cfg, q.as_deref()),
+        Command::Ik => kin::ik(&cfg),
+        Command::IkTrack { run, out } => track::ik_track(&cfg, &run, Some(&out)),
+        Command::DryRun { run } => track::ik_track(&cfg, &run, None),
+    }
+}

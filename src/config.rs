@@ -1,0 +1,550 @@
+//! Vehicle, arm, limits, gains and servo calibration, loaded from TOML.
+//!
+//! Angles in the file carry a `_deg` suffix and are converted to radians on
+//! load; everything else is SI. Unknown keys, missing keys, non-finite and
+//! physically impossible values are refused with the file, line, key and value.
+
+use crate::kinematics::ArmGeometry;
+use serde::Deserialize;
+use std::fmt;
+use std::path::Path;
+
+/// The configuration shipped with the binary (`config/pelican.toml`).
+pub const EMBEDDED_PELICAN: &str = include_str!("../config/pelican.toml");
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub environment: Environment,
+    pub vehicle: Vehicle,
+    pub arm: Arm,
+    pub limits: Limits,
+    pub control: ControlGains,
+    pub servos: Servos,
+    pub ik: IkSettings,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Environment {
+    /// m/s².
+    pub gravity: f64,
+}
+
+/// Table I: the quadrotor body.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Vehicle {
+    /// Body mass without the arm, kg.
+    pub mass: f64,
+    /// Centre to rotor axis, m.
+    pub arm_length: f64,
+    /// Principal inertias [Ix, Iy, Iz] about the body axes, kg·m².
+    pub inertia: [f64; 3],
+    /// Rotor inertia Ir, kg·m².
+    pub rotor_inertia: f64,
+    /// Thrust coefficients KF1..KF4, N/(rad/s)².
+    pub kf: [f64; 4],
+    /// Drag-moment coefficients KM1..KM4, N·m/(rad/s)².
+    pub km: [f64; 4],
+    /// Largest thrust of one rotor, N.
+    pub max_rotor_thrust: f64,
+}
+
+/// Table I plus the mass-distribution assumptions of docs/kinematics.md.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Arm {
+    /// Body centre to joint 1, m.
+    pub l0: f64,
+    /// Joint 1 to joint 2, m.
+    pub l1: f64,
+    /// Joint 2 to the end-effector, m.
+    pub l2: f64,
+    /// Joint-1 bracket mass, at joint 1, kg.
+    pub m0: f64,
+    /// Link 1 mass, kg.
+    pub m1: f64,
+    /// Link 2 mass (with gripper), kg.
+    pub m2: f64,
+    /// Centre of mass of link 1 as a fraction of L1 from joint 1.
+    pub link1_com_fraction: f64,
+    /// Centre of mass of link 2 as a fraction of L2 from joint 2.
+    pub link2_com_fraction: f64,
+    /// Principal inertias of link 1 about its centre of mass, [along, across, across], kg·m².
+    pub link1_inertia: [f64; 3],
+    /// Principal inertias of link 2 about its centre of mass, kg·m².
+    pub link2_inertia: [f64; 3],
+    /// Heaviest payload the gripper may carry, kg.
+    pub max_payload: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    /// Joint-1 range [min, max] in degrees in the file, radians after load.
+    #[serde(rename = "theta1_deg")]
+    pub theta1: [f64; 2],
+    #[serde(rename = "theta2_deg")]
+    pub theta2: [f64; 2],
+    /// Largest tilt of the body from level (angle between body z and world z).
+    #[serde(rename = "max_tilt_deg")]
+    pub max_tilt: f64,
+    /// Joint torque limits [joint 1, joint 2], N·m.
+    pub joint_torque: [f64; 2],
+}
+
+/// Table II.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControlGains {
+    pub mn_zeta: [f64; 6],
+    pub kp_zeta: [f64; 6],
+    pub kd_zeta: [f64; 6],
+    pub mn_sigma: [f64; 2],
+    pub kp_sigma: [f64; 2],
+    pub kd_sigma: [f64; 2],
+    /// DOb bandwidths in q order x, y, z, psi, theta, phi, theta1, theta2, rad/s.
+    pub dob_bandwidth: [f64; 8],
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Servos {
+    pub joint1: ServoCalibration,
+    pub joint2: ServoCalibration,
+    pub gripper: Gripper,
+}
+
+/// angle = (pulse - pulse_at_zero) / (direction · us_per_rad).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoCalibration {
+    pub channel: u8,
+    pub pulse_at_zero_us: f64,
+    pub us_per_rad: f64,
+    /// +1 or -1.
+    pub direction: i8,
+    /// Mechanical travel [min, max], µs.
+    pub travel_us: [f64; 2],
+    /// Servo speed, rad/s (in the file: deg/s).
+    #[serde(rename = "speed_deg_s")]
+    pub speed: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Gripper {
+    pub channel: u8,
+    pub open_us: f64,
+    pub closed_us: f64,
+}
+
+/// How the IK tracker differentiates (see docs/kinematics.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrackerMethod {
+    /// Fig. 4 as printed: backward differences of ζr and σb.
+    Paper,
+    /// ζ̇r, ζ̈r from the velocity kinematics (7)–(9).
+    Exact,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IkSettings {
+    pub method: TrackerMethod,
+    /// Tracker step, s.
+    pub dt: f64,
+    /// Below this sine of the angle between the end-effector z axis and the
+    /// vertical, yaw is undetermined (the paper's cases 2 and 3) and is held.
+    pub singular_tol: f64,
+    /// Joint-1 angle the first IK root is chosen near, degrees in the file.
+    #[serde(rename = "initial_theta1_deg")]
+    pub initial_theta1: f64,
+}
+
+impl ServoCalibration {
+    /// Pulse width for a joint angle, µs (not clamped).
+    pub fn pulse_for(&self, angle: f64) -> f64 {
+        self.pulse_at_zero_us + f64::from(self.direction) * self.us_per_rad * angle
+    }
+    /// Joint angle for a pulse width, rad.
+    pub fn angle_for(&self, pulse_us: f64) -> f64 {
+        (pulse_us - self.pulse_at_zero_us) / (f64::from(self.direction) * self.us_per_rad)
+    }
+}
+
+impl Config {
+    pub fn arm_geometry(&self) -> ArmGeometry {
+        ArmGeometry { l0: self.arm.l0, l1: self.arm.l1, l2: self.arm.l2 }
+    }
+
+    /// Read and validate a file.
+    pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::Io { file: path.display().to_string(), message: e.to_string() })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The configuration compiled into the binary.
+    pub fn embedded() -> Config {
+        Self::from_toml_str(EMBEDDED_PELICAN, "<embedded config/pelican.toml>")
+            .expect("the embedded configuration is validated by the test suite")
+    }
+
+    /// Parse and validate TOML text; `origin` names it in error messages.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let mut cfg: Config = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { file: origin.to_string(), message: e.to_string() })?;
+        let problems = cfg.validate();
+        if !problems.is_empty() {
+            let problems = problems
+                .into_iter()
+                .map(|mut p| {
+                    p.line = line_of_key(text, &p.key);
+                    p
+                })
+                .collect();
+            return Err(ConfigError::Invalid { file: origin.to_string(), problems });
+        }
+        cfg.to_radians();
+        Ok(cfg)
+    }
+
+    fn to_radians(&mut self) {
+        let r = std::f64::consts::PI / 180.0;
+        for v in self.limits.theta1.iter_mut().chain(self.limits.theta2.iter_mut()) {
+            *v *= r;
+        }
+        self.limits.max_tilt *= r;
+        self.servos.joint1.speed *= r;
+        self.servos.joint2.speed *= r;
+        self.ik.initial_theta1 *= r;
+    }
+
+    /// Every physically impossible value (in file units, before conversion).
+    fn validate(&self) -> Vec<Problem> {
+        let mut v = Checker::default();
+        v.positive("environment.gravity", self.environment.gravity);
+        let veh = &self.vehicle;
+        v.positive("vehicle.mass", veh.mass);
+        v.positive("vehicle.arm_length", veh.arm_length);
+        v.inertia("vehicle.inertia", &veh.inertia, true);
+        v.non_negative("vehicle.rotor_inertia", veh.rotor_inertia);
+        for i in 0..4 {
+            v.positive(&format!("vehicle.kf[{i}]"), veh.kf[i]);
+            v.positive(&format!("vehicle.km[{i}]"), veh.km[i]);
+        }
+        v.positive("vehicle.max_rotor_thrust", veh.max_rotor_thrust);
+        let arm = &self.arm;
+        v.positive("arm.l0", arm.l0);
+        v.positive("arm.l1", arm.l1);
+        v.positive("arm.l2", arm.l2);
+        v.non_negative("arm.m0", arm.m0);
+        v.positive("arm.m1", arm.m1);
+        v.positive("arm.m2", arm.m2);
+        v.in_range("arm.link1_com_fraction", arm.link1_com_fraction, 0.0, 1.0);
+        v.in_range("arm.link2_com_fraction", arm.link2_com_fraction, 0.0, 1.0);
+        v.inertia("arm.link1_inertia", &arm.link1_inertia, false);
+        v.inertia("arm.link2_inertia", &arm.link2_inertia, false);
+        v.non_negative("arm.max_payload", arm.max_payload);
+
+        let lim = &self.limits;
+        v.interval("limits.theta1_deg", lim.theta1, -360.0, 360.0);
+        v.interval("limits.theta2_deg", lim.theta2, -360.0, 360.0);
+        v.in_range_open_low("limits.max_tilt_deg", lim.max_tilt, 0.0, 90.0);
+        v.positive("limits.joint_torque[0]", lim.joint_torque[0]);
+        v.positive("limits.joint_torque[1]", lim.joint_torque[1]);
+
+        let c = &self.control;
+        for (name, vals) in [
+            ("control.mn_zeta", &c.mn_zeta[..]),
+            ("control.kp_zeta", &c.kp_zeta[..]),
+            ("control.kd_zeta", &c.kd_zeta[..]),
+            ("control.mn_sigma", &c.mn_sigma[..]),
+            ("control.kp_sigma", &c.kp_sigma[..]),
+            ("control.kd_sigma", &c.kd_sigma[..]),
+            ("control.dob_bandwidth", &c.dob_bandwidth[..]),
+        ] {
+            for (i, x) in vals.iter().enumerate() {
+                v.positive(&format!("{name}[{i}]"), *x);
+            }
+        }
+
+        let d2r = std::f64::consts::PI / 180.0;
+        let s = &self.servos;
+        for (name, servo, range) in
+            [("servos.joint1", &s.joint1, lim.theta1), ("servos.joint2", &s.joint2, lim.theta2)]
+        {
+            v.channel(&format!("{name}.channel"), servo.channel);
+            v.in_range(&format!("{name}.pulse_at_zero_us"), servo.pulse_at_zero_us, -5000.0, 7500.0);
+            v.positive(&format!("{name}.us_per_rad"), servo.us_per_rad);
+            if servo.direction != 1 && servo.direction != -1 {
+                v.fail(&format!("{name}.direction"), servo.direction as f64, "must be 1 or -1".into());
+            }
+            v.interval(&format!("{name}.travel_us"), servo.travel_us, 500.0, 2500.0);
+            v.positive(&format!("{name}.speed_deg_s"), servo.speed);
+            // The joint limits must be reachable by the servo, or the IK would
+            // accept targets the arm cannot take.
+            if servo.us_per_rad > 0.0 && (servo.direction == 1 || servo.direction == -1) {
+                for (k, deg) in range.iter().enumerate() {
+                    let pulse = servo.pulse_for(deg * d2r);
+                    if pulse < servo.travel_us[0] - 1e-9 || pulse > servo.travel_us[1] + 1e-9 {
+                        let key = if name.ends_with('1') { "limits.theta1_deg" } else { "limits.theta2_deg" };
+                        v.fail(
+                            &format!("{key}[{k}]"),
+                            *deg,
+                            format!(
+                                "needs a pulse of {pulse:.0} µs, outside {name}.travel_us [{}, {}]",
+                                servo.travel_us[0], servo.travel_us[1]
+                            ),
+                        );
+                    }
+                }
+            }
+        }
+        v.channel("servos.gripper.channel", s.gripper.channel);
+        v.in_range("servos.gripper.open_us", s.gripper.open_us, 500.0, 2500.0);
+        v.in_range("servos.gripper.closed_us", s.gripper.closed_us, 500.0, 2500.0);
+        let chans = [s.joint1.channel, s.joint2.channel, s.gripper.channel];
+        if chans[0] == chans[1] || chans[0] == chans[2] || chans[1] == chans[2] {
+            v.fail("servos.gripper.channel", s.gripper.channel as f64, "servo channels must be distinct".into());
+        }
+
+        v.in_range_open_low("ik.dt", self.ik.dt, 0.0, 0.1);
+        v.in_range_open_low("ik.singular_tol", self.ik.singular_tol, 0.0, 1e-3);
+        if lim.theta1[0] <= lim.theta1[1]
+            && !(lim.theta1[0]..=lim.theta1[1]).contains(&self.ik.initial_theta1)
+        {
+            v.fail(
+                "ik.initial_theta1_deg",
+                self.ik.initial_theta1,
+                format!("outside limits.theta1_deg [{}, {}]", lim.theta1[0], lim.theta1[1]),
+            );
+        }
+        v.problems
+    }
+}
+
+/// One refused value.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Problem {
+    pub line: Option<usize>,
+    pub key: String,
+    pub value: String,
+    pub why: String,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{file}: cannot read: {message}")]
+    Io { file: String, message: String },
+    #[error("{file}: {message}")]
+    Parse { file: String, message: String },
+    #[error("{}", format_problems(file, problems))]
+    Invalid { file: String, problems: Vec<Problem> },
+}
+
+fn format_problems(file: &str, problems: &[Problem]) -> String {
+    let mut s = String::new();
+    for (i, p) in problems.iter().enumerate() {
+        if i > 0 {
+            s.push('\n');
+        }
+        match p.line {
+            Some(l) => s.push_str(&format!("{file}:{l}: {} = {}: {}", p.key, p.value, p.why)),
+            None => s.push_str(&format!("{file}: {} = {}: {}", p.key, p.value, p.why)),
+        }
+    }
+    s
+}
+
+impl fmt::Display for Problem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} = {}: {}", self.key, self.value, self.why)
+    }
+}
+
+#[derive(Default)]
+struct Checker {
+    problems: Vec<Problem>,
+}
+
+impl Checker {
+    fn fail(&mut self, key: &str, value: f64, why: String) {
+        self.problems.push(Problem { line: None, key: key.to_string(), value: format!("{value}"), why });
+    }
+    fn finite(&mut self, key: &str, x: f64) -> bool {
+        if !x.is_finite() {
+            self.fail(key, x, "must be a finite number".into());
+            return false;
+        }
+        true
+    }
+    fn positive(&mut self, key: &str, x: f64) {
+        if self.finite(key, x) && x <= 0.0 {
+            self.fail(key, x, "must be greater than 0".into());
+        }
+    }
+    fn non_negative(&mut self, key: &str, x: f64) {
+        if self.finite(key, x) && x < 0.0 {
+            self.fail(key, x, "must not be negative".into());
+        }
+    }
+    fn in_range(&mut self, key: &str, x: f64, lo: f64, hi: f64) {
+        if self.finite(key, x) && !(lo..=hi).contains(&x) {
+            self.fail(key, x, format!("must lie in [{lo}, {hi}]"));
+        }
+    }
+    fn in_range_open_low(&mut self, key: &str, x: f64, lo: f64, hi: f64) {
+        if self.finite(key, x) && !(x > lo && x <= hi) {
+            self.fail(key, x, format!("must lie in ({lo}, {hi}]"));
+        }
+    }
+    fn interval(&mut self, key: &str, r: [f64; 2], lo: f64, hi: f64) {
+        let ok0 = self.finite(&format!("{key}[0]"), r[0]);
+        let ok1 = self.finite(&format!("{key}[1]"), r[1]);
+        if !(ok0 && ok1) {
+            return;
+        }
+        if r[0] >= r[1] {
+            self.problems.push(Problem {
+                line: None,
+                key: key.to_string(),
+                value: format!("[{}, {}]", r[0], r[1]),
+                why: "minimum must be below maximum".into(),
+            });
+        }
+        self.in_range(&format!("{key}[0]"), r[0], lo, hi);
+        self.in_range(&format!("{key}[1]"), r[1], lo, hi);
+    }
+    fn channel(&mut self, key: &str, ch: u8) {
+        if ch > 31 {
+            self.fail(key, ch as f64, "SSC-32 channels are 0 to 31".into());
+        }
+    }
+    /// Principal inertias: non-negative (positive for a body) and each at most
+    /// the sum of the other two, as for any real mass distribution.
+    fn inertia(&mut self, key: &str, i: &[f64; 3], strictly_positive: bool) {
+        for (k, x) in i.iter().enumerate() {
+            let name = format!("{key}[{k}]");
+            if strictly_positive {
+                self.positive(&name, *x);
+            } else {
+                self.non_negative(&name, *x);
+            }
+        }
+        if i.iter().all(|x| x.is_finite()) {
+            for k in 0..3 {
+                let others = i[(k + 1) % 3] + i[(k + 2) % 3];
+                if i[k] > others * (1.0 + 1e-9) {
+                    self.fail(
+                        &format!("{key}[{k}]"),
+                        i[k],
+                        format!("exceeds the sum of the other two principal inertias ({others}); no real body has that"),
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// Line (1-based) where a dotted key such as `vehicle.kf[2]` is written.
+pub fn line_of_key(text: &str, key: &str) -> Option<usize> {
+    let doc = toml::de::DeTable::parse(text).ok()?;
+    let (path, index) = match key.find('[') {
+        Some(b) => (&key[..b], key[b + 1..key.len() - 1].parse::<usize>().ok()),
+        None => (key, None),
+    };
+    let mut parts = path.split('.');
+    let first = parts.next()?;
+    let mut value = doc.get_ref().get(first)?;
+    for p in parts {
+        value = value.get_ref().as_table()?.get(p)?;
+    }
+    let span = match index {
+        Some(i) => value.get_ref().as_array().and_then(|a| a.get(i)).map(|v| v.span()).unwrap_or(value.span()),
+        None => value.span(),
+    };
+    Some(text[..span.start.min(text.len())].bytes().filter(|b| *b == b'\n').count() + 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with(replace: &str, by: &str) -> Result<Config, ConfigError> {
+        assert!(EMBEDDED_PELICAN.contains(replace), "fixture text not found: {replace}");
+        Config::from_toml_str(&EMBEDDED_PELICAN.replacen(replace, by, 1), "test.toml")
+    }
+
+    #[test]
+    fn embedded_config_loads_with_table_i_values() {
+        let c = Config::embedded();
+        assert_eq!(c.vehicle.mass, 1.0);
+        assert_eq!(c.vehicle.kf[1], 1.285e-5);
+        assert_eq!(c.arm.l2, 0.085);
+        assert!((c.limits.theta1[0] - 10f64.to_radians()).abs() < 1e-15);
+        assert_eq!(c.ik.method, TrackerMethod::Exact);
+    }
+
+    #[test]
+    fn negative_mass_names_file_line_key_and_value() {
+        let err = with("mass = 1.0", "mass = -1.0").unwrap_err().to_string();
+        let line = EMBEDDED_PELICAN.lines().position(|l| l.starts_with("mass = 1.0")).unwrap() + 1;
+        assert_eq!(err, format!("test.toml:{line}: vehicle.mass = -1: must be greater than 0"));
+    }
+
+    #[test]
+    fn zero_link_length_and_reversed_limits_are_refused_together() {
+        let text = EMBEDDED_PELICAN
+            .replacen("l1 = 0.070", "l1 = 0.0", 1)
+            .replacen("theta2_deg = [-80.0, 80.0]", "theta2_deg = [80.0, -80.0]", 1);
+        let err = Config::from_toml_str(&text, "t.toml").unwrap_err().to_string();
+        assert!(err.contains("arm.l1 = 0: must be greater than 0"), "{err}");
+        assert!(err.contains("limits.theta2_deg = [80, -80]: minimum must be below maximum"), "{err}");
+    }
+
+    #[test]
+    fn unknown_and_missing_keys_are_refused() {
+        let err = with("mass = 1.0", "mass = 1.0\nmas = 2.0").unwrap_err().to_string();
+        assert!(err.contains("unknown field `mas`"), "{err}");
+        assert!(err.contains("test.toml"), "{err}");
+        let line = EMBEDDED_PELICAN.lines().find(|l| l.starts_with("rotor_inertia")).unwrap();
+        let err = with(&format!("{line}\n"), "").unwrap_err().to_string();
+        assert!(err.contains("missing field `rotor_inertia`"), "{err}");
+    }
+
+    #[test]
+    fn non_finite_and_impossible_inertia_are_refused() {
+        let err = with("gravity = 9.81", "gravity = nan").unwrap_err().to_string();
+        assert!(err.contains("environment.gravity = NaN: must be a finite number"), "{err}");
+        let err = with("inertia = [13.215e-3, 12.522e-3, 23.527e-3]", "inertia = [13.215e-3, 2.522e-3, 23.527e-3]")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("vehicle.inertia[2]"), "{err}");
+    }
+
+    #[test]
+    fn joint_limit_outside_servo_travel_is_refused() {
+        let err = with("theta1_deg = [10.0, 170.0]", "theta1_deg = [10.0, 179.0]").unwrap_err().to_string();
+        assert!(err.contains("limits.theta1_deg[1] = 179: needs a pulse of"), "{err}");
+    }
+
+    #[test]
+    fn servo_calibration_round_trip() {
+        let c = Config::embedded();
+        let s = &c.servos.joint2;
+        let a = 0.3;
+        assert!((s.angle_for(s.pulse_for(a)) - a).abs() < 1e-12);
+    }
+
+    #[test]
+    fn line_lookup_handles_arrays() {
+        let text = "[a]\nx = 1\n[b]\ny = [1,\n 2,\n 3]\n";
+        assert_eq!(line_of_key(text, "a.x"), Some(2));
+        assert_eq!(line_of_key(text, "b.y[2]"), Some(6));
+        assert_eq!(line_of_key(text, "b.z"), None);
+    }
+}
