@@ -177,13 +177,19 @@ impl ServoCalibration {
 
 impl Config {
     pub fn arm_geometry(&self) -> ArmGeometry {
-        ArmGeometry { l0: self.arm.l0, l1: self.arm.l1, l2: self.arm.l2 }
+        ArmGeometry {
+            l0: self.arm.l0,
+            l1: self.arm.l1,
+            l2: self.arm.l2,
+        }
     }
 
     /// Read and validate a file.
     pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ConfigError::Io { file: path.display().to_string(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            file: path.display().to_string(),
+            message: e.to_string(),
+        })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
@@ -195,8 +201,10 @@ impl Config {
 
     /// Parse and validate TOML text; `origin` names it in error messages.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Config, ConfigError> {
-        let mut cfg: Config = toml::from_str(text)
-            .map_err(|e| ConfigError::Parse { file: origin.to_string(), message: e.to_string() })?;
+        let mut cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: origin.to_string(),
+            message: e.to_string(),
+        })?;
         let problems = cfg.validate();
         if !problems.is_empty() {
             let problems = problems
@@ -206,15 +214,23 @@ impl Config {
                     p
                 })
                 .collect();
-            return Err(ConfigError::Invalid { file: origin.to_string(), problems });
+            return Err(ConfigError::Invalid {
+                file: origin.to_string(),
+                problems,
+            });
         }
-        cfg.to_radians();
+        cfg.convert_degrees();
         Ok(cfg)
     }
 
-    fn to_radians(&mut self) {
+    fn convert_degrees(&mut self) {
         let r = std::f64::consts::PI / 180.0;
-        for v in self.limits.theta1.iter_mut().chain(self.limits.theta2.iter_mut()) {
+        for v in self
+            .limits
+            .theta1
+            .iter_mut()
+            .chain(self.limits.theta2.iter_mut())
+        {
             *v *= r;
         }
         self.limits.max_tilt *= r;
@@ -274,14 +290,24 @@ impl Config {
 
         let d2r = std::f64::consts::PI / 180.0;
         let s = &self.servos;
-        for (name, servo, range) in
-            [("servos.joint1", &s.joint1, lim.theta1), ("servos.joint2", &s.joint2, lim.theta2)]
-        {
+        for (name, servo, range) in [
+            ("servos.joint1", &s.joint1, lim.theta1),
+            ("servos.joint2", &s.joint2, lim.theta2),
+        ] {
             v.channel(&format!("{name}.channel"), servo.channel);
-            v.in_range(&format!("{name}.pulse_at_zero_us"), servo.pulse_at_zero_us, -5000.0, 7500.0);
+            v.in_range(
+                &format!("{name}.pulse_at_zero_us"),
+                servo.pulse_at_zero_us,
+                -5000.0,
+                7500.0,
+            );
             v.positive(&format!("{name}.us_per_rad"), servo.us_per_rad);
             if servo.direction != 1 && servo.direction != -1 {
-                v.fail(&format!("{name}.direction"), servo.direction as f64, "must be 1 or -1".into());
+                v.fail(
+                    &format!("{name}.direction"),
+                    servo.direction as f64,
+                    "must be 1 or -1".into(),
+                );
             }
             v.interval(&format!("{name}.travel_us"), servo.travel_us, 500.0, 2500.0);
             v.positive(&format!("{name}.speed_deg_s"), servo.speed);
@@ -291,7 +317,11 @@ impl Config {
                 for (k, deg) in range.iter().enumerate() {
                     let pulse = servo.pulse_for(deg * d2r);
                     if pulse < servo.travel_us[0] - 1e-9 || pulse > servo.travel_us[1] + 1e-9 {
-                        let key = if name.ends_with('1') { "limits.theta1_deg" } else { "limits.theta2_deg" };
+                        let key = if name.ends_with('1') {
+                            "limits.theta1_deg"
+                        } else {
+                            "limits.theta2_deg"
+                        };
                         v.fail(
                             &format!("{key}[{k}]"),
                             *deg,
@@ -306,10 +336,19 @@ impl Config {
         }
         v.channel("servos.gripper.channel", s.gripper.channel);
         v.in_range("servos.gripper.open_us", s.gripper.open_us, 500.0, 2500.0);
-        v.in_range("servos.gripper.closed_us", s.gripper.closed_us, 500.0, 2500.0);
+        v.in_range(
+            "servos.gripper.closed_us",
+            s.gripper.closed_us,
+            500.0,
+            2500.0,
+        );
         let chans = [s.joint1.channel, s.joint2.channel, s.gripper.channel];
         if chans[0] == chans[1] || chans[0] == chans[2] || chans[1] == chans[2] {
-            v.fail("servos.gripper.channel", s.gripper.channel as f64, "servo channels must be distinct".into());
+            v.fail(
+                "servos.gripper.channel",
+                s.gripper.channel as f64,
+                "servo channels must be distinct".into(),
+            );
         }
 
         v.in_range_open_low("ik.dt", self.ik.dt, 0.0, 0.1);
@@ -320,7 +359,10 @@ impl Config {
             v.fail(
                 "ik.initial_theta1_deg",
                 self.ik.initial_theta1,
-                format!("outside limits.theta1_deg [{}, {}]", lim.theta1[0], lim.theta1[1]),
+                format!(
+                    "outside limits.theta1_deg [{}, {}]",
+                    lim.theta1[0], lim.theta1[1]
+                ),
             );
         }
         v.problems
@@ -343,7 +385,10 @@ pub enum ConfigError {
     #[error("{file}: {message}")]
     Parse { file: String, message: String },
     #[error("{}", format_problems(file, problems))]
-    Invalid { file: String, problems: Vec<Problem> },
+    Invalid {
+        file: String,
+        problems: Vec<Problem>,
+    },
 }
 
 fn format_problems(file: &str, problems: &[Problem]) -> String {
@@ -373,7 +418,12 @@ struct Checker {
 
 impl Checker {
     fn fail(&mut self, key: &str, value: f64, why: String) {
-        self.problems.push(Problem { line: None, key: key.to_string(), value: format!("{value}"), why });
+        self.problems.push(Problem {
+            line: None,
+            key: key.to_string(),
+            value: format!("{value}"),
+            why,
+        });
     }
     fn finite(&mut self, key: &str, x: f64) -> bool {
         if !x.is_finite() {
@@ -464,10 +514,21 @@ pub fn line_of_key(text: &str, key: &str) -> Option<usize> {
         value = value.get_ref().as_table()?.get(p)?;
     }
     let span = match index {
-        Some(i) => value.get_ref().as_array().and_then(|a| a.get(i)).map(|v| v.span()).unwrap_or(value.span()),
+        Some(i) => value
+            .get_ref()
+            .as_array()
+            .and_then(|a| a.get(i))
+            .map(|v| v.span())
+            .unwrap_or(value.span()),
         None => value.span(),
     };
-    Some(text[..span.start.min(text.len())].bytes().filter(|b| *b == b'\n').count() + 1)
+    Some(
+        text[..span.start.min(text.len())]
+            .bytes()
+            .filter(|b| *b == b'\n')
+            .count()
+            + 1,
+    )
 }
 
 #[cfg(test)]
@@ -475,7 +536,10 @@ mod tests {
     use super::*;
 
     fn with(replace: &str, by: &str) -> Result<Config, ConfigError> {
-        assert!(EMBEDDED_PELICAN.contains(replace), "fixture text not found: {replace}");
+        assert!(
+            EMBEDDED_PELICAN.contains(replace),
+            "fixture text not found: {replace}"
+        );
         Config::from_toml_str(&EMBEDDED_PELICAN.replacen(replace, by, 1), "test.toml")
     }
 
@@ -492,44 +556,78 @@ mod tests {
     #[test]
     fn negative_mass_names_file_line_key_and_value() {
         let err = with("mass = 1.0", "mass = -1.0").unwrap_err().to_string();
-        let line = EMBEDDED_PELICAN.lines().position(|l| l.starts_with("mass = 1.0")).unwrap() + 1;
-        assert_eq!(err, format!("test.toml:{line}: vehicle.mass = -1: must be greater than 0"));
+        let line = EMBEDDED_PELICAN
+            .lines()
+            .position(|l| l.starts_with("mass = 1.0"))
+            .unwrap()
+            + 1;
+        assert_eq!(
+            err,
+            format!("test.toml:{line}: vehicle.mass = -1: must be greater than 0")
+        );
     }
 
     #[test]
     fn zero_link_length_and_reversed_limits_are_refused_together() {
         let text = EMBEDDED_PELICAN
             .replacen("l1 = 0.070", "l1 = 0.0", 1)
-            .replacen("theta2_deg = [-80.0, 80.0]", "theta2_deg = [80.0, -80.0]", 1);
-        let err = Config::from_toml_str(&text, "t.toml").unwrap_err().to_string();
+            .replacen(
+                "theta2_deg = [-80.0, 80.0]",
+                "theta2_deg = [80.0, -80.0]",
+                1,
+            );
+        let err = Config::from_toml_str(&text, "t.toml")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("arm.l1 = 0: must be greater than 0"), "{err}");
-        assert!(err.contains("limits.theta2_deg = [80, -80]: minimum must be below maximum"), "{err}");
+        assert!(
+            err.contains("limits.theta2_deg = [80, -80]: minimum must be below maximum"),
+            "{err}"
+        );
     }
 
     #[test]
     fn unknown_and_missing_keys_are_refused() {
-        let err = with("mass = 1.0", "mass = 1.0\nmas = 2.0").unwrap_err().to_string();
+        let err = with("mass = 1.0", "mass = 1.0\nmas = 2.0")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("unknown field `mas`"), "{err}");
         assert!(err.contains("test.toml"), "{err}");
-        let line = EMBEDDED_PELICAN.lines().find(|l| l.starts_with("rotor_inertia")).unwrap();
+        let line = EMBEDDED_PELICAN
+            .lines()
+            .find(|l| l.starts_with("rotor_inertia"))
+            .unwrap();
         let err = with(&format!("{line}\n"), "").unwrap_err().to_string();
         assert!(err.contains("missing field `rotor_inertia`"), "{err}");
     }
 
     #[test]
     fn non_finite_and_impossible_inertia_are_refused() {
-        let err = with("gravity = 9.81", "gravity = nan").unwrap_err().to_string();
-        assert!(err.contains("environment.gravity = NaN: must be a finite number"), "{err}");
-        let err = with("inertia = [13.215e-3, 12.522e-3, 23.527e-3]", "inertia = [13.215e-3, 2.522e-3, 23.527e-3]")
+        let err = with("gravity = 9.81", "gravity = nan")
             .unwrap_err()
             .to_string();
+        assert!(
+            err.contains("environment.gravity = NaN: must be a finite number"),
+            "{err}"
+        );
+        let err = with(
+            "inertia = [13.215e-3, 12.522e-3, 23.527e-3]",
+            "inertia = [13.215e-3, 2.522e-3, 23.527e-3]",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(err.contains("vehicle.inertia[2]"), "{err}");
     }
 
     #[test]
     fn joint_limit_outside_servo_travel_is_refused() {
-        let err = with("theta1_deg = [10.0, 170.0]", "theta1_deg = [10.0, 179.0]").unwrap_err().to_string();
-        assert!(err.contains("limits.theta1_deg[1] = 179: needs a pulse of"), "{err}");
+        let err = with("theta1_deg = [10.0, 170.0]", "theta1_deg = [10.0, 179.0]")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("limits.theta1_deg[1] = 179: needs a pulse of"),
+            "{err}"
+        );
     }
 
     #[test]

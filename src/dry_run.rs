@@ -71,18 +71,31 @@ pub fn run_tracker(
         let pt = match tracker.step(&r) {
             Ok(pt) => pt,
             Err(e) => {
-                s.failure = Some(Offence { time: t, step: i, reason: e.to_string() });
+                s.failure = Some(Offence {
+                    time: t,
+                    step: i,
+                    reason: e.to_string(),
+                });
                 break;
             }
         };
         let pose = fk(&params.geometry, &pt.q);
         s.max_position_error = s.max_position_error.max((pose.p - r.p).norm());
-        s.max_orientation_error = s.max_orientation_error.max(rotation_angle_between(&r.r, &pose.r));
-        for k in 0..2 {
-            s.max_residual[k] = s.max_residual[k].max(pt.residual[k].abs());
-            sq[k] += pt.residual[k] * pt.residual[k];
+        s.max_orientation_error = s
+            .max_orientation_error
+            .max(rotation_angle_between(&r.r, &pose.r));
+        for ((max, sum), r) in s
+            .max_residual
+            .iter_mut()
+            .zip(sq.iter_mut())
+            .zip(pt.residual)
+        {
+            *max = max.max(r.abs());
+            *sum += r * r;
         }
-        let tilt = (pt.q[idx::THETA].cos() * pt.q[idx::PHI].cos()).clamp(-1.0, 1.0).acos();
+        let tilt = (pt.q[idx::THETA].cos() * pt.q[idx::PHI].cos())
+            .clamp(-1.0, 1.0)
+            .acos();
         let thrust = total_mass * pt.specific_thrust.norm();
         s.max_tilt = s.max_tilt.max(tilt);
         s.max_thrust = s.max_thrust.max(thrust);
@@ -94,12 +107,19 @@ pub fn run_tracker(
                     limits.max_tilt.to_degrees()
                 ))
             } else if thrust > limits.max_thrust {
-                Some(format!("total thrust {:.2} N exceeds the rotors' {:.2} N", thrust, limits.max_thrust))
+                Some(format!(
+                    "total thrust {:.2} N exceeds the rotors' {:.2} N",
+                    thrust, limits.max_thrust
+                ))
             } else {
                 None
             };
             if let Some(reason) = reason {
-                s.first_violation = Some(Offence { time: t, step: i, reason });
+                s.first_violation = Some(Offence {
+                    time: t,
+                    step: i,
+                    reason,
+                });
             }
         }
         on_point(t, &r, &pt);
@@ -123,7 +143,10 @@ mod tests {
     use crate::trajectory::file::parse_trajectory;
 
     fn limits(c: &Config) -> FlightLimits {
-        FlightLimits { max_tilt: c.limits.max_tilt, max_thrust: 4.0 * c.vehicle.max_rotor_thrust }
+        FlightLimits {
+            max_tilt: c.limits.max_tilt,
+            max_thrust: 4.0 * c.vehicle.max_rotor_thrust,
+        }
     }
 
     #[test]
@@ -147,10 +170,15 @@ mod tests {
         let mut lim = limits(&c);
         lim.max_tilt = 0.001;
         let tr = parse_trajectory(include_str!("../config/trajectories/helix.toml"), "h").unwrap();
-        let s = run_tracker(&tr.with_speed(10.0), &TrackerParams::from_config(&c), &lim, |_, _, _| {});
+        let s = run_tracker(
+            &tr.with_speed(10.0),
+            &TrackerParams::from_config(&c),
+            &lim,
+            |_, _, _| {},
+        );
         assert!(s.failure.is_none());
+        assert!(!s.ok());
         let v = s.first_violation.expect("tilt must be exceeded");
         assert!(v.reason.starts_with("body tilt"), "{}", v.reason);
-        assert!(!s.ok());
     }
 }

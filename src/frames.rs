@@ -102,8 +102,16 @@ mod tests {
     /// down sin10 = 0.173648.
     #[test]
     fn pitched_down_and_yawed_east() {
-        let nose_ned = Vector3::new(0.852_868_531_952_443, 0.492_403_876_506_104, 0.173_648_177_666_930);
-        let nose_nwu = Vector3::new(0.852_868_531_952_443, -0.492_403_876_506_104, -0.173_648_177_666_930);
+        let nose_ned = Vector3::new(
+            0.852_868_531_952_443,
+            0.492_403_876_506_104,
+            0.173_648_177_666_930,
+        );
+        let nose_nwu = Vector3::new(
+            0.852_868_531_952_443,
+            -0.492_403_876_506_104,
+            -0.173_648_177_666_930,
+        );
 
         let r_ned = euler_zyx_to_matrix(30.0 * D, -10.0 * D, 0.0);
         assert_relative_eq!(r_ned * Vector3::x(), nose_ned, epsilon = 1e-14);
@@ -113,7 +121,11 @@ mod tests {
         assert_relative_eq!(e_paper[1], 10.0 * D);
         let r_nwu = rotation_ned_frd_to_nwu_flu(&r_ned);
         assert_relative_eq!(r_nwu * Vector3::x(), nose_nwu, epsilon = 1e-14);
-        assert_relative_eq!(r_nwu, euler_zyx_to_matrix(e_paper[0], e_paper[1], e_paper[2]), epsilon = 1e-14);
+        assert_relative_eq!(
+            r_nwu,
+            euler_zyx_to_matrix(e_paper[0], e_paper[1], e_paper[2]),
+            epsilon = 1e-14
+        );
         assert_relative_eq!(world_ned_to_nwu(&nose_ned), nose_nwu);
 
         // Body up (FLU z) is world up tilted forward: NWU z component cos10.
@@ -131,7 +143,11 @@ mod tests {
             epsilon = 1e-14
         );
         let back = euler_nwu_flu_to_ned_frd(matrix_to_euler_zyx(&r_nwu));
-        assert_relative_eq!(nalgebra::Vector3::from(back), Vector3::new(30.0 * D, -10.0 * D, 0.0), epsilon = 1e-14);
+        assert_relative_eq!(
+            nalgebra::Vector3::from(back),
+            Vector3::new(30.0 * D, -10.0 * D, 0.0),
+            epsilon = 1e-14
+        );
     }
 
     /// Rolled right wing down 20° (NED roll +20°): the FLU roll is +20° too,
@@ -162,7 +178,15 @@ mod tests {
         let dt = 1e-7;
         let r1_ned = r0 * crate::rotation::so3_exp(&(w_frd * dt));
         let r1_nwu = rotation_ned_frd_to_nwu_flu(&r0) * crate::rotation::so3_exp(&(w_flu * dt));
-        assert_relative_eq!(rotation_ned_frd_to_nwu_flu(&r1_ned), r1_nwu, epsilon = 1e-14);
-        assert_relative_eq!(rotation_nwu_flu_to_ned_frd(&r1_nwu), r1_ned, epsilon = 1e-14);
+        assert_relative_eq!(
+            rotation_ned_frd_to_nwu_flu(&r1_ned),
+            r1_nwu,
+            epsilon = 1e-14
+        );
+        assert_relative_eq!(
+            rotation_nwu_flu_to_ned_frd(&r1_nwu),
+            r1_ned,
+            epsilon = 1e-14
+        );
     }
 }

@@ -102,7 +102,11 @@ pub fn so3_exp(w: &Vector3<f64>) -> Matrix3<f64> {
 /// the trace and keeps only about 8 digits for small rotations (finite
 /// differences of orientation need all of them).
 pub fn so3_log(r: &Matrix3<f64>) -> Vector3<f64> {
-    let v = Vector3::new(r[(2, 1)] - r[(1, 2)], r[(0, 2)] - r[(2, 0)], r[(1, 0)] - r[(0, 1)]);
+    let v = Vector3::new(
+        r[(2, 1)] - r[(1, 2)],
+        r[(0, 2)] - r[(2, 0)],
+        r[(1, 0)] - r[(0, 1)],
+    );
     let s = 0.5 * v.norm();
     let c = 0.5 * (r.trace() - 1.0);
     let angle = s.atan2(c);
@@ -115,7 +119,9 @@ pub fn so3_log(r: &Matrix3<f64>) -> Vector3<f64> {
     }
     // Near π the antisymmetric part vanishes; (R + Rᵀ)/2 = c·I + (1 − c)·a·aᵀ.
     let sym = (r + r.transpose()) * 0.5;
-    let k = (0..3).max_by(|&i, &j| sym[(i, i)].total_cmp(&sym[(j, j)])).unwrap_or(0);
+    let k = (0..3)
+        .max_by(|&i, &j| sym[(i, i)].total_cmp(&sym[(j, j)]))
+        .unwrap_or(0);
     let mut a: Vector3<f64> = (sym.column(k) - Vector3::ith(k, c)) / (1.0 - c);
     a /= a.norm();
     if a.dot(&v) < 0.0 {
@@ -128,7 +134,13 @@ pub fn so3_log(r: &Matrix3<f64>) -> Vector3<f64> {
 pub fn rotation_angle_between(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
     // acos of the trace loses half the digits near zero; the sine form keeps them.
     let d = a.transpose() * b;
-    let s = Vector3::new(d[(2, 1)] - d[(1, 2)], d[(0, 2)] - d[(2, 0)], d[(1, 0)] - d[(0, 1)]).norm() * 0.5;
+    let s = Vector3::new(
+        d[(2, 1)] - d[(1, 2)],
+        d[(0, 2)] - d[(2, 0)],
+        d[(1, 0)] - d[(0, 1)],
+    )
+    .norm()
+        * 0.5;
     let c = (d.trace() - 1.0) * 0.5;
     s.atan2(c)
 }
@@ -192,24 +204,35 @@ mod tests {
             Vector3::new(0.3, -0.2, 0.5),
             Vector3::new(1e-9, -2e-9, 3e-10),
             Vector3::new(0.0, 0.0, 0.0),
-            Vector3::new(3.1415, 0.0, 0.0),
-            Vector3::new(0.0, -3.14159, 0.0),
+            Vector3::new(PI - 1e-4, 0.0, 0.0),
+            Vector3::new(0.0, -(PI - 3e-6), 0.0),
             Vector3::new(1.8, -1.2, 2.1).normalize() * (PI - 1e-7),
         ] {
             let back = so3_log(&so3_exp(&w));
-            assert!((back - w).norm() <= 1e-12 * (1.0 + w.norm()) || (w.norm() - PI).abs() < 1e-3 && (back - w).norm() < 1e-8,
-                "{w:?} -> {back:?}");
+            assert!(
+                (back - w).norm() <= 1e-12 * (1.0 + w.norm())
+                    || (w.norm() - PI).abs() < 1e-3 && (back - w).norm() < 1e-8,
+                "{w:?} -> {back:?}"
+            );
         }
         let a = euler_zyx_to_matrix(0.1, 0.2, 0.3);
         let b = a * so3_exp(&Vector3::new(0.0, 1e-10, 0.0));
         assert!((rotation_angle_between(&a, &b) - 1e-10).abs() < 1e-15);
-        assert_relative_eq!(rotation_angle_between(&a, &(a * rot_x(PI))), PI, epsilon = 1e-12);
+        assert_relative_eq!(
+            rotation_angle_between(&a, &(a * rot_x(PI))),
+            PI,
+            epsilon = 1e-12
+        );
     }
 
     #[test]
     fn wrapping() {
         assert_relative_eq!(wrap_pi(3.0 * PI), PI, epsilon = 1e-12);
         assert_relative_eq!(wrap_pi(-PI), PI);
-        assert_relative_eq!(unwrap_near(-3.1, 3.1), std::f64::consts::TAU - 3.1, epsilon = 1e-12);
+        assert_relative_eq!(
+            unwrap_near(-3.1, 3.1),
+            std::f64::consts::TAU - 3.1,
+            epsilon = 1e-12
+        );
     }
 }

@@ -17,8 +17,9 @@
 
 use crate::config::{Config, TrackerMethod};
 use crate::kinematics::{
-    arm_force_on_body, constraint_residuals, ee_motion, idx, jacobian, sigma_from_thrust_direction, solve_ik,
-    specific_thrust, ArmGeometry, ArmMass, ConstraintError, IkCase, IkError, IkHint, JointLimits, Q8,
+    arm_force_on_body, constraint_residuals, ee_motion, idx, jacobian, sigma_from_thrust_direction,
+    solve_ik, specific_thrust, ArmGeometry, ArmMass, ConstraintError, IkCase, IkError, IkHint,
+    JointLimits, Q8,
 };
 use crate::trajectory::EeReference;
 use nalgebra::{Matrix3, Vector3};
@@ -55,7 +56,10 @@ impl TrackerParams {
             },
             body_mass: c.vehicle.mass,
             gravity: c.environment.gravity,
-            limits: Some(JointLimits { theta1: c.limits.theta1, theta2: c.limits.theta2 }),
+            limits: Some(JointLimits {
+                theta1: c.limits.theta1,
+                theta2: c.limits.theta2,
+            }),
             singular_tol: c.ik.singular_tol,
             initial_theta1: c.ik.initial_theta1,
         }
@@ -99,7 +103,9 @@ impl History {
     }
     /// First and second backward differences (zero until there is history).
     fn rates(&self, dt: f64) -> ([f64; 2], [f64; 2]) {
-        let d = |i: usize| -> [f64; 2] { std::array::from_fn(|k| (self.v[i][k] - self.v[i + 1][k]) / dt) };
+        let d = |i: usize| -> [f64; 2] {
+            std::array::from_fn(|k| (self.v[i][k] - self.v[i + 1][k]) / dt)
+        };
         let first = if self.len >= 2 { d(0) } else { [0.0; 2] };
         let second = if self.len >= 3 {
             let older = d(1);
@@ -132,7 +138,9 @@ pub struct Tracker {
 /// Assemble q from ζ = [x, y, z, ψ, θ1, θ2] and σ = [θ, φ].
 #[inline]
 fn assemble(zeta: &[f64; 6], sigma: &[f64; 2]) -> Q8 {
-    Q8::from([zeta[0], zeta[1], zeta[2], zeta[3], sigma[0], sigma[1], zeta[4], zeta[5]])
+    Q8::from([
+        zeta[0], zeta[1], zeta[2], zeta[3], sigma[0], sigma[1], zeta[4], zeta[5],
+    ])
 }
 
 impl Tracker {
@@ -145,8 +153,16 @@ impl Tracker {
     pub fn starting_from(p: TrackerParams, sigma0: [f64; 2]) -> Self {
         let mut sigma = History::default();
         sigma.push(sigma0);
-        let order = Order { sigma, hint: IkHint::start(p.initial_theta1) };
-        Tracker { p, out: order, prev_zeta: None, prev_zeta_d: [0.0; 6] }
+        let order = Order {
+            sigma,
+            hint: IkHint::start(p.initial_theta1),
+        };
+        Tracker {
+            p,
+            out: order,
+            prev_zeta: None,
+            prev_zeta_d: [0.0; 6],
+        }
     }
 
     pub fn params(&self) -> &TrackerParams {
@@ -159,17 +175,39 @@ impl Tracker {
     }
 
     /// σb implied by (23)–(24) for the motion (q, q̇, q̈), and the specific thrust.
-    fn constraint(&self, q: &Q8, qd: &Q8, qdd: &Q8) -> (Vector3<f64>, Result<[f64; 2], ConstraintError>) {
+    fn constraint(
+        &self,
+        q: &Q8,
+        qd: &Q8,
+        qdd: &Q8,
+    ) -> (Vector3<f64>, Result<[f64; 2], ConstraintError>) {
         let p = &self.p;
         let f_arm = arm_force_on_body(&p.geometry, &p.arm_mass, q, qd, qdd, p.gravity);
-        let f = specific_thrust(&Vector3::new(qdd[0], qdd[1], qdd[2]), &f_arm, p.body_mass, p.gravity);
+        let f = specific_thrust(
+            &Vector3::new(qdd[0], qdd[1], qdd[2]),
+            &f_arm,
+            p.body_mass,
+            p.gravity,
+        );
         (f, sigma_from_thrust_direction(&f, q[idx::PSI]))
     }
 
-    fn ik(&self, r: &EeReference, order: &Order) -> Result<(crate::kinematics::IkSolution, Q8), TrackError> {
+    fn ik(
+        &self,
+        r: &EeReference,
+        order: &Order,
+    ) -> Result<(crate::kinematics::IkSolution, Q8), TrackError> {
         let p = &self.p;
         let sigma = order.sigma.v[0];
-        let sol = solve_ik(&p.geometry, &r.p, &r.r, sigma, &order.hint, p.limits.as_ref(), p.singular_tol)?;
+        let sol = solve_ik(
+            &p.geometry,
+            &r.p,
+            &r.r,
+            sigma,
+            &order.hint,
+            p.limits.as_ref(),
+            p.singular_tol,
+        )?;
         Ok((sol, assemble(&sol.zeta, &sigma)))
     }
 
@@ -210,8 +248,19 @@ impl Tracker {
         };
         let residual = constraint_residuals(&f, q[idx::PSI], q[idx::THETA], q[idx::PHI]);
         self.out.sigma.push(sigma_next);
-        self.out.hint = IkHint { theta1_near: zeta[4], theta2_near: zeta[5], psi_near: zeta[3] };
-        Ok(TrackPoint { q, qd, qdd, case: sol.case, residual, specific_thrust: f })
+        self.out.hint = IkHint {
+            theta1_near: zeta[4],
+            theta2_near: zeta[5],
+            psi_near: zeta[3],
+        };
+        Ok(TrackPoint {
+            q,
+            qd,
+            qdd,
+            case: sol.case,
+            residual,
+            specific_thrust: f,
+        })
     }
 }
 

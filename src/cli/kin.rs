@@ -45,13 +45,19 @@ fn fk_json(cfg: &Config, q: [f64; 8]) -> anyhow::Result<String> {
         bail!("q[{i}] = {} is not a finite number", q[i]);
     }
     let pose = forward(&cfg.arm_geometry(), &Q8::from(q));
-    let out = FkOut { p_e: pose.p.into(), r_e: rows(&pose.r), euler_e_zyx: matrix_to_euler_zyx(&pose.r) };
+    let out = FkOut {
+        p_e: pose.p.into(),
+        r_e: rows(&pose.r),
+        euler_e_zyx: matrix_to_euler_zyx(&pose.r),
+    };
     Ok(serde_json::to_string(&out)?)
 }
 
 /// Apply `answer` to every stdin line; bad lines get {"error": …} and the
 /// stream goes on. Exit 2 at the end if any line was bad input.
-fn stream(mut answer: impl FnMut(&str) -> Result<String, (bool, String)>) -> anyhow::Result<ExitCode> {
+fn stream(
+    mut answer: impl FnMut(&str) -> Result<String, (bool, String)>,
+) -> anyhow::Result<ExitCode> {
     let stdin = std::io::stdin();
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
@@ -65,7 +71,11 @@ fn stream(mut answer: impl FnMut(&str) -> Result<String, (bool, String)>) -> any
             Ok(s) => writeln!(out, "{s}")?,
             Err((bad_input, msg)) => {
                 bad += usize::from(bad_input);
-                writeln!(out, "{}", json!({ "error": format!("line {}: {msg}", n + 1) }))?;
+                writeln!(
+                    out,
+                    "{}",
+                    json!({ "error": format!("line {}: {msg}", n + 1) })
+                )?;
             }
         }
         out.flush()?;
@@ -81,11 +91,15 @@ pub fn fk(cfg: &Config, q: Option<&str>) -> anyhow::Result<ExitCode> {
     if let Some(q) = q {
         let vals: Vec<f64> = q
             .split(',')
-            .map(|s| s.trim().parse::<f64>().with_context(|| format!("--q: `{s}` is not a number")))
+            .map(|s| {
+                s.trim()
+                    .parse::<f64>()
+                    .with_context(|| format!("--q: `{s}` is not a number"))
+            })
             .collect::<anyhow::Result<_>>()?;
-        let q: [f64; 8] = vals
-            .try_into()
-            .map_err(|v: Vec<f64>| anyhow::anyhow!("--q needs 8 comma-separated values, got {}", v.len()))?;
+        let q: [f64; 8] = vals.try_into().map_err(|v: Vec<f64>| {
+            anyhow::anyhow!("--q needs 8 comma-separated values, got {}", v.len())
+        })?;
         println!("{}", fk_json(cfg, q)?);
         return Ok(ExitCode::SUCCESS);
     }
@@ -99,7 +113,9 @@ pub fn fk(cfg: &Config, q: Option<&str>) -> anyhow::Result<ExitCode> {
 fn check_rotation(r: &Matrix3<f64>) -> Result<(), String> {
     let err = (r.transpose() * r - Matrix3::identity()).abs().max();
     if !err.is_finite() || err > 1e-6 {
-        return Err(format!("R_e is not orthonormal (max |RᵀR − I| = {err:.3e}, limit 1e-6)"));
+        return Err(format!(
+            "R_e is not orthonormal (max |RᵀR − I| = {err:.3e}, limit 1e-6)"
+        ));
     }
     if r.determinant() < 0.0 {
         return Err("R_e is a reflection (det = −1), not a rotation".into());
@@ -109,7 +125,10 @@ fn check_rotation(r: &Matrix3<f64>) -> Result<(), String> {
 
 pub fn ik(cfg: &Config) -> anyhow::Result<ExitCode> {
     let g = cfg.arm_geometry();
-    let limits = JointLimits { theta1: cfg.limits.theta1, theta2: cfg.limits.theta2 };
+    let limits = JointLimits {
+        theta1: cfg.limits.theta1,
+        theta2: cfg.limits.theta2,
+    };
     stream(|line| {
         let input: IkIn = serde_json::from_str(line).map_err(|e| (true, e.to_string()))?;
         let r = match (input.r_e, input.euler_e_zyx) {
@@ -123,10 +142,27 @@ pub fn ik(cfg: &Config) -> anyhow::Result<ExitCode> {
         };
         let hint = IkHint::start(input.theta1_near.unwrap_or(cfg.ik.initial_theta1));
         let p = Vector3::from(input.p_e);
-        match solve_ik(&g, &p, &r, input.sigma, &hint, Some(&limits), cfg.ik.singular_tol) {
+        match solve_ik(
+            &g,
+            &p,
+            &r,
+            input.sigma,
+            &hint,
+            Some(&limits),
+            cfg.ik.singular_tol,
+        ) {
             Ok(sol) => {
                 let z = sol.zeta;
-                let q = [z[0], z[1], z[2], z[3], input.sigma[0], input.sigma[1], z[4], z[5]];
+                let q = [
+                    z[0],
+                    z[1],
+                    z[2],
+                    z[3],
+                    input.sigma[0],
+                    input.sigma[1],
+                    z[4],
+                    z[5],
+                ];
                 Ok(json!({ "q": q, "case": sol.case as u8 }).to_string())
             }
             // A well-formed request without a solution is an answer, not bad input.

@@ -15,7 +15,11 @@ pub const EXIT_NOT_FLYABLE: u8 = 1;
 pub const EXIT_BAD_INPUT: u8 = 2;
 
 #[derive(Debug, Parser)]
-#[command(name = "aeromanip", version, about = "Companion-computer software for a quadrotor with a 2-link arm")]
+#[command(
+    name = "aeromanip",
+    version,
+    about = "Companion-computer software for a quadrotor with a 2-link arm"
+)]
 pub struct Cli {
     /// Vehicle configuration (TOML); the embedded config/pelican.toml if omitted.
     #[arg(long, global = true)]

@@ -36,7 +36,10 @@ pub fn ik_track(cfg: &Config, args: &TrackArgs, out: Option<&Path>) -> anyhow::R
         }
         params.dt = dt;
     }
-    let limits = FlightLimits { max_tilt: cfg.limits.max_tilt, max_thrust: 4.0 * cfg.vehicle.max_rotor_thrust };
+    let limits = FlightLimits {
+        max_tilt: cfg.limits.max_tilt,
+        max_thrust: 4.0 * cfg.vehicle.max_rotor_thrust,
+    };
 
     let mut rows: Vec<(f64, EeReference, TrackPoint)> = Vec::new();
     let record = out.is_some();
@@ -76,7 +79,11 @@ fn time_steps(traj: &Trajectory, params: &TrackerParams) -> Option<f64> {
     Some(samples[2])
 }
 
-fn write_csv(path: &Path, params: &TrackerParams, rows: &[(f64, EeReference, TrackPoint)]) -> anyhow::Result<()> {
+fn write_csv(
+    path: &Path,
+    params: &TrackerParams,
+    rows: &[(f64, EeReference, TrackPoint)],
+) -> anyhow::Result<()> {
     let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(w, "{CSV_HEADER}")?;
     for (t, r, p) in rows {
@@ -87,7 +94,10 @@ fn write_csv(path: &Path, params: &TrackerParams, rows: &[(f64, EeReference, Tra
         for v in p.q.iter() {
             write!(w, ",{v:.12e}")?;
         }
-        for v in [r.p.x, r.p.y, r.p.z, er[0], er[1], er[2], pose.p.x, pose.p.y, pose.p.z, ef[0], ef[1], ef[2]] {
+        for v in [
+            r.p.x, r.p.y, r.p.z, er[0], er[1], er[2], pose.p.x, pose.p.y, pose.p.z, ef[0], ef[1],
+            ef[2],
+        ] {
             write!(w, ",{v:.12e}")?;
         }
         writeln!(w, ",{:.6e},{:.6e}", p.residual[0], p.residual[1])?;
@@ -96,7 +106,13 @@ fn write_csv(path: &Path, params: &TrackerParams, rows: &[(f64, EeReference, Tra
     Ok(())
 }
 
-fn print_summary(traj: &Trajectory, params: &TrackerParams, s: &TrackSummary, ns: Option<f64>, out: Option<&Path>) {
+fn print_summary(
+    traj: &Trajectory,
+    params: &TrackerParams,
+    s: &TrackSummary,
+    ns: Option<f64>,
+    out: Option<&Path>,
+) {
     let method = match params.method {
         TrackerMethod::Paper => "paper",
         TrackerMethod::Exact => "exact",
@@ -121,5 +137,9 @@ fn print_summary(traj: &Trajectory, params: &TrackerParams, s: &TrackSummary, ns
         "csv": out.map(|p| p.display().to_string()),
     });
     // A closed pipe (`| head`) is the reader's choice, not an error.
-    let _ = writeln!(std::io::stdout(), "{}", serde_json::to_string_pretty(&v).expect("plain JSON"));
+    let _ = writeln!(
+        std::io::stdout(),
+        "{}",
+        serde_json::to_string_pretty(&v).expect("plain JSON")
+    );
 }

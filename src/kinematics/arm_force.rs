@@ -45,7 +45,14 @@ impl ArmMass {
 }
 
 /// Fm,q (world frame, N) for the motion (q, q̇, q̈) and gravity `g` (m/s²).
-pub fn arm_force_on_body(geom: &ArmGeometry, mass: &ArmMass, q: &Q8, qd: &Q8, qdd: &Q8, g: f64) -> Vector3<f64> {
+pub fn arm_force_on_body(
+    geom: &ArmGeometry,
+    mass: &ArmMass,
+    q: &Q8,
+    qd: &Q8,
+    qdd: &Q8,
+    g: f64,
+) -> Vector3<f64> {
     let m = mass.total();
     let (a, b) = mass.centroid(geom);
     let t = JointTrig::new(q[idx::TH1], q[idx::TH2]);
@@ -63,7 +70,14 @@ mod tests {
     use std::f64::consts::FRAC_PI_2;
 
     const G: ArmGeometry = ArmGeometry::PELICAN;
-    const M: ArmMass = ArmMass { m0: 0.030, m1: 0.055, m2: 0.112, f1: 0.5, f2: 0.5, payload: 0.2 };
+    const M: ArmMass = ArmMass {
+        m0: 0.030,
+        m1: 0.055,
+        m2: 0.112,
+        f1: 0.5,
+        f2: 0.5,
+        payload: 0.2,
+    };
 
     #[test]
     fn at_rest_it_is_the_arms_weight_pointing_down() {
@@ -83,7 +97,8 @@ mod tests {
         let pos = |t: f64, a: f64, b: f64| {
             let q = q0 + qd * t + qdd * (0.5 * t * t);
             let rb = crate::rotation::euler_zyx_to_matrix(q[3], q[4], q[5]);
-            Vector3::new(q[0], q[1], q[2]) + rb * arm_point(G.l0, a, b, &JointTrig::new(q[6], q[7]))[0]
+            Vector3::new(q[0], q[1], q[2])
+                + rb * arm_point(G.l0, a, b, &JointTrig::new(q[6], q[7]))[0]
         };
         let h = 1e-4;
         let mut expected = Vector3::zeros();

@@ -17,7 +17,12 @@ pub enum ConstraintError {
 
 /// f of (23)–(24): the specific thrust the rotors must supply, world frame.
 #[inline]
-pub fn specific_thrust(body_acc: &Vector3<f64>, arm_force: &Vector3<f64>, body_mass: f64, g: f64) -> Vector3<f64> {
+pub fn specific_thrust(
+    body_acc: &Vector3<f64>,
+    arm_force: &Vector3<f64>,
+    body_mass: f64,
+    g: f64,
+) -> Vector3<f64> {
     Vector3::new(
         body_acc.x - arm_force.x / body_mass,
         body_acc.y - arm_force.y / body_mass,
@@ -28,7 +33,10 @@ pub fn specific_thrust(body_acc: &Vector3<f64>, arm_force: &Vector3<f64>, body_m
 /// σb = [θ, φ] that points the thrust along f for yaw ψ: the exact solution
 /// of (23)–(24).
 #[inline]
-pub fn sigma_from_thrust_direction(f: &Vector3<f64>, psi: f64) -> Result<[f64; 2], ConstraintError> {
+pub fn sigma_from_thrust_direction(
+    f: &Vector3<f64>,
+    psi: f64,
+) -> Result<[f64; 2], ConstraintError> {
     if !f.iter().all(|v| v.is_finite()) {
         return Err(ConstraintError::NotFinite);
     }
@@ -48,7 +56,10 @@ pub fn sigma_from_thrust_direction(f: &Vector3<f64>, psi: f64) -> Result<[f64; 2
 #[inline]
 pub fn constraint_residuals(f: &Vector3<f64>, psi: f64, theta: f64, phi: f64) -> [f64; 2] {
     let (s, c) = psi.sin_cos();
-    [phi.sin() - (f.x * s - f.y * c) / f.norm(), theta.tan() - (f.x * c + f.y * s) / f.z]
+    [
+        phi.sin() - (f.x * s - f.y * c) / f.norm(),
+        theta.tan() - (f.x * c + f.y * s) / f.z,
+    ]
 }
 
 #[cfg(test)]
@@ -75,7 +86,10 @@ mod tests {
         assert_relative_eq!(f.z, 13.71, epsilon = 1e-12);
         assert_eq!(sigma_from_thrust_direction(&f, 1.0).unwrap(), [0.0, 0.0]);
         let f = specific_thrust(&Vector3::new(0.0, 0.0, -9.81), &Vector3::zeros(), 1.0, 9.81);
-        assert!(matches!(sigma_from_thrust_direction(&f, 0.0), Err(ConstraintError::NoUpwardThrust(..))));
+        assert!(matches!(
+            sigma_from_thrust_direction(&f, 0.0),
+            Err(ConstraintError::NoUpwardThrust(..))
+        ));
     }
 
     #[test]

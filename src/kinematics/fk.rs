@@ -75,7 +75,10 @@ pub fn fk(g: &ArmGeometry, q: &Q8) -> Pose {
     let rb = euler_zyx_to_matrix(q[idx::PSI], q[idx::THETA], q[idx::PHI]);
     let t = JointTrig::new(q[idx::TH1], q[idx::TH2]);
     let c = arm_point(g.l0, g.l1, g.l2, &t)[0];
-    Pose { p: Vector3::new(q[0], q[1], q[2]) + rb * c, r: rb * arm_rotation(&t) }
+    Pose {
+        p: Vector3::new(q[0], q[1], q[2]) + rb * c,
+        r: rb * arm_rotation(&t),
+    }
 }
 
 /// Tb of eq. (9): ωb = Tb(Φ) [ψ̇, θ̇, φ̇]ᵀ (world frame).
@@ -135,21 +138,40 @@ impl BodyMotion {
     /// World velocity and acceleration of an arm point given its body-frame
     /// position and joint-induced body-frame velocity and acceleration.
     #[inline]
-    pub fn point(&self, c: &Vector3<f64>, cd: &Vector3<f64>, cdd: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    pub fn point(
+        &self,
+        c: &Vector3<f64>,
+        cd: &Vector3<f64>,
+        cdd: &Vector3<f64>,
+    ) -> (Vector3<f64>, Vector3<f64>) {
         let r = self.rb * c;
         let rd = self.rb * cd;
         let w = &self.omega;
         let v = self.pd + w.cross(&r) + rd;
-        let a = self.pdd + self.alpha.cross(&r) + w.cross(&w.cross(&r)) + 2.0 * w.cross(&rd) + self.rb * cdd;
+        let a = self.pdd
+            + self.alpha.cross(&r)
+            + w.cross(&w.cross(&r))
+            + 2.0 * w.cross(&rd)
+            + self.rb * cdd;
         (v, a)
     }
 }
 
 /// Body-frame velocity and acceleration of an arm point from its partials.
 #[inline]
-pub(crate) fn arm_point_rates(d: &[Vector3<f64>; 6], t1d: f64, t2d: f64, t1dd: f64, t2dd: f64) -> (Vector3<f64>, Vector3<f64>) {
+pub(crate) fn arm_point_rates(
+    d: &[Vector3<f64>; 6],
+    t1d: f64,
+    t2d: f64,
+    t1dd: f64,
+    t2dd: f64,
+) -> (Vector3<f64>, Vector3<f64>) {
     let cd = d[1] * t1d + d[2] * t2d;
-    let cdd = d[1] * t1dd + d[2] * t2dd + d[3] * (t1d * t1d) + d[4] * (2.0 * t1d * t2d) + d[5] * (t2d * t2d);
+    let cdd = d[1] * t1dd
+        + d[2] * t2dd
+        + d[3] * (t1d * t1d)
+        + d[4] * (2.0 * t1d * t2d)
+        + d[5] * (t2d * t2d);
     (cd, cdd)
 }
 
@@ -218,7 +240,11 @@ mod tests {
         let p = fk(&G, &q([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, FRAC_PI_2, 0.0]));
         assert_relative_eq!(p.p, Vector3::new(0.0, 0.0, 1.0 - 0.185), epsilon = 1e-15);
         // Joint-2 axis (end-effector z) parallel to body y.
-        assert_relative_eq!(p.r.column(2).into_owned(), Vector3::new(0.0, -1.0, 0.0), epsilon = 1e-15);
+        assert_relative_eq!(
+            p.r.column(2).into_owned(),
+            Vector3::new(0.0, -1.0, 0.0),
+            epsilon = 1e-15
+        );
     }
 
     #[test]
@@ -237,11 +263,31 @@ mod tests {
         let h = 1e-6;
         let c = |x: f64, y: f64| arm_point(0.03, a, b, &JointTrig::new(x, y));
         let d = c(t1, t2);
-        assert_relative_eq!(d[1], (c(t1 + h, t2)[0] - c(t1 - h, t2)[0]) / (2.0 * h), epsilon = 1e-9);
-        assert_relative_eq!(d[2], (c(t1, t2 + h)[0] - c(t1, t2 - h)[0]) / (2.0 * h), epsilon = 1e-9);
-        assert_relative_eq!(d[3], (c(t1 + h, t2)[1] - c(t1 - h, t2)[1]) / (2.0 * h), epsilon = 1e-8);
-        assert_relative_eq!(d[4], (c(t1, t2 + h)[1] - c(t1, t2 - h)[1]) / (2.0 * h), epsilon = 1e-8);
-        assert_relative_eq!(d[5], (c(t1, t2 + h)[2] - c(t1, t2 - h)[2]) / (2.0 * h), epsilon = 1e-8);
+        assert_relative_eq!(
+            d[1],
+            (c(t1 + h, t2)[0] - c(t1 - h, t2)[0]) / (2.0 * h),
+            epsilon = 1e-9
+        );
+        assert_relative_eq!(
+            d[2],
+            (c(t1, t2 + h)[0] - c(t1, t2 - h)[0]) / (2.0 * h),
+            epsilon = 1e-9
+        );
+        assert_relative_eq!(
+            d[3],
+            (c(t1 + h, t2)[1] - c(t1 - h, t2)[1]) / (2.0 * h),
+            epsilon = 1e-8
+        );
+        assert_relative_eq!(
+            d[4],
+            (c(t1, t2 + h)[1] - c(t1, t2 - h)[1]) / (2.0 * h),
+            epsilon = 1e-8
+        );
+        assert_relative_eq!(
+            d[5],
+            (c(t1, t2 + h)[2] - c(t1, t2 - h)[2]) / (2.0 * h),
+            epsilon = 1e-8
+        );
     }
 
     /// q(t) = q0 + qd t + qdd t²/2 around t = 0; central differences of FK.
@@ -254,7 +300,10 @@ mod tests {
         let w_at = |t: f64| so3_log(&(at(t + h).r * at(t - h).r.transpose())) / (2.0 * h);
         let w = w_at(0.0);
         let wd = (w_at(h) - w_at(-h)) / (2.0 * h);
-        (Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z), Vector6::new(a.x, a.y, a.z, wd.x, wd.y, wd.z))
+        (
+            Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z),
+            Vector6::new(a.x, a.y, a.z, wd.x, wd.y, wd.z),
+        )
     }
 
     #[test]

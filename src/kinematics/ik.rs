@@ -51,7 +51,11 @@ pub struct IkHint {
 impl IkHint {
     /// ψ = 0 and θ2 = 0 as the paper assumes, θ1 near `theta1`.
     pub fn start(theta1: f64) -> Self {
-        IkHint { theta1_near: theta1, theta2_near: 0.0, psi_near: 0.0 }
+        IkHint {
+            theta1_near: theta1,
+            theta2_near: 0.0,
+            psi_near: 0.0,
+        }
     }
 }
 
@@ -73,7 +77,12 @@ pub enum IkError {
     )]
     OrientationUnreachable { r33: f64, cos_theta: f64 },
     #[error("joint {joint} = {value:.6} rad ({:.2} deg) is outside its limits [{:.2}, {:.2}] deg", value.to_degrees(), min.to_degrees(), max.to_degrees())]
-    JointLimit { joint: u8, value: f64, min: f64, max: f64 },
+    JointLimit {
+        joint: u8,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
 }
 
 /// Largest |r33|/|cos θ| beyond 1 accepted as rounding rather than unreachable.
@@ -106,17 +115,26 @@ pub fn solve_ik(
     let r33 = r_e[(2, 2)];
     let cb = r33 / cth;
     if cb.abs() > 1.0 + REACH_ROUNDING {
-        return Err(IkError::OrientationUnreachable { r33, cos_theta: cth });
+        return Err(IkError::OrientationUnreachable {
+            r33,
+            cos_theta: cth,
+        });
     }
-    let beta0 = cb.clamp(-1.0, 1.0).acos();
+    // |Sβ| from the third column rather than acos(Cβ), which loses half the
+    // digits near Cβ = ±1: r13² + r23² = Sθ²Cβ² + Sβ², so
+    // Sβ² = (h² − Sθ²)/Cθ² with h = |[r13, r23]|.
+    let h = r_e[(0, 2)].hypot(r_e[(1, 2)]);
+    let sb_abs = ((h - sth.abs()) * (h + sth.abs())).max(0.0).sqrt() / cth.abs();
+    let beta0 = sb_abs.atan2(cb);
 
     // The two roots of (27), each taken at the representative nearest the hint.
     let candidates = [beta0 - phi, -beta0 - phi].map(|t1| unwrap_near(t1, hint.theta1_near));
-    let order = if (candidates[0] - hint.theta1_near).abs() <= (candidates[1] - hint.theta1_near).abs() {
-        [0, 1]
-    } else {
-        [1, 0]
-    };
+    let order =
+        if (candidates[0] - hint.theta1_near).abs() <= (candidates[1] - hint.theta1_near).abs() {
+            [0, 1]
+        } else {
+            [1, 0]
+        };
     let mut first_err = None;
     for k in order {
         let th1 = candidates[k];
@@ -134,7 +152,12 @@ pub fn solve_ik(
 fn check_limits(sol: &IkSolution, l: &JointLimits) -> Result<(), IkError> {
     for (joint, value, [min, max]) in [(1u8, sol.zeta[4], l.theta1), (2u8, sol.zeta[5], l.theta2)] {
         if !(min..=max).contains(&value) {
-            return Err(IkError::JointLimit { joint, value, min, max });
+            return Err(IkError::JointLimit {
+                joint,
+                value,
+                min,
+                max,
+            });
         }
     }
     Ok(())
@@ -158,7 +181,10 @@ fn solve_branch(
     let (r13, r23) = (r_e[(0, 2)], r_e[(1, 2)]);
     let (psi, case) = if r13.hypot(r23) > singular_tol {
         // (28)–(32): [r13, r23] is [Sθ·Cβ, −Sβ] turned by ψ about the vertical.
-        (unwrap_near(r23.atan2(r13) - (-sb).atan2(sth * cb), hint.psi_near), IkCase::Regular)
+        (
+            unwrap_near(r23.atan2(r13) - (-sb).atan2(sth * cb), hint.psi_near),
+            IkCase::Regular,
+        )
     } else if cb > 0.0 {
         (hint.psi_near, IkCase::SingularSum)
     } else {
@@ -177,7 +203,10 @@ fn solve_branch(
     let rb = crate::rotation::euler_zyx_to_matrix(psi, sth.atan2(cth), phi);
     let c = arm_point(g.l0, g.l1, g.l2, &JointTrig::new(th1, th2))[0];
     let pb = p_e - rb * c;
-    IkSolution { zeta: [pb.x, pb.y, pb.z, psi, th1, th2], case }
+    IkSolution {
+        zeta: [pb.x, pb.y, pb.z, psi, th1, th2],
+        case,
+    }
 }
 
 #[cfg(test)]
@@ -226,7 +255,11 @@ mod tests {
         // θ = 0, φ = 0, θ1 = 0: end-effector z up, case 2; θ1 = π: case 3.
         for (t1, case) in [(0.0, IkCase::SingularSum), (PI, IkCase::SingularDifference)] {
             let qv = [0.3, -0.2, 1.0, 0.6, 0.0, 0.0, t1, 0.7];
-            let hint = IkHint { theta1_near: t1, theta2_near: 0.0, psi_near: 0.25 };
+            let hint = IkHint {
+                theta1_near: t1,
+                theta2_near: 0.0,
+                psi_near: 0.25,
+            };
             let (sol, q2) = round_trip(qv, hint);
             assert_eq!(sol.case, case);
             assert_eq!(q2[3], 0.25);
@@ -249,11 +282,26 @@ mod tests {
             let qv = [0.0, 0.0, 1.0, 1.2, eps, 0.0, 0.0, 0.3];
             let q = Q8::from(qv);
             let pose = fk(&G, &q);
-            let sol = solve_ik(&G, &pose.p, &pose.r, [eps, 0.0], &IkHint::start(0.0), None, TOL).unwrap();
+            let sol = solve_ik(
+                &G,
+                &pose.p,
+                &pose.r,
+                [eps, 0.0],
+                &IkHint::start(0.0),
+                None,
+                TOL,
+            )
+            .unwrap();
             let z = sol.zeta;
-            let back = fk(&G, &Q8::from([z[0], z[1], z[2], z[3], eps, 0.0, z[4], z[5]]));
+            let back = fk(
+                &G,
+                &Q8::from([z[0], z[1], z[2], z[3], eps, 0.0, z[4], z[5]]),
+            );
             let err = rotation_angle_between(&back.r, &pose.r);
-            assert!(err <= 2.0 * TOL + 1e-14, "eps {eps}: orientation error {err}");
+            assert!(
+                err <= 2.0 * TOL + 1e-14,
+                "eps {eps}: orientation error {err}"
+            );
             assert!((back.p - pose.p).norm() <= 2.0 * TOL * 0.2 + 1e-14);
             assert_eq!(sol.case == IkCase::Regular, eps > TOL);
         }
@@ -262,26 +310,66 @@ mod tests {
     #[test]
     fn unreachable_orientation_is_an_error_not_nan() {
         // r33 = 1 (end-effector z up) with the body pitched 0.3 rad.
-        let err = solve_ik(&G, &Vector3::zeros(), &Matrix3::identity(), [0.3, 0.0], &IkHint::start(1.0), None, TOL)
-            .unwrap_err();
-        assert!(matches!(err, IkError::OrientationUnreachable { .. }), "{err}");
-        let err = solve_ik(&G, &Vector3::new(f64::NAN, 0.0, 0.0), &Matrix3::identity(), [0.0, 0.0], &IkHint::start(1.0), None, TOL)
-            .unwrap_err();
+        let err = solve_ik(
+            &G,
+            &Vector3::zeros(),
+            &Matrix3::identity(),
+            [0.3, 0.0],
+            &IkHint::start(1.0),
+            None,
+            TOL,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(err, IkError::OrientationUnreachable { .. }),
+            "{err}"
+        );
+        let err = solve_ik(
+            &G,
+            &Vector3::new(f64::NAN, 0.0, 0.0),
+            &Matrix3::identity(),
+            [0.0, 0.0],
+            &IkHint::start(1.0),
+            None,
+            TOL,
+        )
+        .unwrap_err();
         assert_eq!(err, IkError::NotFinite("end-effector pose"));
     }
 
     #[test]
     fn joint_limits_reject_and_name_the_joint() {
-        let lim = JointLimits { theta1: [0.2, 2.9], theta2: [-1.4, 1.4] };
+        let lim = JointLimits {
+            theta1: [0.2, 2.9],
+            theta2: [-1.4, 1.4],
+        };
         let q = Q8::from([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.5]);
         let pose = fk(&G, &q);
-        let err = solve_ik(&G, &pose.p, &pose.r, [0.0, 0.0], &IkHint::start(1.0), Some(&lim), TOL).unwrap_err();
+        let err = solve_ik(
+            &G,
+            &pose.p,
+            &pose.r,
+            [0.0, 0.0],
+            &IkHint::start(1.0),
+            Some(&lim),
+            TOL,
+        )
+        .unwrap_err();
         assert!(matches!(err, IkError::JointLimit { joint: 2, .. }), "{err}");
         assert!(err.to_string().contains("joint 2 = 1.500000 rad"), "{err}");
         // Within limits, the root outside (θ1 = −1) is not chosen even when hinted.
         let q = Q8::from([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.5]);
         let pose = fk(&G, &q);
-        let sol = solve_ik(&G, &pose.p, &pose.r, [0.0, 0.0], &IkHint::start(-1.0), Some(&lim), TOL).unwrap();
+        let sol = solve_ik(
+            &G,
+            &pose.p,
+            &pose.r,
+            [0.0, 0.0],
+            &IkHint::start(-1.0),
+            Some(&lim),
+            TOL,
+        )
+        .unwrap();
         assert_relative_eq!(sol.zeta[4], 1.0, epsilon = 1e-12);
     }
 
@@ -296,8 +384,16 @@ mod tests {
         let (a1, b1) = (cph * cth, -sph * cth);
         let r33 = r[(2, 2)];
         let disc = (2.0 * b1).powi(2) - 4.0 * (-a1 - r33) * (a1 - r33);
-        let roots = [1.0, -1.0].map(|s| unwrap_near(2.0 * (-2.0 * b1 + s * disc.sqrt()).atan2(2.0 * (-a1 - r33)), 1.3));
-        let th1 = roots.into_iter().min_by(|x, y| (x - 1.3).abs().total_cmp(&(y - 1.3).abs())).unwrap();
+        let roots = [1.0, -1.0].map(|s| {
+            unwrap_near(
+                2.0 * (-2.0 * b1 + s * disc.sqrt()).atan2(2.0 * (-a1 - r33)),
+                1.3,
+            )
+        });
+        let th1 = roots
+            .into_iter()
+            .min_by(|x, y| (x - 1.3).abs().total_cmp(&(y - 1.3).abs()))
+            .unwrap();
         let (s1, c1) = th1.sin_cos();
         let a2 = cph * s1 + sph * c1;
         let b2 = cph * sth * c1 - sph * sth * s1;
@@ -309,7 +405,16 @@ mod tests {
         let (c3, d3) = (b3, -a3);
         let st2 = (r[(2, 0)] * b3 - r[(2, 1)] * d3) / (-d3 * a3 + b3 * c3);
         let ct2 = (r[(2, 0)] * a3 - r[(2, 1)] * c3) / (d3 * a3 - b3 * c3);
-        let sol = solve_ik(&G, &fk(&G, &q).p, &r, [th, ph], &IkHint::start(1.3), None, TOL).unwrap();
+        let sol = solve_ik(
+            &G,
+            &fk(&G, &q).p,
+            &r,
+            [th, ph],
+            &IkHint::start(1.3),
+            None,
+            TOL,
+        )
+        .unwrap();
         assert_relative_eq!(th1, sol.zeta[4], epsilon = 1e-12);
         assert_relative_eq!(spsi.atan2(cpsi), sol.zeta[3], epsilon = 1e-12);
         assert_relative_eq!(st2.atan2(ct2), sol.zeta[5], epsilon = 1e-12);

@@ -11,7 +11,9 @@ pub mod fk;
 pub mod ik;
 
 pub use arm_force::{arm_force_on_body, ArmMass};
-pub use constraints::{constraint_residuals, sigma_from_thrust_direction, specific_thrust, ConstraintError};
+pub use constraints::{
+    constraint_residuals, sigma_from_thrust_direction, specific_thrust, ConstraintError,
+};
 pub use fk::{ee_motion, fk, jacobian, Pose};
 pub use ik::{solve_ik, IkCase, IkError, IkHint, IkSolution, JointLimits};
 
@@ -42,5 +44,9 @@ pub struct ArmGeometry {
 
 impl ArmGeometry {
     /// The paper's Table I.
-    pub const PELICAN: ArmGeometry = ArmGeometry { l0: 0.030, l1: 0.070, l2: 0.085 };
+    pub const PELICAN: ArmGeometry = ArmGeometry {
+        l0: 0.030,
+        l1: 0.070,
+        l2: 0.085,
+    };
 }

@@ -24,7 +24,9 @@
 //! An orientation is given either as ZYX angles of the end-effector or as the
 //! joint angles (and yaw) that produce it with the body level.
 
-use super::{Helix, OrientationPath, OrientationWaypoints, PositionPath, PositionWaypoints, Trajectory};
+use super::{
+    Helix, OrientationPath, OrientationWaypoints, PositionPath, PositionWaypoints, Trajectory,
+};
 use crate::config::line_of_key;
 use crate::kinematics::fk::{arm_rotation, JointTrig};
 use crate::rotation::{euler_zyx_to_matrix, rot_z};
@@ -115,21 +117,30 @@ pub enum TrajectoryError {
     #[error("{file}: {message}")]
     Parse { file: String, message: String },
     #[error("{file}{}: {key}: {why}", line.map(|l| format!(":{l}")).unwrap_or_default())]
-    Invalid { file: String, line: Option<usize>, key: String, why: String },
+    Invalid {
+        file: String,
+        line: Option<usize>,
+        key: String,
+        why: String,
+    },
 }
 
 /// Read, validate and build a trajectory.
 pub fn load_trajectory(path: &Path) -> Result<Trajectory, TrajectoryError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| TrajectoryError::Io { file: file.clone(), message: e.to_string() })?;
+    let text = std::fs::read_to_string(path).map_err(|e| TrajectoryError::Io {
+        file: file.clone(),
+        message: e.to_string(),
+    })?;
     parse_trajectory(&text, &file)
 }
 
 /// Parse TOML text; `origin` names it in errors.
 pub fn parse_trajectory(text: &str, origin: &str) -> Result<Trajectory, TrajectoryError> {
-    let spec: TrajectoryFile =
-        toml::from_str(text).map_err(|e| TrajectoryError::Parse { file: origin.into(), message: e.to_string() })?;
+    let spec: TrajectoryFile = toml::from_str(text).map_err(|e| TrajectoryError::Parse {
+        file: origin.into(),
+        message: e.to_string(),
+    })?;
     spec.build().map_err(|(key, why)| TrajectoryError::Invalid {
         file: origin.into(),
         line: line_of_key(text, &key),
@@ -144,7 +155,10 @@ fn positive(key: &str, x: f64) -> Result<f64, Invalid> {
     if x.is_finite() && x > 0.0 {
         Ok(x)
     } else {
-        Err((key.into(), format!("{x} must be a finite number greater than 0")))
+        Err((
+            key.into(),
+            format!("{x} must be a finite number greater than 0"),
+        ))
     }
 }
 
@@ -169,7 +183,10 @@ impl OrientationSpec {
         match (self.euler_zyx_deg, self.hover_joints_deg) {
             (Some(e), None) => {
                 if self.yaw_deg.is_some() {
-                    return Err((format!("{key}.yaw_deg"), "goes with hover_joints_deg, not euler_zyx_deg".into()));
+                    return Err((
+                        format!("{key}.yaw_deg"),
+                        "goes with hover_joints_deg, not euler_zyx_deg".into(),
+                    ));
                 }
                 let e = vec3(&format!("{key}.euler_zyx_deg"), e)?;
                 Ok(euler_zyx_to_matrix(e.x * d, e.y * d, e.z * d))
@@ -180,7 +197,10 @@ impl OrientationSpec {
                 let yaw = finite(&format!("{key}.yaw_deg"), self.yaw_deg.unwrap_or(0.0))?;
                 Ok(rot_z(yaw * d) * arm_rotation(&JointTrig::new(j[0] * d, j[1] * d)))
             }
-            _ => Err((key.into(), "give exactly one of euler_zyx_deg or hover_joints_deg".into())),
+            _ => Err((
+                key.into(),
+                "give exactly one of euler_zyx_deg or hover_joints_deg".into(),
+            )),
         }
     }
 }
@@ -190,10 +210,21 @@ impl TrajectoryFile {
         let duration = positive("duration", self.duration)?;
         let speed = positive("speed", self.speed)?;
         let position = match &self.position {
-            PositionSpec::Helix { center, radius, period, climb, ramp, start_angle_deg, clockwise } => {
+            PositionSpec::Helix {
+                center,
+                radius,
+                period,
+                climb,
+                ramp,
+                start_angle_deg,
+                clockwise,
+            } => {
                 let ramp = finite("position.ramp", *ramp)?;
                 if ramp < 0.0 || 2.0 * ramp > duration {
-                    return Err(("position.ramp".into(), format!("{ramp} must lie in [0, duration/2 = {}]", duration / 2.0)));
+                    return Err((
+                        "position.ramp".into(),
+                        format!("{ramp} must lie in [0, duration/2 = {}]", duration / 2.0),
+                    ));
                 }
                 PositionPath::Helix(Helix {
                     center: vec3("position.center", *center)?,
@@ -206,12 +237,19 @@ impl TrajectoryFile {
                     duration,
                 })
             }
-            PositionSpec::Waypoints { start, start_time, segments } => {
+            PositionSpec::Waypoints {
+                start,
+                start_time,
+                segments,
+            } => {
                 let mut points = vec![vec3("position.start", *start)?];
                 let mut durations = Vec::new();
                 for (i, s) in segments.iter().enumerate() {
                     points.push(vec3(&format!("position.segments[{i}].to"), s.to)?);
-                    durations.push(positive(&format!("position.segments[{i}].duration"), s.duration)?);
+                    durations.push(positive(
+                        &format!("position.segments[{i}].duration"),
+                        s.duration,
+                    )?);
                 }
                 let t0 = finite("position.start_time", *start_time)?;
                 check_fits("position", t0, &durations, duration)?;
@@ -219,20 +257,35 @@ impl TrajectoryFile {
             }
         };
         let orientation = match &self.orientation {
-            OrientationPathSpec::Fixed { value } => OrientationPath::Fixed(value.matrix("orientation.value")?),
-            OrientationPathSpec::Waypoints { start, start_time, segments } => {
+            OrientationPathSpec::Fixed { value } => {
+                OrientationPath::Fixed(value.matrix("orientation.value")?)
+            }
+            OrientationPathSpec::Waypoints {
+                start,
+                start_time,
+                segments,
+            } => {
                 let mut rots = vec![start.matrix("orientation.start")?];
                 let mut durations = Vec::new();
                 for (i, s) in segments.iter().enumerate() {
                     rots.push(s.to.matrix(&format!("orientation.segments[{i}].to"))?);
-                    durations.push(positive(&format!("orientation.segments[{i}].duration"), s.duration)?);
+                    durations.push(positive(
+                        &format!("orientation.segments[{i}].duration"),
+                        s.duration,
+                    )?);
                 }
                 let t0 = finite("orientation.start_time", *start_time)?;
                 check_fits("orientation", t0, &durations, duration)?;
                 OrientationPath::Waypoints(OrientationWaypoints::new(rots, durations, t0))
             }
         };
-        Ok(Trajectory { name: self.name.clone(), base_duration: duration, position, orientation, speed })
+        Ok(Trajectory {
+            name: self.name.clone(),
+            base_duration: duration,
+            position,
+            orientation,
+            speed,
+        })
     }
 }
 
@@ -258,10 +311,18 @@ mod tests {
         let t = parse_trajectory(HELIX, "helix.toml").unwrap();
         assert_eq!(t.name, "helix");
         assert_eq!(t.duration(), 60.0);
-        let fast = parse_trajectory(include_str!("../../config/trajectories/helix_fast.toml"), "f").unwrap();
+        let fast = parse_trajectory(
+            include_str!("../../config/trajectories/helix_fast.toml"),
+            "f",
+        )
+        .unwrap();
         assert_eq!(fast.duration(), 6.0);
         assert_eq!(fast.sample(0.5).p, t.sample(5.0).p);
-        parse_trajectory(include_str!("../../config/trajectories/point_to_point.toml"), "p").unwrap();
+        parse_trajectory(
+            include_str!("../../config/trajectories/point_to_point.toml"),
+            "p",
+        )
+        .unwrap();
     }
 
     #[test]
@@ -269,14 +330,20 @@ mod tests {
         let text = HELIX.replacen("radius = 0.5", "radius = -0.5", 1);
         let err = parse_trajectory(&text, "h.toml").unwrap_err().to_string();
         let line = text.lines().position(|l| l.starts_with("radius")).unwrap() + 1;
-        assert_eq!(err, format!("h.toml:{line}: position.radius: -0.5 must be a finite number greater than 0"));
+        assert_eq!(
+            err,
+            format!("h.toml:{line}: position.radius: -0.5 must be a finite number greater than 0")
+        );
     }
 
     #[test]
     fn unknown_keys_and_ambiguous_orientations_are_refused() {
-        let err = parse_trajectory(&HELIX.replacen("radius = 0.5", "radius = 0.5\nradus = 1", 1), "h")
-            .unwrap_err()
-            .to_string();
+        let err = parse_trajectory(
+            &HELIX.replacen("radius = 0.5", "radius = 0.5\nradus = 1", 1),
+            "h",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(err.contains("radus"), "{err}");
         let text = "name='x'\nduration=1\n[position]\nkind='waypoints'\nstart=[0,0,1]\nsegments=[]\n\
                     [orientation]\nkind='fixed'\nvalue={euler_zyx_deg=[0,0,0], hover_joints_deg=[60,20]}\n";
@@ -289,6 +356,9 @@ mod tests {
         let text = "name='x'\nduration=1\n[position]\nkind='waypoints'\nstart=[0,0,1]\n\
                     segments=[{to=[0,0,2], duration=2}]\n[orientation]\nkind='fixed'\nvalue={hover_joints_deg=[60,20]}\n";
         let err = parse_trajectory(text, "x").unwrap_err().to_string();
-        assert!(err.contains("position.segments: run from 0 s to 2 s"), "{err}");
+        assert!(
+            err.contains("position.segments: run from 0 s to 2 s"),
+            "{err}"
+        );
     }
 }

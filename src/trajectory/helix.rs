@@ -64,7 +64,11 @@ impl Helix {
     pub fn sample(&self, t: f64) -> PositionSample {
         let (tau, taud, taudd) = self.path_time(t);
         let omega = self.direction * TAU / self.period;
-        let vz = if self.path_length() > 0.0 { self.climb / self.path_length() } else { 0.0 };
+        let vz = if self.path_length() > 0.0 {
+            self.climb / self.path_length()
+        } else {
+            0.0
+        };
         let ang = self.start_angle + omega * tau;
         let (s, c) = ang.sin_cos();
         let (angd, angdd) = (omega * taud, omega * taudd);
@@ -84,7 +88,9 @@ impl Helix {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::trajectory::{test_support::check_derivatives, OrientationPath, PositionPath, Trajectory};
+    use crate::trajectory::{
+        test_support::check_derivatives, OrientationPath, PositionPath, Trajectory,
+    };
     use approx::assert_relative_eq;
     use nalgebra::Matrix3;
 

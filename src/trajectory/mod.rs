@@ -66,7 +66,11 @@ impl PositionPath {
 impl OrientationPath {
     pub fn sample(&self, t: f64) -> OrientationSample {
         match self {
-            OrientationPath::Fixed(r) => OrientationSample { r: *r, w: Vector3::zeros(), wd: Vector3::zeros() },
+            OrientationPath::Fixed(r) => OrientationSample {
+                r: *r,
+                w: Vector3::zeros(),
+                wd: Vector3::zeros(),
+            },
             OrientationPath::Waypoints(w) => w.sample(t),
         }
     }
@@ -102,7 +106,14 @@ impl Trajectory {
         let tb = (t * k).clamp(0.0, self.base_duration);
         let p = self.position.sample(tb);
         let o = self.orientation.sample(tb);
-        EeReference { p: p.p, v: p.v * k, a: p.a * (k * k), r: o.r, w: o.w * k, wd: o.wd * (k * k) }
+        EeReference {
+            p: p.p,
+            v: p.v * k,
+            a: p.a * (k * k),
+            r: o.r,
+            w: o.w * k,
+            wd: o.wd * (k * k),
+        }
     }
 }
 
@@ -119,10 +130,18 @@ pub(crate) mod test_support {
         let v = (p.p - m.p) / (2.0 * h);
         let a = (p.p - 2.0 * z.p + m.p) / (h * h);
         assert!((v - z.v).norm() < tol, "t={t}: v {v:?} vs {:?}", z.v);
-        assert!((a - z.a).norm() < tol * 100.0, "t={t}: a {a:?} vs {:?}", z.a);
+        assert!(
+            (a - z.a).norm() < tol * 100.0,
+            "t={t}: a {a:?} vs {:?}",
+            z.a
+        );
         let w = so3_log(&(p.r * m.r.transpose())) / (2.0 * h);
         assert!((w - z.w).norm() < tol, "t={t}: w {w:?} vs {:?}", z.w);
         let wd = (p.w - m.w) / (2.0 * h);
-        assert!((wd - z.wd).norm() < tol * 100.0, "t={t}: wd {wd:?} vs {:?}", z.wd);
+        assert!(
+            (wd - z.wd).norm() < tol * 100.0,
+            "t={t}: wd {wd:?} vs {:?}",
+            z.wd
+        );
     }
 }

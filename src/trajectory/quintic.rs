@@ -61,9 +61,17 @@ impl PositionWaypoints {
     /// `points` has one more entry than `durations`; the first segment starts
     /// at `t_start`.
     pub fn new(points: Vec<Vector3<f64>>, durations: Vec<f64>, t_start: f64) -> Self {
-        assert_eq!(points.len(), durations.len() + 1, "one duration per segment");
+        assert_eq!(
+            points.len(),
+            durations.len() + 1,
+            "one duration per segment"
+        );
         let starts = start_times(t_start, &durations);
-        PositionWaypoints { points, durations, starts }
+        PositionWaypoints {
+            points,
+            durations,
+            starts,
+        }
     }
 
     pub fn sample(&self, t: f64) -> PositionSample {
@@ -71,7 +79,11 @@ impl PositionWaypoints {
             Some((k, u, d)) => {
                 let (s, sd, sdd) = quintic_blend(u);
                 let delta = self.points[k + 1] - self.points[k];
-                PositionSample { p: self.points[k] + delta * s, v: delta * (sd / d), a: delta * (sdd / (d * d)) }
+                PositionSample {
+                    p: self.points[k] + delta * s,
+                    v: delta * (sd / d),
+                    a: delta * (sdd / (d * d)),
+                }
             }
             None => {
                 let p = if t <= self.starts.first().copied().unwrap_or(0.0) {
@@ -79,7 +91,11 @@ impl PositionWaypoints {
                 } else {
                     *self.points.last().expect("at least one point")
                 };
-                PositionSample { p, v: Vector3::zeros(), a: Vector3::zeros() }
+                PositionSample {
+                    p,
+                    v: Vector3::zeros(),
+                    a: Vector3::zeros(),
+                }
             }
         }
     }
@@ -97,10 +113,22 @@ pub struct OrientationWaypoints {
 
 impl OrientationWaypoints {
     pub fn new(rotations: Vec<Matrix3<f64>>, durations: Vec<f64>, t_start: f64) -> Self {
-        assert_eq!(rotations.len(), durations.len() + 1, "one duration per segment");
-        let axes = rotations.windows(2).map(|w| so3_log(&(w[0].transpose() * w[1]))).collect();
+        assert_eq!(
+            rotations.len(),
+            durations.len() + 1,
+            "one duration per segment"
+        );
+        let axes = rotations
+            .windows(2)
+            .map(|w| so3_log(&(w[0].transpose() * w[1])))
+            .collect();
         let starts = start_times(t_start, &durations);
-        OrientationWaypoints { rotations, axes, durations, starts }
+        OrientationWaypoints {
+            rotations,
+            axes,
+            durations,
+            starts,
+        }
     }
 
     pub fn sample(&self, t: f64) -> OrientationSample {
@@ -121,7 +149,11 @@ impl OrientationWaypoints {
                 } else {
                     *self.rotations.last().expect("at least one rotation")
                 };
-                OrientationSample { r, w: Vector3::zeros(), wd: Vector3::zeros() }
+                OrientationSample {
+                    r,
+                    w: Vector3::zeros(),
+                    wd: Vector3::zeros(),
+                }
             }
         }
     }
@@ -131,7 +163,9 @@ impl OrientationWaypoints {
 mod tests {
     use super::*;
     use crate::rotation::{euler_zyx_to_matrix, rotation_angle_between};
-    use crate::trajectory::{test_support::check_derivatives, OrientationPath, PositionPath, Trajectory};
+    use crate::trajectory::{
+        test_support::check_derivatives, OrientationPath, PositionPath, Trajectory,
+    };
     use approx::assert_relative_eq;
 
     #[test]
@@ -146,7 +180,11 @@ mod tests {
 
     fn sample_trajectory() -> Trajectory {
         let pw = PositionWaypoints::new(
-            vec![Vector3::new(0.0, 0.0, 1.0), Vector3::new(0.5, -0.2, 1.3), Vector3::new(0.1, 0.1, 1.0)],
+            vec![
+                Vector3::new(0.0, 0.0, 1.0),
+                Vector3::new(0.5, -0.2, 1.3),
+                Vector3::new(0.1, 0.1, 1.0),
+            ],
             vec![2.0, 3.0],
             0.5,
         );
@@ -179,11 +217,17 @@ mod tests {
     fn waypoints_are_reached_and_held() {
         let tr = sample_trajectory();
         assert_relative_eq!(tr.sample(0.0).p, Vector3::new(0.0, 0.0, 1.0));
-        assert_relative_eq!(tr.sample(2.5).p, Vector3::new(0.5, -0.2, 1.3), epsilon = 1e-15);
+        assert_relative_eq!(
+            tr.sample(2.5).p,
+            Vector3::new(0.5, -0.2, 1.3),
+            epsilon = 1e-15
+        );
         let end = tr.sample(6.0);
         assert_relative_eq!(end.p, Vector3::new(0.1, 0.1, 1.0), epsilon = 1e-15);
         assert_eq!(end.v, Vector3::zeros());
-        assert!(rotation_angle_between(&tr.sample(2.5).r, &euler_zyx_to_matrix(-0.9, 0.4, 0.5)) < 1e-14);
+        assert!(
+            rotation_angle_between(&tr.sample(2.5).r, &euler_zyx_to_matrix(-0.9, 0.4, 0.5)) < 1e-14
+        );
         assert!(rotation_angle_between(&end.r, &euler_zyx_to_matrix(2.5, -0.2, 0.1)) < 1e-14);
     }
 }
