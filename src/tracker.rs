@@ -12,8 +12,10 @@
 //!   reference's analytic derivatives.
 //!
 //! In both, σ̇b and σ̈b are backward differences of σb. FK of every output q is
-//! the reference to rounding (ζr is solved for the σb that is output with it);
-//! (23)–(24) hold to within the lag, and the residuals are reported per step.
+//! the reference to rounding (ζr is solved for the σb that is output with it).
+//! The residuals of (23)–(24), reported per step, are the one-step lag plus,
+//! for the exact method, the quasi-static term it neglects (≈ ℓσ̈b/g, not small
+//! at high speed); docs/kinematics.md has the figures.
 
 use crate::config::{Config, TrackerMethod};
 use crate::kinematics::{
@@ -130,9 +132,10 @@ pub struct Tracker {
     p: TrackerParams,
     /// σb used with this step's ζr.
     out: Order,
-    /// Paper method: previous ζr and ζ̇r.
-    prev_zeta: Option<[f64; 6]>,
+    /// Paper method: previous ζr and ζ̇r, and how many ζr have been seen.
+    prev_zeta: [f64; 6],
     prev_zeta_d: [f64; 6],
+    zeta_seen: usize,
 }
 
 /// Assemble q from ζ = [x, y, z, ψ, θ1, θ2] and σ = [θ, φ].
@@ -160,8 +163,9 @@ impl Tracker {
         Tracker {
             p,
             out: order,
-            prev_zeta: None,
+            prev_zeta: [0.0; 6],
             prev_zeta_d: [0.0; 6],
+            zeta_seen: 0,
         }
     }
 
@@ -219,40 +223,53 @@ impl Tracker {
         let zeta = sol.zeta;
         let (qd, qdd, f, sigma_next) = match self.p.method {
             TrackerMethod::Paper => {
-                let (zd, zdd) = match self.prev_zeta {
-                    None => ([0.0; 6], [0.0; 6]),
-                    Some(prev) => {
-                        let zd: [f64; 6] = std::array::from_fn(|i| (zeta[i] - prev[i]) / dt);
-                        let zdd = std::array::from_fn(|i| (zd[i] - self.prev_zeta_d[i]) / dt);
-                        (zd, zdd)
+                // Backward differences need two (ζ̇) and three (ζ̈) samples;
+                // until then they are zero (start from rest), not impulses.
+                let n = self.zeta_seen;
+                let zd: [f64; 6] = std::array::from_fn(|i| {
+                    if n >= 1 {
+                        (zeta[i] - self.prev_zeta[i]) / dt
+                    } else {
+                        0.0
                     }
-                };
-                self.prev_zeta = Some(zeta);
-                self.prev_zeta_d = zd;
+                });
+                let zdd: [f64; 6] = std::array::from_fn(|i| {
+                    if n >= 2 {
+                        (zd[i] - self.prev_zeta_d[i]) / dt
+                    } else {
+                        0.0
+                    }
+                });
                 let (qd, qdd) = (assemble(&zd, &sigma_d), assemble(&zdd, &sigma_dd));
                 let (f, next) = self.constraint(&q, &qd, &qdd);
-                (qd, qdd, f, next?)
+                let next = next?;
+                self.prev_zeta = zeta;
+                self.prev_zeta_d = zd;
+                self.zeta_seen += 1;
+                (qd, qdd, f, next)
             }
             TrackerMethod::Exact => {
                 // The new σb solves (23)–(24) with σ̇b = σ̈b = 0 (quasi-static in
                 // σ only: ζ̇r, ζ̈r are exact). Feeding σ's own differences back,
-                // as printed, closes a loop with gain ~ L0/(g·Δt²) that diverges
+                // as printed, closes a loop with gain ~ ℓ/(g·Δt²), ℓ ≥ L0 (the
+                // pitch lever is larger, ≈ (L1 + L0·S1)/|Sβ|), which diverges
                 // (docs/kinematics.md); the output's q̇, q̈ do carry σ̇b, σ̈b.
+                if sol.case != crate::kinematics::IkCase::Regular {
+                    // ψ is held by the IK there; the rates cannot split ψ̇ from θ̇2.
+                    return Err(TrackError::SingularJacobian { det: 0.0 });
+                }
                 let kin = RateSolver::new(&self.p.geometry, &q)?;
                 let (qd0, qdd0) = kin.rates(&q, &[0.0; 2], &[0.0; 2], r);
                 let next = self.constraint(&q, &qd0, &qdd0).1?;
                 let (qd, qdd) = kin.rates(&q, &sigma_d, &sigma_dd, r);
-                let (f, _) = self.constraint(&q, &qd, &qdd);
+                let (f, output_sigma) = self.constraint(&q, &qd, &qdd);
+                output_sigma?;
                 (qd, qdd, f, next)
             }
         };
         let residual = constraint_residuals(&f, q[idx::PSI], q[idx::THETA], q[idx::PHI]);
         self.out.sigma.push(sigma_next);
-        self.out.hint = IkHint {
-            theta1_near: zeta[4],
-            theta2_near: zeta[5],
-            psi_near: zeta[3],
-        };
+        self.out.hint = IkHint::continuing(&zeta);
         Ok(TrackPoint {
             q,
             qd,

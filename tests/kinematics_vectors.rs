@@ -66,6 +66,7 @@ fn shared_vectors_forward_and_inverse() {
             theta1_near: c.q[6],
             theta2_near: c.q[7],
             psi_near: 0.0,
+            allow_other_root: true,
         };
         let sol = solve_ik(&G, &pose.p, &pose.r, sigma, &hint, None, SING_TOL).unwrap();
         let z = sol.zeta;
@@ -113,6 +114,7 @@ fn check_round_trip(q: [f64; 8]) -> Result<(), TestCaseError> {
         theta1_near: q[6],
         theta2_near: q[7],
         psi_near: q[3],
+        allow_other_root: true,
     };
     let sol = solve_ik(&G, &pose.p, &pose.r, sigma, &hint, None, SING_TOL)
         .map_err(|e| TestCaseError::fail(e.to_string()))?;

@@ -98,8 +98,9 @@ fn reported_residuals_are_those_of_the_output() {
 }
 
 /// Fig. 4 as printed feeds σb's own second difference back through the arm's
-/// lever; the loop gain is about L0/(g·Δt²) ≈ 3000 per step at Δt = 1 ms, so
-/// it diverges within a handful of steps. This pins that finding.
+/// lever ℓ; for roll ℓ = L0 and the loop gain is L0/(g(1 + m_arm/m)Δt²) ≈ 2600
+/// per step at Δt = 1 ms (pitch's lever is larger), so it diverges within a
+/// handful of steps. This pins that finding on the roll.
 #[test]
 fn the_printed_algorithm_diverges_at_one_millisecond() {
     let (p, lim) = setup(TrackerMethod::Paper);

@@ -46,7 +46,8 @@ pub fn sigma_from_thrust_direction(
     let (s, c) = psi.sin_cos();
     let fwd = f.x * c + f.y * s;
     let side = f.x * s - f.y * c;
-    let phi = (side / f.norm()).asin();
+    // atan2 rather than asin(side/|f|), which rounding can push past 1.
+    let phi = side.atan2(fwd.hypot(f.z));
     let theta = fwd.atan2(f.z);
     Ok([theta, phi])
 }

@@ -46,15 +46,30 @@ pub struct IkHint {
     pub theta1_near: f64,
     pub theta2_near: f64,
     pub psi_near: f64,
+    /// May the other root of (27) be taken when the nearer one breaks a joint
+    /// limit? Yes for a single pose; no while tracking, where switching roots
+    /// would make ψ, θ1 and θ2 jump.
+    pub allow_other_root: bool,
 }
 
 impl IkHint {
-    /// ψ = 0 and θ2 = 0 as the paper assumes, θ1 near `theta1`.
+    /// ψ = 0 and θ2 = 0 as the paper assumes, θ1 near `theta1`; either root.
     pub fn start(theta1: f64) -> Self {
         IkHint {
             theta1_near: theta1,
             theta2_near: 0.0,
             psi_near: 0.0,
+            allow_other_root: true,
+        }
+    }
+
+    /// Continue from a previous solution [x, y, z, ψ, θ1, θ2], on its root.
+    pub fn continuing(zeta: &[f64; 6]) -> Self {
+        IkHint {
+            theta1_near: zeta[4],
+            theta2_near: zeta[5],
+            psi_near: zeta[3],
+            allow_other_root: false,
         }
     }
 }
@@ -136,7 +151,8 @@ pub fn solve_ik(
             [1, 0]
         };
     let mut first_err = None;
-    for k in order {
+    let tries = if hint.allow_other_root { 2 } else { 1 };
+    for k in order.into_iter().take(tries) {
         let th1 = candidates[k];
         let sol = solve_branch(g, p_e, r_e, sth, cth, phi, th1, hint, singular_tol);
         match limits.map(|l| check_limits(&sol, l)).unwrap_or(Ok(())) {
@@ -259,6 +275,7 @@ mod tests {
                 theta1_near: t1,
                 theta2_near: 0.0,
                 psi_near: 0.25,
+                allow_other_root: true,
             };
             let (sol, q2) = round_trip(qv, hint);
             assert_eq!(sol.case, case);
@@ -371,6 +388,14 @@ mod tests {
         )
         .unwrap();
         assert_relative_eq!(sol.zeta[4], 1.0, epsilon = 1e-12);
+        // While tracking on the θ1 = −1 branch, the other root is not a way out.
+        let tracking = IkHint {
+            allow_other_root: false,
+            ..IkHint::start(-1.0)
+        };
+        let err =
+            solve_ik(&G, &pose.p, &pose.r, [0.0, 0.0], &tracking, Some(&lim), TOL).unwrap_err();
+        assert!(matches!(err, IkError::JointLimit { joint: 1, .. }), "{err}");
     }
 
     /// The paper's own case-1 formulas (27), (30)–(32), (35)–(37) give the same angles.
