@@ -62,7 +62,8 @@ pub fn run_tracker(
 ) -> TrackSummary {
     let mut tracker = Tracker::new(params.clone());
     let n = steps_for(traj, params.dt);
-    let total_mass = params.body_mass;
+    // T = m·|f| with m the body's own mass: f already carries Fm,q/m.
+    let body_mass = params.body_mass;
     let mut s = TrackSummary::default();
     let mut sq = [0.0; 2];
     for i in 0..n {
@@ -96,7 +97,7 @@ pub fn run_tracker(
         let tilt = (pt.q[idx::THETA].cos() * pt.q[idx::PHI].cos())
             .clamp(-1.0, 1.0)
             .acos();
-        let thrust = total_mass * pt.specific_thrust.norm();
+        let thrust = body_mass * pt.specific_thrust.norm();
         s.max_tilt = s.max_tilt.max(tilt);
         s.max_thrust = s.max_thrust.max(thrust);
         if s.first_violation.is_none() {

@@ -119,19 +119,14 @@ impl History {
     }
 }
 
-/// A σb sequence and the IK hint that goes with it.
-#[derive(Debug, Clone, Copy)]
-struct Order {
-    sigma: History,
-    hint: IkHint,
-}
-
 /// The tracker's memory between steps.
 #[derive(Debug, Clone)]
 pub struct Tracker {
     p: TrackerParams,
-    /// σb used with this step's ζr.
-    out: Order,
+    /// σb used with each step's ζr, newest first.
+    sigma: History,
+    /// Where the next IK solution is looked for.
+    hint: IkHint,
     /// Paper method: previous ζr and ζ̇r, and how many ζr have been seen.
     prev_zeta: [f64; 6],
     prev_zeta_d: [f64; 6],
@@ -156,13 +151,10 @@ impl Tracker {
     pub fn starting_from(p: TrackerParams, sigma0: [f64; 2]) -> Self {
         let mut sigma = History::default();
         sigma.push(sigma0);
-        let order = Order {
-            sigma,
-            hint: IkHint::start(p.initial_theta1),
-        };
         Tracker {
+            hint: IkHint::start(p.initial_theta1),
             p,
-            out: order,
+            sigma,
             prev_zeta: [0.0; 6],
             prev_zeta_d: [0.0; 6],
             zeta_seen: 0,
@@ -196,31 +188,23 @@ impl Tracker {
         (f, sigma_from_thrust_direction(&f, q[idx::PSI]))
     }
 
-    fn ik(
-        &self,
-        r: &EeReference,
-        order: &Order,
-    ) -> Result<(crate::kinematics::IkSolution, Q8), TrackError> {
+    /// Advance one step of Δt to the reference `r`.
+    pub fn step(&mut self, r: &EeReference) -> Result<TrackPoint, TrackError> {
+        let dt = self.p.dt;
+        let sigma = self.sigma.v[0];
+        let (sigma_d, sigma_dd) = self.sigma.rates(dt);
         let p = &self.p;
-        let sigma = order.sigma.v[0];
         let sol = solve_ik(
             &p.geometry,
             &r.p,
             &r.r,
             sigma,
-            &order.hint,
+            &self.hint,
             p.limits.as_ref(),
             p.singular_tol,
         )?;
-        Ok((sol, assemble(&sol.zeta, &sigma)))
-    }
-
-    /// Advance one step of Δt to the reference `r`.
-    pub fn step(&mut self, r: &EeReference) -> Result<TrackPoint, TrackError> {
-        let dt = self.p.dt;
-        let (sigma_d, sigma_dd) = self.out.sigma.rates(dt);
-        let (sol, q) = self.ik(r, &self.out)?;
         let zeta = sol.zeta;
+        let q = assemble(&zeta, &sigma);
         let (qd, qdd, f, sigma_next) = match self.p.method {
             TrackerMethod::Paper => {
                 // Backward differences need two (ζ̇) and three (ζ̈) samples;
@@ -254,7 +238,7 @@ impl Tracker {
                 // as printed, closes a loop with gain ~ ℓ/(g·Δt²), ℓ ≥ L0 (the
                 // pitch lever is larger, ≈ (L1 + L0·S1)/|Sβ|), which diverges
                 // (docs/kinematics.md); the output's q̇, q̈ do carry σ̇b, σ̈b.
-                if sol.case != crate::kinematics::IkCase::Regular {
+                if sol.case != IkCase::Regular {
                     // ψ is held by the IK there; the rates cannot split ψ̇ from θ̇2.
                     return Err(TrackError::SingularJacobian { det: 0.0 });
                 }
@@ -268,8 +252,8 @@ impl Tracker {
             }
         };
         let residual = constraint_residuals(&f, q[idx::PSI], q[idx::THETA], q[idx::PHI]);
-        self.out.sigma.push(sigma_next);
-        self.out.hint = IkHint::continuing(&zeta);
+        self.sigma.push(sigma_next);
+        self.hint = IkHint::continuing(&zeta);
         Ok(TrackPoint {
             q,
             qd,
