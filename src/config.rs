@@ -273,20 +273,7 @@ impl Config {
         v.positive("limits.joint_torque[0]", lim.joint_torque[0]);
         v.positive("limits.joint_torque[1]", lim.joint_torque[1]);
 
-        let c = &self.control;
-        for (name, vals) in [
-            ("control.mn_zeta", &c.mn_zeta[..]),
-            ("control.kp_zeta", &c.kp_zeta[..]),
-            ("control.kd_zeta", &c.kd_zeta[..]),
-            ("control.mn_sigma", &c.mn_sigma[..]),
-            ("control.kp_sigma", &c.kp_sigma[..]),
-            ("control.kd_sigma", &c.kd_sigma[..]),
-            ("control.dob_bandwidth", &c.dob_bandwidth[..]),
-        ] {
-            for (i, x) in vals.iter().enumerate() {
-                v.positive(&format!("{name}[{i}]"), *x);
-            }
-        }
+        check_gains(&mut v, "control", &self.control);
 
         let d2r = std::f64::consts::PI / 180.0;
         let s = &self.servos;
@@ -366,6 +353,70 @@ impl Config {
             );
         }
         v.problems
+    }
+}
+
+/// Every gain positive and finite; `table` names the TOML table in messages.
+fn check_gains(v: &mut Checker, table: &str, c: &ControlGains) {
+    for (name, vals) in [
+        ("mn_zeta", &c.mn_zeta[..]),
+        ("kp_zeta", &c.kp_zeta[..]),
+        ("kd_zeta", &c.kd_zeta[..]),
+        ("mn_sigma", &c.mn_sigma[..]),
+        ("kp_sigma", &c.kp_sigma[..]),
+        ("kd_sigma", &c.kd_sigma[..]),
+        ("dob_bandwidth", &c.dob_bandwidth[..]),
+    ] {
+        for (i, x) in vals.iter().enumerate() {
+            v.positive(&format!("{table}.{name}[{i}]"), *x);
+        }
+    }
+}
+
+/// A controller tuning in a file of its own: the `[control]` table of the
+/// vehicle configuration plus the rate it was tuned for.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GainsFile {
+    /// What the tuning is, for logs and reports.
+    pub name: String,
+    /// Control (and sensing) rate the tuning is meant to run at, Hz.
+    pub rate_hz: f64,
+    pub control: ControlGains,
+}
+
+impl GainsFile {
+    pub fn from_file(path: &Path) -> Result<GainsFile, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            file: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<GainsFile, ConfigError> {
+        let g: GainsFile = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        let mut v = Checker::default();
+        v.in_range_open_low("rate_hz", g.rate_hz, 0.0, 1.0e6);
+        check_gains(&mut v, "control", &g.control);
+        if v.problems.is_empty() {
+            return Ok(g);
+        }
+        let problems = v
+            .problems
+            .into_iter()
+            .map(|mut p| {
+                p.line = line_of_key(text, &p.key);
+                p
+            })
+            .collect();
+        Err(ConfigError::Invalid {
+            file: origin.to_string(),
+            problems,
+        })
     }
 }
 
@@ -644,5 +695,28 @@ mod tests {
         assert_eq!(line_of_key(text, "a.x"), Some(2));
         assert_eq!(line_of_key(text, "b.y[2]"), Some(6));
         assert_eq!(line_of_key(text, "b.z"), None);
+    }
+
+    #[test]
+    fn shipped_gains_files_load_and_a_bad_one_names_its_line() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gains");
+        let t2 = GainsFile::from_file(&dir.join("table2.toml")).unwrap();
+        // Table II in its own file is the vehicle file's [control], unchanged.
+        assert_eq!(
+            format!("{:?}", t2.control),
+            format!("{:?}", Config::embedded().control)
+        );
+        let fast = GainsFile::from_file(&dir.join("dob_1khz.toml")).unwrap();
+        assert_eq!(fast.rate_hz, 1000.0);
+        let text = "name = \"x\"\nrate_hz = 1000.0\n[control]\nmn_zeta = [1.0, 1.0, 1.0, 0.1, 0.1, 0.1]\nkp_zeta = [3.0, 3.0, 10.0, 3.0, 3.0, 3.0]\nkd_zeta = [1.5, 1.5, 5.0, 3.0, 3.0, -3.0]\nmn_sigma = [0.5, 0.5]\nkp_sigma = [10.0, 10.0]\nkd_sigma = [7.0, 7.0]\ndob_bandwidth = [10.0, 10.0, 10.0, 100.0, 100.0, 100.0, 100.0, 100.0]\n";
+        let e = GainsFile::from_toml_str(text, "g.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("g.toml:6: control.kd_zeta[5] = -3"), "{e}");
+        let e =
+            GainsFile::from_toml_str(&text.replace("rate_hz = 1000.0", "rate_hz = 0.0"), "g.toml")
+                .unwrap_err()
+                .to_string();
+        assert!(e.contains("rate_hz"), "{e}");
     }
 }

@@ -7,6 +7,7 @@
 //! NED/FRD.
 
 pub mod config;
+pub mod control;
 pub mod dry_run;
 pub mod frames;
 pub mod kinematics;

@@ -33,7 +33,7 @@ impl ArmMass {
     }
 
     /// (a, b) of the arm's centre of mass.
-    fn centroid(&self, g: &ArmGeometry) -> (f64, f64) {
+    pub(crate) fn centroid(&self, g: &ArmGeometry) -> (f64, f64) {
         let m = self.total();
         if m <= 0.0 {
             return (0.0, 0.0);

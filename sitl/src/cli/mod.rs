@@ -1,0 +1,64 @@
+//! Command-line front end.
+
+mod open_loop;
+mod sampling;
+mod sim;
+mod sweep;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "aeromanip-sitl",
+    version,
+    about = "Simulated quadrotor-arm for aeromanip"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Integrate the plant under tabulated inputs (for checks against other tools).
+    OpenLoop(open_loop::Args),
+    /// The paper's section VII scenario, closed loop, offline.
+    Sim(sim::SimArgs),
+    /// The scenario flown many times against perturbed plants, in parallel.
+    Sweep(sweep::Args),
+    /// The control rate below which each loop of a tuning goes unstable.
+    Sampling(sampling::Args),
+}
+
+/// Failures that are the input's fault exit with 2, the run's with 1.
+pub enum Failure {
+    Input(anyhow::Error),
+    Run(anyhow::Error),
+}
+
+impl From<anyhow::Error> for Failure {
+    fn from(e: anyhow::Error) -> Self {
+        Failure::Input(e)
+    }
+}
+
+pub fn main() -> i32 {
+    let cli = Cli::parse();
+    let r = match cli.cmd {
+        Cmd::OpenLoop(a) => open_loop::run(a),
+        Cmd::Sim(a) => sim::run(a),
+        Cmd::Sweep(a) => sweep::run(a),
+        Cmd::Sampling(a) => sampling::run(a),
+    };
+    match r {
+        Ok(()) => 0,
+        Err(Failure::Input(e)) => {
+            eprintln!("error: {e:#}");
+            2
+        }
+        Err(Failure::Run(e)) => {
+            eprintln!("error: {e:#}");
+            1
+        }
+    }
+}

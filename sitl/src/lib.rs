@@ -1,0 +1,7 @@
+//! aeromanip-sitl: the simulated vehicle for aeromanip — the coupled
+//! quadrotor–arm plant, the offline closed-loop reproduction of the paper's
+//! section VII, and (later) the FCU and SSC-32 emulators.
+
+pub mod plant;
+pub mod plot;
+pub mod sim;

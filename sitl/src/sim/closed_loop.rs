@@ -1,0 +1,228 @@
+//! The closed loop of section VII: trajectory → IK → DOb controller → plant,
+//! with noisy 1 kHz sensing and timed events. Errors are scored on the
+//! plant's true state.
+
+use super::metrics::{Metrics, Series};
+use super::noise::Noise;
+use super::scenario::{Event, IkSigma, Scenario};
+use crate::plant::{Plant, PlantParams};
+use aeromanip::config::ControlGains;
+use aeromanip::control::{
+    Controller, ControllerParams, Measurement, MixerParams, NominalModel, ReferenceGenerator,
+};
+use aeromanip::kinematics::Q8;
+use aeromanip::rotation::{matrix_to_euler_zyx, rotation_angle_between, unwrap_near};
+use aeromanip::tracker::TrackerParams;
+use anyhow::{Context, Result};
+use nalgebra::Vector3;
+use std::time::Instant;
+
+/// What may differ from the scenario file for one run.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Run the PD loops without observers (nominal feed-forward instead).
+    pub no_dob: bool,
+    pub seed: Option<u64>,
+    /// Control and sensing rate, Hz (default: the gains file's).
+    pub rate_hz: Option<f64>,
+    pub gains: Option<ControlGains>,
+    /// A plant that differs from the configuration (the sweep).
+    pub plant: Option<PlantParams>,
+    pub duration: Option<f64>,
+    /// Keep decimated log rows (off for the sweep).
+    pub log: bool,
+    /// Stop early once the end-effector is this far off (m).
+    pub divergence_limit: Option<f64>,
+}
+
+/// One row of log.csv.
+#[derive(Debug, Clone, Copy)]
+pub struct LogRow {
+    pub t: f64,
+    /// Reference and actual end-effector pose [x, y, z, ψ, θ, φ].
+    pub ee_ref: [f64; 6],
+    pub ee: [f64; 6],
+    pub pos_err: f64,
+    pub ori_err: f64,
+    pub q: [f64; 8],
+    pub zeta_r: [f64; 6],
+    pub sigma_r: [f64; 2],
+    pub u: [f64; 6],
+    pub dob: [f64; 8],
+    pub payload: f64,
+    pub loss: f64,
+}
+
+pub struct RunResult {
+    pub rows: Vec<LogRow>,
+    pub series: Series,
+    pub metrics: Metrics,
+    /// Wall time of the simulation loop alone, s.
+    pub wall: f64,
+    pub ticks: usize,
+    pub rate_hz: f64,
+    /// Why and when the run stopped early.
+    pub stopped: Option<(f64, String)>,
+}
+
+fn ee_pose6(p: &Vector3<f64>, r: &nalgebra::Matrix3<f64>, prev: Option<&[f64; 6]>) -> [f64; 6] {
+    let [mut psi, theta, mut phi] = matrix_to_euler_zyx(r);
+    if let Some(prev) = prev {
+        psi = unwrap_near(psi, prev[3]);
+        phi = unwrap_near(phi, prev[5]);
+    }
+    [p.x, p.y, p.z, psi, theta, phi]
+}
+
+pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Result<RunResult> {
+    let cfg = &s.config;
+    let rate = o.rate_hz.unwrap_or(s.gains.rate_hz);
+    let dt = 1.0 / rate;
+    let duration = o.duration.unwrap_or(s.file.duration);
+    let mut tp = TrackerParams::from_config(cfg);
+    tp.dt = dt;
+    let mut refgen = ReferenceGenerator::new(tp);
+    let mut controller = Controller::new(ControllerParams {
+        gains: o.gains.clone().unwrap_or_else(|| s.gains.control.clone()),
+        sigma_form: s.file.sigma_form,
+        use_dob: !o.no_dob,
+        nominal: NominalModel::from_config(cfg),
+        mixer: MixerParams::from_config(cfg),
+    });
+    let mut plant_params = o
+        .plant
+        .clone()
+        .unwrap_or_else(|| PlantParams::from_config(cfg));
+    plant_params.substeps = s.file.plant.substeps;
+    plant_params.rotors.time_constant = s.file.plant.motor_time_constant;
+
+    let traj = &s.trajectory;
+    let first_ref = traj.sample(0.0);
+    let (mut reference, plan) = refgen.step(&first_ref, None).context("IK at t = 0")?;
+    let mut plant = Plant::new(plant_params, &plan.q, &Q8::zeros());
+    let mut noise = Noise::new(
+        s.file.noise.mean,
+        s.file.noise.std,
+        o.seed.unwrap_or(s.file.noise.seed),
+    );
+
+    let n = (duration * rate).round() as usize;
+    let log_every = ((rate / s.file.log_rate_hz).round() as usize).max(1);
+    let mut rows = Vec::with_capacity(if o.log { n / log_every + 2 } else { 0 });
+    let mut series = Series::with_capacity(n + 1, dt);
+    let mut events: Vec<Event> = s.file.events.clone();
+    events.sort_by(|a, b| a.at().total_cmp(&b.at()));
+    let mut next_event = 0;
+    let mut loss = 1.0;
+    let mut sigma_r = None;
+    let mut prev_ee: Option<[f64; 6]> = None;
+    let mut prev_ref: Option<[f64; 6]> = None;
+    let limit = o.divergence_limit.unwrap_or(5.0);
+    let mut stopped = None;
+    let started = Instant::now();
+    let progress_every = (n / 200).max(1);
+
+    for k in 0..=n {
+        let t = k as f64 * dt;
+        while next_event < events.len() && events[next_event].at() <= t + 0.5 * dt {
+            match events[next_event] {
+                Event::ActuatorLoss { factor, .. } => {
+                    loss = factor;
+                    plant.set_actuator_loss(factor);
+                }
+                Event::Pick { mass, .. } => plant.pick(mass),
+                Event::Release { .. } => plant.release(),
+            }
+            next_event += 1;
+        }
+        let ee_ref = traj.sample(t);
+        if k > 0 {
+            let at = match s.file.ik_sigma {
+                IkSigma::Controller => sigma_r,
+                IkSigma::Plan => None,
+            };
+            reference = match refgen.step(&ee_ref, at) {
+                Ok((r, _)) => r,
+                Err(e) => {
+                    stopped = Some((t, format!("IK: {e}")));
+                    break;
+                }
+            };
+        }
+        let (q, qd) = (plant.q(), plant.qd());
+        let acc = plant.accel();
+        let m = Measurement {
+            q: q.map(|v| noise.corrupt(v)),
+            qd: qd.map(|v| noise.corrupt(v)),
+            accel: acc.map(|v| noise.corrupt(v)),
+        };
+        let out = match controller.step(dt, &m, &reference) {
+            Ok(out) => out,
+            Err(e) => {
+                stopped = Some((t, format!("controller: {e}")));
+                break;
+            }
+        };
+        sigma_r = Some(out.sigma_r);
+
+        let (pe, re) = plant.end_effector();
+        let pos_err = (pe - ee_ref.p).norm();
+        let ori_err = rotation_angle_between(&re, &ee_ref.r);
+        let demand_saturated = out.saturated.iter().any(|&s| s);
+        series.push(t, pos_err, ori_err, &out.u, demand_saturated);
+        if o.log {
+            let ee = ee_pose6(&pe, &re, prev_ee.as_ref());
+            let er = ee_pose6(&ee_ref.p, &ee_ref.r, prev_ref.as_ref());
+            prev_ee = Some(ee);
+            prev_ref = Some(er);
+            if k % log_every == 0 {
+                rows.push(LogRow {
+                    t,
+                    ee_ref: er,
+                    ee,
+                    pos_err,
+                    ori_err,
+                    q: std::array::from_fn(|i| q[i]),
+                    zeta_r: reference.zeta,
+                    sigma_r: out.sigma_r,
+                    u: out.u,
+                    dob: out.disturbance,
+                    payload: plant.payload(),
+                    loss,
+                });
+            }
+        }
+        if pos_err.is_nan() || pos_err >= limit {
+            stopped = Some((
+                t,
+                format!("diverged: end-effector {pos_err:.3} m off its reference"),
+            ));
+            break;
+        }
+        if k < n {
+            plant.step(dt, &out.u);
+        }
+        if k % progress_every == 0 {
+            progress(k as f64 / n as f64);
+        }
+    }
+    let wall = started.elapsed().as_secs_f64();
+    progress(1.0);
+    let metrics = Metrics::compute(
+        &series,
+        &events,
+        duration,
+        s.config.vehicle.max_rotor_thrust,
+        s.config.limits.joint_torque,
+        stopped.is_some(),
+    );
+    Ok(RunResult {
+        rows,
+        metrics,
+        wall,
+        ticks: series.len(),
+        series,
+        rate_hz: rate,
+        stopped,
+    })
+}

@@ -1,0 +1,9 @@
+//! The offline closed-loop simulation (paper section VII) and its outputs.
+
+pub mod closed_loop;
+pub mod log;
+pub mod metrics;
+pub mod noise;
+pub mod sampling;
+pub mod scenario;
+pub mod sweep;

@@ -1,0 +1,301 @@
+//! The ζ and σ loops with their observers, eqs. (50)–(54), and the mixer (55).
+
+use super::dob::{AccelerationDob, VelocityDob};
+use super::mixer::{Applied, Mixer, MixerParams};
+use super::nominal::NominalModel;
+use super::reference::Reference;
+use super::sigma_ref::{sigma_reference, SigmaForm};
+use super::{SIGMA_IN_Q, ZETA_IN_Q};
+use crate::config::ControlGains;
+use crate::kinematics::{idx, ConstraintError, Q8};
+use crate::rotation::wrap_pi;
+use nalgebra::Vector3;
+
+#[derive(Debug, Clone)]
+pub struct ControllerParams {
+    pub gains: ControlGains,
+    pub sigma_form: SigmaForm,
+    /// Off: the same PD loops with the nominal gravity G(q) as feed-forward
+    /// instead of the observers' estimates (the ablation).
+    pub use_dob: bool,
+    pub nominal: NominalModel,
+    pub mixer: MixerParams,
+}
+
+/// What the controller is given each tick, paper frame, SI.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    pub q: Q8,
+    /// q̇ with Euler-angle rates [ψ̇, θ̇, φ̇] (converted from body rates).
+    pub qd: Q8,
+    /// Linear acceleration of the body, world frame.
+    pub accel: Vector3<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlOutput {
+    /// Rotor forces F1..F4 (N) and joint torques (N·m), saturated.
+    pub u: [f64; 6],
+    pub saturated: [bool; 6],
+    pub sigma_r: [f64; 2],
+    /// Generalised forces demanded by the loops, q order (τζ and τσ).
+    pub tau_demand: [f64; 8],
+    /// Generalised forces the saturated u delivers (nominal model).
+    pub tau_applied: [f64; 8],
+    /// Disturbance estimates τ̂dis, q order (the feed-forward when off).
+    pub disturbance: [f64; 8],
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ControlError {
+    #[error("measurement {what}[{index}] is not finite ({value})")]
+    NotFinite {
+        what: &'static str,
+        index: usize,
+        value: f64,
+    },
+    #[error("σb,r: {0}")]
+    Sigma(#[from] ConstraintError),
+}
+
+#[derive(Debug, Clone)]
+pub struct Controller {
+    p: ControllerParams,
+    mixer: Mixer,
+    accel_dob: [AccelerationDob; 3],
+    /// ψ, θ, φ, θ1, θ2 (q indices 3..8).
+    vel_dob: [VelocityDob; 5],
+    last_applied: Option<Applied>,
+}
+
+impl Controller {
+    pub fn new(p: ControllerParams) -> Self {
+        let g = &p.gains;
+        let mn = mn_in_q(g);
+        let bw = g.dob_bandwidth;
+        Controller {
+            mixer: Mixer::new(p.mixer.clone()),
+            accel_dob: std::array::from_fn(|i| AccelerationDob::new(mn[i], bw[i])),
+            vel_dob: std::array::from_fn(|i| VelocityDob::new(mn[3 + i], bw[3 + i])),
+            last_applied: None,
+            p,
+        }
+    }
+
+    pub fn params(&self) -> &ControllerParams {
+        &self.p
+    }
+
+    /// Current disturbance estimates, q order.
+    pub fn estimates(&self) -> [f64; 8] {
+        std::array::from_fn(|i| {
+            if i < 3 {
+                self.accel_dob[i].estimate()
+            } else {
+                self.vel_dob[i - 3].estimate()
+            }
+        })
+    }
+
+    /// One tick: `dt` is the time since the previous tick (measured).
+    pub fn step(
+        &mut self,
+        dt: f64,
+        m: &Measurement,
+        r: &Reference,
+    ) -> Result<ControlOutput, ControlError> {
+        check_finite("q", m.q.as_slice())?;
+        check_finite("qd", m.qd.as_slice())?;
+        check_finite("accel", m.accel.as_slice())?;
+        let (q, qd) = (&m.q, &m.qd);
+        match self.last_applied {
+            // The vehicle starts in hover: the observers start at the
+            // nominal holding forces, not at zero.
+            None => {
+                let g0 = self.p.nominal.gravity_forces(q);
+                for (dob, g) in self.accel_dob.iter_mut().zip(&g0[..3]) {
+                    dob.reset(*g);
+                }
+                for (k, dob) in self.vel_dob.iter_mut().enumerate() {
+                    dob.reset(g0[3 + k], qd[3 + k]);
+                }
+            }
+            Some(prev) => {
+                for (k, dob) in self.accel_dob.iter_mut().enumerate() {
+                    dob.update(prev.tau[k], m.accel[k], dt);
+                }
+                for (k, dob) in self.vel_dob.iter_mut().enumerate() {
+                    dob.update(prev.tau[3 + k], qd[3 + k], dt);
+                }
+            }
+        }
+        let disturbance = if self.p.use_dob {
+            self.estimates()
+        } else {
+            self.p.nominal.gravity_forces(q)
+        };
+
+        let g = &self.p.gains;
+        let mut tau = [0.0; 8];
+        // ζ loop, (50) and (52).
+        for (k, &i) in ZETA_IN_Q.iter().enumerate() {
+            let mut e = r.zeta[k] - q[i];
+            if i == idx::PSI {
+                e = wrap_pi(e);
+            }
+            let a = r.zeta_dd[k] + g.kp_zeta[k] * e + g.kd_zeta[k] * (r.zeta_d[k] - qd[i]);
+            tau[i] = g.mn_zeta[k] * a + disturbance[i];
+        }
+        // σb,r from the force the ζ loop wants (54), then the σ loop.
+        let sigma_r = sigma_reference(
+            &Vector3::new(tau[0], tau[1], tau[2]),
+            q[idx::PSI],
+            self.p.sigma_form,
+        )?;
+        for (k, &i) in SIGMA_IN_Q.iter().enumerate() {
+            let e = sigma_r[k] - q[i];
+            let a = r.sigma_dd[k] + g.kp_sigma[k] * e + g.kd_sigma[k] * (r.sigma_d[k] - qd[i]);
+            tau[i] = g.mn_sigma[k] * a + disturbance[i];
+        }
+        let applied = self.mixer.mix(
+            [q[idx::PSI], q[idx::THETA], q[idx::PHI]],
+            tau[idx::Z],
+            Vector3::new(tau[idx::PSI], tau[idx::THETA], tau[idx::PHI]),
+            [tau[idx::TH1], tau[idx::TH2]],
+        );
+        self.last_applied = Some(applied);
+        Ok(ControlOutput {
+            u: applied.u,
+            saturated: applied.saturated,
+            sigma_r,
+            tau_demand: tau,
+            tau_applied: applied.tau,
+            disturbance,
+        })
+    }
+}
+
+/// Nominal inertias in q order: Mnζ for x, y, z, ψ; Mnσ for θ, φ; Mnζ for θ1, θ2.
+fn mn_in_q(g: &ControlGains) -> [f64; 8] {
+    let z = g.mn_zeta;
+    let s = g.mn_sigma;
+    [z[0], z[1], z[2], z[3], s[0], s[1], z[4], z[5]]
+}
+
+fn check_finite(what: &'static str, v: &[f64]) -> Result<(), ControlError> {
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(index) => Err(ControlError::NotFinite {
+            what,
+            index,
+            value: v[index],
+        }),
+        None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    fn controller(use_dob: bool) -> Controller {
+        let c = Config::embedded();
+        Controller::new(ControllerParams {
+            gains: c.control.clone(),
+            sigma_form: SigmaForm::Exact,
+            use_dob,
+            nominal: NominalModel::from_config(&c),
+            mixer: MixerParams::from_config(&c),
+        })
+    }
+
+    fn hover() -> (Measurement, Reference) {
+        let mut q = Q8::zeros();
+        q[idx::Z] = 1.0;
+        q[idx::TH1] = std::f64::consts::FRAC_PI_2;
+        let m = Measurement {
+            q,
+            qd: Q8::zeros(),
+            accel: Vector3::zeros(),
+        };
+        let r = Reference {
+            zeta: [0.0, 0.0, 1.0, 0.0, q[idx::TH1], 0.0],
+            zeta_d: [0.0; 6],
+            zeta_dd: [0.0; 6],
+            sigma_d: [0.0; 2],
+            sigma_dd: [0.0; 2],
+        };
+        (m, r)
+    }
+
+    #[test]
+    fn hover_at_the_reference_asks_for_the_weight_and_a_level_body() {
+        for use_dob in [true, false] {
+            let mut c = controller(use_dob);
+            let (m, r) = hover();
+            let out = c.step(1e-3, &m, &r).unwrap();
+            let weight = 9.81 * 1.197;
+            let thrust: f64 = out.u[..4].iter().sum();
+            assert!((thrust - weight).abs() < 1e-9, "{thrust}");
+            assert!(out.sigma_r[0].abs() < 1e-12 && out.sigma_r[1].abs() < 1e-12);
+            assert!(out.saturated.iter().all(|s| !s));
+        }
+    }
+
+    #[test]
+    fn a_position_error_tilts_the_thrust_towards_the_reference() {
+        let mut c = controller(true);
+        let (m, mut r) = hover();
+        r.zeta[0] = 0.5; // reference ahead in +x (north)
+        r.zeta[1] = 0.5; // and to the left (+y, west)
+        let out = c.step(1e-3, &m, &r).unwrap();
+        // Pitch forward (positive θ tips thrust to +x), roll to +y is negative φ.
+        assert!(
+            out.sigma_r[0] > 0.0 && out.sigma_r[1] < 0.0,
+            "{:?}",
+            out.sigma_r
+        );
+    }
+
+    #[test]
+    fn non_finite_measurements_are_refused_by_name() {
+        let mut c = controller(true);
+        let (mut m, r) = hover();
+        m.qd[5] = f64::NAN;
+        let e = c.step(1e-3, &m, &r).unwrap_err();
+        assert!(e.to_string().contains("qd[5]"), "{e}");
+    }
+
+    /// A level body that can only move vertically, carrying 200 g the
+    /// controller does not know about: the observer removes the offset, the
+    /// ablation keeps the PD's steady error 0.2·g/(Mn·KP).
+    fn vertical_offset_after(use_dob: bool, seconds: f64) -> f64 {
+        let mut c = controller(use_dob);
+        let (mut m, r) = hover();
+        let mass = 1.197 + 0.2;
+        let dt = 1e-3;
+        let (mut z, mut v) = (1.0, 0.0);
+        for _ in 0..(seconds / dt) as usize {
+            m.q[idx::Z] = z;
+            m.qd[idx::Z] = v;
+            let out = c.step(dt, &m, &r).unwrap();
+            let a = out.u[..4].iter().sum::<f64>() / mass - 9.81;
+            z += v * dt + 0.5 * a * dt * dt;
+            v += a * dt;
+            m.accel.z = a;
+        }
+        z - 1.0
+    }
+
+    #[test]
+    fn the_observer_takes_up_an_unmodelled_payload() {
+        let with = vertical_offset_after(true, 10.0);
+        let without = vertical_offset_after(false, 10.0);
+        assert!(with.abs() < 1e-4, "with the observer: {with}");
+        let expected = -0.2 * 9.81 / (2.0 * 10.0);
+        assert!(
+            (without - expected).abs() < 2e-3,
+            "without: {without} vs {expected}"
+        );
+    }
+}
