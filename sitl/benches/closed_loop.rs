@@ -33,6 +33,7 @@ fn bench(c: &mut Criterion) {
         use_dob: true,
         nominal: NominalModel::from_config(&cfg),
         mixer: MixerParams::from_config(&cfg),
+        actuation: aeromanip::control::Actuation::Paper,
     });
     let m = Measurement {
         q: plan.q,

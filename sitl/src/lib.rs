@@ -2,6 +2,9 @@
 //! quadrotor–arm plant, the offline closed-loop reproduction of the paper's
 //! section VII, and (later) the FCU and SSC-32 emulators.
 
+pub mod fcu;
 pub mod plant;
 pub mod plot;
+pub mod pty;
 pub mod sim;
+pub mod ssc32_board;

@@ -125,7 +125,8 @@ fn check_translation(plant: &Plant, u: &[f64; 6], nud: &Vec8) {
     assert!((lhs - rhs).norm() < 1e-9, "(12)-(14): {lhs} vs {rhs}");
 }
 
-/// Check (15)–(17) in their exact form, I ω̇ + ω × I ω = τa + τgyro + Mm,q,
+/// Check (15)–(17) in their exact form, I ω̇ + ω × I ω = τa + τgyro + Mm,q
+/// (τgyro with the physical sign),
 /// with the arm's moment on the body from its links' motion.
 fn check_rotation(plant: &Plant, u: &[f64; 6], nud: &Vec8) {
     let c = Config::embedded();
@@ -171,7 +172,8 @@ fn check_rotation(plant: &Plant, u: &[f64; 6], nud: &Vec8) {
         d * (u[2] - u[0]),
         g[0] * u[0] - g[1] * u[1] + g[2] * u[2] - g[3] * u[3],
     );
-    let gyro = Vector3::new(-w.y, w.x, 0.0) * (c.vehicle.rotor_inertia * big_omega);
+    // Physical sign (rotors 1, 3 spinning about −z; see plant/rotors.rs).
+    let gyro = Vector3::new(w.y, -w.x, 0.0) * (c.vehicle.rotor_inertia * big_omega);
     let lhs = i * Vector3::new(nud[3], nud[4], nud[5]) + w.cross(&(i * w));
     let rhs = ta + gyro + m_body;
     assert!((lhs - rhs).norm() < 1e-9, "(15)-(17): {lhs} vs {rhs}");

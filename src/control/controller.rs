@@ -1,10 +1,11 @@
 //! The ζ and σ loops with their observers, eqs. (50)–(54), and the mixer (55).
 
 use super::dob::{AccelerationDob, VelocityDob};
-use super::mixer::{Applied, Mixer, MixerParams};
+use super::mixer::{Mixer, MixerParams};
 use super::nominal::NominalModel;
 use super::reference::Reference;
 use super::sigma_ref::{sigma_reference, SigmaForm};
+use super::thrust_curve::ThrustCurve;
 use super::{SIGMA_IN_Q, ZETA_IN_Q};
 use crate::config::ControlGains;
 use crate::kinematics::{idx, ConstraintError, Q8};
@@ -20,6 +21,37 @@ pub struct ControllerParams {
     pub use_dob: bool,
     pub nominal: NominalModel,
     pub mixer: MixerParams,
+    pub actuation: Actuation,
+}
+
+/// What the loops drive (docs/control.md, "Actuation modes").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Actuation {
+    /// Rotor forces and joint torques through the mixer (55): offline only.
+    Paper,
+    /// Body rates and normalised thrust for an FCU's rate loop.
+    Rates(RateMode),
+}
+
+/// The FCU's rate loop, modelled as ω̇ = kω (ωcmd − ω).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RateMode {
+    /// kω, rad/s.
+    pub rate_bandwidth: f64,
+    /// Largest body rate commanded, rad/s.
+    pub max_rate: f64,
+    /// The daemon's guess of the FCU's thrust curve.
+    pub curve: ThrustCurve,
+}
+
+/// A rate-mode setpoint, paper frame (body FLU).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RateSetpoint {
+    pub body_rates: Vector3<f64>,
+    /// 0..1.
+    pub throttle: f64,
+    /// The collective thrust asked for, N.
+    pub thrust: f64,
 }
 
 /// What the controller is given each tick, paper frame, SI.
@@ -34,8 +66,11 @@ pub struct Measurement {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlOutput {
-    /// Rotor forces F1..F4 (N) and joint torques (N·m), saturated.
+    /// Rotor forces F1..F4 (N) and joint torques (N·m), saturated (paper
+    /// mode; zero in rate mode).
     pub u: [f64; 6],
+    /// Rate mode's setpoint.
+    pub rates: Option<RateSetpoint>,
     pub saturated: [bool; 6],
     pub sigma_r: [f64; 2],
     /// Generalised forces demanded by the loops, q order (τζ and τσ).
@@ -65,7 +100,8 @@ pub struct Controller {
     accel_dob: [AccelerationDob; 3],
     /// ψ, θ, φ, θ1, θ2 (q indices 3..8).
     vel_dob: [VelocityDob; 5],
-    last_applied: Option<Applied>,
+    /// Generalised forces delivered over the last tick, q order.
+    last_applied: Option<[f64; 8]>,
 }
 
 impl Controller {
@@ -122,10 +158,10 @@ impl Controller {
             }
             Some(prev) => {
                 for (k, dob) in self.accel_dob.iter_mut().enumerate() {
-                    dob.update(prev.tau[k], m.accel[k], dt);
+                    dob.update(prev[k], m.accel[k], dt);
                 }
                 for (k, dob) in self.vel_dob.iter_mut().enumerate() {
-                    dob.update(prev.tau[3 + k], qd[3 + k], dt);
+                    dob.update(prev[3 + k], qd[3 + k], dt);
                 }
             }
         }
@@ -157,21 +193,78 @@ impl Controller {
             let a = r.sigma_dd[k] + g.kp_sigma[k] * e + g.kd_sigma[k] * (r.sigma_d[k] - qd[i]);
             tau[i] = g.mn_sigma[k] * a + disturbance[i];
         }
-        let applied = self.mixer.mix(
-            [q[idx::PSI], q[idx::THETA], q[idx::PHI]],
-            tau[idx::Z],
-            Vector3::new(tau[idx::PSI], tau[idx::THETA], tau[idx::PHI]),
-            [tau[idx::TH1], tau[idx::TH2]],
-        );
-        self.last_applied = Some(applied);
+        let attitude = [q[idx::PSI], q[idx::THETA], q[idx::PHI]];
+        let (u, saturated, tau_applied, rates) = match self.p.actuation {
+            Actuation::Paper => {
+                let a = self.mixer.mix(
+                    attitude,
+                    tau[idx::Z],
+                    Vector3::new(tau[idx::PSI], tau[idx::THETA], tau[idx::PHI]),
+                    [tau[idx::TH1], tau[idx::TH2]],
+                );
+                (a.u, a.saturated, a.tau, None)
+            }
+            Actuation::Rates(rm) => {
+                let (sp, applied) = self.rate_setpoint(&rm, q, qd, &tau);
+                ([0.0; 6], [false; 6], applied, Some(sp))
+            }
+        };
+        self.last_applied = Some(tau_applied);
         Ok(ControlOutput {
-            u: applied.u,
-            saturated: applied.saturated,
+            u,
+            rates,
+            saturated,
             sigma_r,
             tau_demand: tau,
-            tau_applied: applied.tau,
+            tau_applied,
             disturbance,
         })
+    }
+
+    /// Rate mode: the thrust of (55) through the thrust curve, and the body
+    /// rates that make the FCU's first-order rate loop deliver the angular
+    /// acceleration τ/Mn: ωcmd = ω + W·η̈/kω.
+    fn rate_setpoint(
+        &self,
+        rm: &RateMode,
+        q: &Q8,
+        qd: &Q8,
+        tau: &[f64; 8],
+    ) -> (RateSetpoint, [f64; 8]) {
+        let (theta, phi) = (q[idx::THETA], q[idx::PHI]);
+        let tilt = (theta.cos() * phi.cos()).max(0.1);
+        let thrust = (tau[idx::Z] / tilt).clamp(0.0, rm.curve.max_thrust);
+        let throttle = rm.curve.throttle(thrust);
+        let mn = mn_in_q(&self.p.gains);
+        let w = super::mixer::euler_to_body_rates(theta, phi);
+        let eta_dd = Vector3::new(tau[3] / mn[3], tau[4] / mn[4], tau[5] / mn[5]);
+        let omega = w * Vector3::new(qd[3], qd[4], qd[5]);
+        let want = omega + w * eta_dd / rm.rate_bandwidth;
+        let body_rates = want.map(|r| r.clamp(-rm.max_rate, rm.max_rate));
+        // What that rate command delivers, back in Euler coordinates.
+        let got = w
+            .lu()
+            .solve(&((body_rates - omega) * rm.rate_bandwidth))
+            .unwrap_or_else(Vector3::zeros);
+        let b3 = crate::rotation::euler_zyx_to_matrix(q[idx::PSI], theta, phi).column(2) * thrust;
+        let applied = [
+            b3.x,
+            b3.y,
+            b3.z,
+            mn[3] * got.x,
+            mn[4] * got.y,
+            mn[5] * got.z,
+            0.0,
+            0.0,
+        ];
+        (
+            RateSetpoint {
+                body_rates,
+                throttle,
+                thrust,
+            },
+            applied,
+        )
     }
 }
 
@@ -206,6 +299,7 @@ mod tests {
             use_dob,
             nominal: NominalModel::from_config(&c),
             mixer: MixerParams::from_config(&c),
+            actuation: Actuation::Paper,
         })
     }
 

@@ -47,14 +47,15 @@ impl AccelerationDob {
 }
 
 /// Velocity-based DOb (rotations, joints): τ̂ = Q[τ + g·Mn·v] − g·Mn·v, which
-/// equals Q[τ − Mn·v̇] without differentiating the measured velocity v.
+/// equals Q[τ − Mn·v̇]. Discretised for a held τ and the tick's mean
+/// acceleration (v_k − v_{k−1})/Δt, the velocity's increment is all it needs:
+/// τ̂⁺ = τ̂ + α(τ − Mn·Δv/Δt − τ̂), exact where the continuous form's g·Mn·v
+/// becomes α·Mn/Δt·Δv.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VelocityDob {
     mn: f64,
     bandwidth: f64,
-    /// Output of the low-pass filter, Q[τ + g·Mn·v].
-    filtered: f64,
-    /// Velocity held over the current tick (the filter's ZOH input).
+    /// Velocity at the previous update.
     last_velocity: f64,
     estimate: f64,
 }
@@ -64,7 +65,6 @@ impl VelocityDob {
         VelocityDob {
             mn,
             bandwidth,
-            filtered: 0.0,
             last_velocity: 0.0,
             estimate: 0.0,
         }
@@ -72,19 +72,16 @@ impl VelocityDob {
 
     /// Start from a known disturbance at velocity `v`.
     pub fn reset(&mut self, estimate: f64, v: f64) {
-        let gm = self.bandwidth * self.mn;
-        self.filtered = estimate + gm * v;
         self.last_velocity = v;
         self.estimate = estimate;
     }
 
     /// Fold in τ applied over the last `dt` and the velocity measured now.
     pub fn update(&mut self, tau_applied: f64, v: f64, dt: f64) -> f64 {
-        let gm = self.bandwidth * self.mn;
         let a = lowpass_alpha(self.bandwidth, dt);
-        self.filtered += a * (tau_applied + gm * self.last_velocity - self.filtered);
+        let accel = (v - self.last_velocity) / dt;
         self.last_velocity = v;
-        self.estimate = self.filtered - gm * v;
+        self.estimate += a * (tau_applied - self.mn * accel - self.estimate);
         self.estimate
     }
 

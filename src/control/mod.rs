@@ -13,13 +13,18 @@ pub mod mixer;
 pub mod nominal;
 pub mod reference;
 pub mod sigma_ref;
+pub mod thrust_curve;
 
-pub use controller::{ControlError, ControlOutput, Controller, ControllerParams, Measurement};
+pub use controller::{
+    Actuation, ControlError, ControlOutput, Controller, ControllerParams, Measurement, RateMode,
+    RateSetpoint,
+};
 pub use dob::{AccelerationDob, VelocityDob};
 pub use mixer::{Applied, Mixer, MixerParams};
 pub use nominal::NominalModel;
 pub use reference::{Reference, ReferenceGenerator};
 pub use sigma_ref::{sigma_reference, SigmaForm};
+pub use thrust_curve::ThrustCurve;
 
 /// Indices of ζ = [x, y, z, ψ, θ1, θ2] in q.
 pub const ZETA_IN_Q: [usize; 6] = [0, 1, 2, 3, 6, 7];

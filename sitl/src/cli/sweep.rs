@@ -96,7 +96,7 @@ pub fn report(runs: &[SweepRun], spread: f64) -> String {
     // Median and worst of all runs, and the worst of the plants that can hover.
     let col = |f: &dyn Fn(&SweepRun) -> f64| {
         let (m, w) = median_worst(runs.iter().map(f).collect());
-        let hoverable = runs.iter().filter(|r| r.hover_need_n <= limit);
+        let hoverable = runs.iter().filter(|r| r.can_hover);
         (m, w, median_worst(hoverable.map(f).collect()).1)
     };
     let recov = |r: &SweepRun, pos: bool| {
@@ -161,10 +161,7 @@ pub fn report(runs: &[SweepRun], spread: f64) -> String {
         o.push_str(&format!("{name:<30} {m:>10.4} {w:>10.4} {wh:>18.4}\n"));
     }
     let stopped: Vec<&SweepRun> = runs.iter().filter(|r| r.stopped.is_some()).collect();
-    let infeasible = runs
-        .iter()
-        .filter(|r| r.hover_need_n.is_nan() || r.hover_need_n > limit)
-        .count();
+    let infeasible = runs.iter().filter(|r| !r.can_hover).count();
     o.push_str(&format!(
         "completed {} of {}; {} plant(s) need more than {limit} N on a rotor to hover with the payload\n",
         runs.len() - stopped.len(),
@@ -177,7 +174,7 @@ pub fn report(runs: &[SweepRun], spread: f64) -> String {
             r.run,
             r.stopped.as_deref().unwrap_or(""),
             r.hover_need_n,
-            if r.hover_need_n > limit {
+            if !r.can_hover {
                 ": beyond the limit, no controller can hold it"
             } else {
                 ""
@@ -190,6 +187,6 @@ pub fn report(runs: &[SweepRun], spread: f64) -> String {
 /// Runs that stopped although their plant can hover within the limits.
 pub fn unexplained_failures(runs: &[SweepRun]) -> usize {
     runs.iter()
-        .filter(|r| r.stopped.is_some() && r.hover_need_n <= r.metrics.rotor_limit_n)
+        .filter(|r| r.stopped.is_some() && r.can_hover)
         .count()
 }

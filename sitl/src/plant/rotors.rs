@@ -1,6 +1,13 @@
 //! Rotors: thrust Fj = KFj Ωj² and drag moment Mj = KMj Ωj² (18), the plus
-//! layout of N (21), the gyroscopic torque of (15)–(16), a first-order motor
-//! lag and the thrust limit.
+//! layout of N (21), the gyroscopic torque, a first-order motor lag and the
+//! thrust limit.
+//!
+//! The gyroscopic sign follows the physics, not (15)–(16) as printed. N's yaw
+//! row gives the body +γ1F1, so the motor on rotor 1 pushes its rotor about
+//! −z: rotors 1 and 3 spin about −z, 2 and 4 about +z. The rotors' momentum is
+//! then −Ir·Ω·e3 with Ω = Ω1 − Ω2 + Ω3 − Ω4, and the torque on the body is
+//! −ω × (−Ir Ω e3) = Ir·Ω·(q, −p, 0). The paper's (−q, p, 0) would need the
+//! opposite spins and so the opposite yaw row; docs/control.md.
 
 use nalgebra::Vector3;
 
@@ -60,8 +67,8 @@ impl RotorState {
         let thrust = f.iter().sum();
         let omega = self.net_spin(p);
         let torque = Vector3::new(
-            d * (f[3] - f[1]) - p.inertia * w.y * omega,
-            d * (f[2] - f[0]) + p.inertia * w.x * omega,
+            d * (f[3] - f[1]) + p.inertia * w.y * omega,
+            d * (f[2] - f[0]) - p.inertia * w.x * omega,
             gamma[0] * f[0] - gamma[1] * f[1] + gamma[2] * f[2] - gamma[3] * f[3],
         );
         (thrust, torque)

@@ -88,6 +88,7 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
         use_dob: !o.no_dob,
         nominal: NominalModel::from_config(cfg),
         mixer: MixerParams::from_config(cfg),
+        actuation: aeromanip::control::Actuation::Paper,
     });
     let mut plant_params = o
         .plant
@@ -168,8 +169,20 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
         let (pe, re) = plant.end_effector();
         let pos_err = (pe - ee_ref.p).norm();
         let ori_err = rotation_angle_between(&re, &ee_ref.r);
-        let demand_saturated = out.saturated.iter().any(|&s| s);
-        series.push(t, pos_err, ori_err, &out.u, demand_saturated);
+        if k == 0 {
+            // In hover from the start: the rotors are already at the first
+            // command, past any motor lag.
+            plant.set_rotor_thrust([out.u[0], out.u[1], out.u[2], out.u[3]]);
+        }
+        // What the plant delivers (after its own limits and lag), not the
+        // command; saturated when the controller's demand or the plant's
+        // delivery hits a limit.
+        let mut delivered = out.u;
+        delivered[..4].copy_from_slice(&plant.rotor_thrust());
+        let limit_f = plant.params().rotors.max_thrust;
+        let saturated = out.saturated.iter().any(|&s| s)
+            || delivered[..4].iter().any(|&f| f >= limit_f || f <= 0.0);
+        series.push(t, pos_err, ori_err, &delivered, saturated);
         if o.log {
             let ee = ee_pose6(&pe, &re, prev_ee.as_ref());
             let er = ee_pose6(&ee_ref.p, &ee_ref.r, prev_ref.as_ref());

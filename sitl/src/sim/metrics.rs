@@ -8,6 +8,9 @@ use serde::Serialize;
 pub const TRANSIENT_END: f64 = 5.0;
 /// Width of the centred moving RMS used for recovery times, s.
 pub const RECOVERY_WINDOW: f64 = 0.1;
+/// How long after an event a recovery is looked for, s: later excursions
+/// belong to the trajectory, not the event.
+pub const RECOVERY_HORIZON: f64 = 5.0;
 
 /// Every tick's errors and actuator peaks.
 #[derive(Debug, Clone, Default)]
@@ -97,8 +100,8 @@ pub struct Phase {
 pub struct Recovery {
     pub event: String,
     pub at: f64,
-    /// Seconds until the moving RMS stays within twice the steady RMS
-    /// (None: it never did before the next event).
+    /// Seconds until the moving RMS stays within twice the steady RMS up to
+    /// the next event or 5 s (None: it did not).
     pub pos_s: Option<f64>,
     pub ori_s: Option<f64>,
 }
@@ -185,7 +188,11 @@ impl Metrics {
             .iter()
             .enumerate()
             .map(|(i, e)| {
-                let next = events.get(i + 1).map(|n| n.at()).unwrap_or(f64::INFINITY);
+                let next = events
+                    .get(i + 1)
+                    .map(|n| n.at())
+                    .unwrap_or(f64::INFINITY)
+                    .min(e.at() + RECOVERY_HORIZON);
                 // The centred window must not see the next event.
                 let end = s.range(0.0, next - 0.5 * RECOVERY_WINDOW).end;
                 Recovery {

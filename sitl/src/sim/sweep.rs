@@ -75,9 +75,13 @@ pub struct SweepRun {
     pub run: u64,
     pub perturbation: Perturbation,
     /// The largest rotor force a level hover needs at the start pose with the
-    /// scenario's worst actuator factor and heaviest payload, N. Above the
-    /// rotor limit no controller can hold that plant still.
+    /// scenario's worst actuator factor and heaviest payload, N.
     pub hover_need_n: f64,
+    /// Whether that hover lies inside every actuator limit (rotors in
+    /// [0, limit], joint torques within theirs). If not, no controller can
+    /// hold this plant still; a failure to solve counts as "can hover", so
+    /// that it is not excused.
+    pub can_hover: bool,
     pub metrics: Metrics,
     pub stopped: Option<String>,
 }
@@ -111,11 +115,12 @@ pub fn sweep(s: &Scenario, so: &SweepOptions) -> Vec<SweepRun> {
                     plant: Some(pert.apply(&nominal, so.thrust_errors)),
                     ..Default::default()
                 };
-                let hover_need_n = hover_need(s, o.plant.as_ref().expect("set above"));
+                let (hover_need_n, can_hover) = hover_need(s, o.plant.as_ref().expect("set above"));
                 let r = match run(s, &o, |_| {}) {
                     Ok(r) => SweepRun {
                         run: i,
                         hover_need_n,
+                        can_hover,
                         perturbation: pert,
                         stopped: r.stopped.map(|(t, why)| format!("t = {t:.3} s: {why}")),
                         metrics: r.metrics,
@@ -131,11 +136,11 @@ pub fn sweep(s: &Scenario, so: &SweepOptions) -> Vec<SweepRun> {
     v
 }
 
-/// See [`SweepRun::hover_need_n`].
-pub fn hover_need(s: &Scenario, p: &PlantParams) -> f64 {
+/// See [`SweepRun::hover_need_n`] and [`SweepRun::can_hover`].
+pub fn hover_need(s: &Scenario, p: &PlantParams) -> (f64, bool) {
     let mut rg = ReferenceGenerator::new(TrackerParams::from_config(&s.config));
     let Ok((_, plan)) = rg.step(&s.trajectory.sample(0.0), None) else {
-        return f64::NAN;
+        return (f64::NAN, true);
     };
     let mut q = plan.q;
     q[4] = 0.0;
@@ -159,8 +164,13 @@ pub fn hover_need(s: &Scenario, p: &PlantParams) -> f64 {
         plant.pick(payload);
     }
     match plant.hover_inputs() {
-        Some(u) => u[..4].iter().cloned().fold(f64::NEG_INFINITY, f64::max),
-        None => f64::NAN,
+        Some(u) => {
+            let max = u[..4].iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            let min = u[..4].iter().cloned().fold(f64::INFINITY, f64::min);
+            let joints_ok = (0..2).all(|k| u[4 + k].abs() <= p.joint_torque_limit[k]);
+            (max, max <= p.rotors.max_thrust && min >= 0.0 && joints_ok)
+        }
+        None => (f64::NAN, true),
     }
 }
 

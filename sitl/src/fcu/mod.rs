@@ -1,0 +1,443 @@
+//! The emulated PX4 flight controller: modes, arming rules, the offboard
+//! stream rules, commands and their acknowledgements, the telemetry schedule.
+//! The MAVLink sockets are in [`crate::live`]; this is the logic.
+
+pub mod control;
+
+use aeromanip::mav::{status_text, Px4Mode, AUTOPILOT_COMPONENT};
+use control::{FcuController, FcuState};
+use mavlink::dialects::common::*;
+use nalgebra::{Matrix3, Vector3};
+use serde::Deserialize;
+use std::collections::BTreeMap;
+
+/// What PX4 does when the offboard stream stops (COM_OBL_RC_ACT).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossAction {
+    /// POSCTL: hold where it is.
+    Hold,
+    Land,
+}
+
+#[derive(Debug, Clone)]
+pub enum Setpoint {
+    /// Body rates (FLU) and throttle.
+    Rates { w: Vector3<f64>, throttle: f64 },
+    /// Attitude (world NWU from body FLU) and throttle.
+    Attitude { r: Matrix3<f64>, throttle: f64 },
+}
+
+/// Telemetry the FCU can stream, with PX4-like default intervals (s; None off).
+pub const STREAMS: [(u32, Option<f64>); 7] = [
+    (0, Some(1.0)),    // HEARTBEAT
+    (1, Some(1.0)),    // SYS_STATUS
+    (245, Some(1.0)),  // EXTENDED_SYS_STATE
+    (30, Some(0.02)),  // ATTITUDE
+    (31, None),        // ATTITUDE_QUATERNION
+    (32, Some(0.033)), // LOCAL_POSITION_NED
+    (105, None),       // HIGHRES_IMU
+];
+
+/// Something the plant must do because of a command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Injected {
+    /// MAV_CMD_INJECT_FAILURE on the motors: the actuator factor.
+    ActuatorLoss(f64),
+}
+
+pub struct Fcu {
+    pub system_id: u8,
+    pub loss_timeout: f64,
+    pub loss_action: LossAction,
+    pub injected_loss: f64,
+    pub ctl: FcuController,
+    pub gravity: f64,
+    pub mode: Px4Mode,
+    pub armed: bool,
+    pub landed: bool,
+    hold: Vector3<f64>,
+    hold_yaw: f64,
+    setpoint: Option<(f64, Setpoint)>,
+    stream_start: Option<f64>,
+    last_stream: f64,
+    air_time: f64,
+    ground_time: f64,
+    intervals: BTreeMap<u32, (Option<f64>, f64)>,
+    /// STATUSTEXTs to send, oldest first.
+    pub outbox: Vec<MavMessage>,
+    /// Mode and arming changes, for the log.
+    pub journal: Vec<(f64, String)>,
+    pub injected: Vec<Injected>,
+}
+
+fn ack(command: MavCmd, result: MavResult, to: (u8, u8)) -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command,
+        result,
+        progress: 0,
+        result_param2: 0,
+        target_system: to.0,
+        target_component: to.1,
+    })
+}
+
+impl Fcu {
+    pub fn new(
+        system_id: u8,
+        loss_timeout: f64,
+        loss_action: LossAction,
+        injected_loss: f64,
+        ctl: FcuController,
+        gravity: f64,
+    ) -> Self {
+        Fcu {
+            system_id,
+            loss_timeout,
+            loss_action,
+            injected_loss,
+            ctl,
+            gravity,
+            mode: Px4Mode::Position,
+            armed: false,
+            landed: true,
+            hold: Vector3::zeros(),
+            hold_yaw: 0.0,
+            setpoint: None,
+            stream_start: None,
+            last_stream: f64::NEG_INFINITY,
+            air_time: 0.0,
+            ground_time: 0.0,
+            intervals: STREAMS.iter().map(|&(id, iv)| (id, (iv, 0.0))).collect(),
+            outbox: Vec::new(),
+            journal: Vec::new(),
+            injected: Vec::new(),
+        }
+    }
+
+    fn say(&mut self, t: f64, severity: MavSeverity, text: String) {
+        self.journal.push((t, text.clone()));
+        self.outbox.push(status_text(severity, &text));
+    }
+
+    fn set_mode(&mut self, t: f64, m: Px4Mode, s: &FcuState) {
+        if m != self.mode {
+            self.say(
+                t,
+                MavSeverity::MAV_SEVERITY_INFO,
+                format!("mode {} -> {}", self.mode.name(), m.name()),
+            );
+        }
+        if m == Px4Mode::Position || m == Px4Mode::AutoLand {
+            self.hold = s.p;
+            self.hold_yaw = control::yaw_of(&s.r);
+        }
+        self.mode = m;
+    }
+
+    /// A setpoint stream of at least 2 Hz has run for a second.
+    pub fn stream_ok(&self, t: f64) -> bool {
+        matches!(self.stream_start, Some(s) if t - s >= 1.0) && t - self.last_stream <= 0.5
+    }
+
+    /// Time since the last setpoint, s.
+    pub fn setpoint_age(&self, t: f64) -> f64 {
+        t - self.last_stream
+    }
+
+    /// A message from the link; returns the replies.
+    pub fn handle(
+        &mut self,
+        t: f64,
+        from: (u8, u8),
+        msg: &MavMessage,
+        s: &FcuState,
+    ) -> Vec<MavMessage> {
+        let ours = |sys: u8, comp: u8| {
+            (sys == self.system_id || sys == 0) && (comp == AUTOPILOT_COMPONENT || comp == 0)
+        };
+        match msg {
+            MavMessage::SET_ATTITUDE_TARGET(d) if ours(d.target_system, d.target_component) => {
+                if t - self.last_stream > 0.5 {
+                    self.stream_start = Some(t);
+                }
+                self.last_stream = t;
+                let throttle = f64::from(d.thrust).clamp(0.0, 1.0);
+                let sp = if d
+                    .type_mask
+                    .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+                {
+                    let frd = Vector3::new(
+                        f64::from(d.body_roll_rate),
+                        f64::from(d.body_pitch_rate),
+                        f64::from(d.body_yaw_rate),
+                    );
+                    Setpoint::Rates {
+                        w: aeromanip::frames::body_frd_to_flu(&frd),
+                        throttle,
+                    }
+                } else {
+                    let q = d.q.map(f64::from);
+                    let q = aeromanip::frames::quaternion_ned_frd_to_nwu_flu(q);
+                    Setpoint::Attitude {
+                        r: control::rotation_of(q),
+                        throttle,
+                    }
+                };
+                self.setpoint = Some((t, sp));
+                vec![]
+            }
+            MavMessage::COMMAND_LONG(c) if ours(c.target_system, c.target_component) => {
+                let to = (from.0, from.1);
+                let (result, extra) = self.command(t, c, s);
+                let mut out = vec![ack(c.command, result, to)];
+                if let Some(text) = extra {
+                    let sev = if result == MavResult::MAV_RESULT_ACCEPTED {
+                        MavSeverity::MAV_SEVERITY_INFO
+                    } else {
+                        MavSeverity::MAV_SEVERITY_WARNING
+                    };
+                    self.journal.push((t, text.clone()));
+                    out.push(status_text(sev, &text));
+                }
+                out
+            }
+            _ => vec![],
+        }
+    }
+
+    fn command(
+        &mut self,
+        t: f64,
+        c: &COMMAND_LONG_DATA,
+        s: &FcuState,
+    ) -> (MavResult, Option<String>) {
+        use MavResult::*;
+        match c.command {
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                if c.param1 >= 0.5 {
+                    if self.armed {
+                        (MAV_RESULT_ACCEPTED, None)
+                    } else if !self.landed {
+                        (MAV_RESULT_DENIED, Some("Arming denied: not landed".into()))
+                    } else {
+                        self.armed = true;
+                        self.ctl.reset();
+                        self.journal.push((t, "armed".into()));
+                        (
+                            MAV_RESULT_ACCEPTED,
+                            Some("Armed by external command".into()),
+                        )
+                    }
+                } else if self.landed || (c.param2 - 21196.0).abs() < 0.5 {
+                    self.armed = false;
+                    self.journal.push((t, "disarmed".into()));
+                    (
+                        MAV_RESULT_ACCEPTED,
+                        Some("Disarmed by external command".into()),
+                    )
+                } else {
+                    (
+                        MAV_RESULT_DENIED,
+                        Some("Disarming denied: not landed".into()),
+                    )
+                }
+            }
+            MavCmd::MAV_CMD_DO_SET_MODE => {
+                let m = Px4Mode::from_main_sub(c.param2, c.param3);
+                match m {
+                    Px4Mode::Offboard => {
+                        if self.stream_ok(t) {
+                            self.set_mode(t, m, s);
+                            (MAV_RESULT_ACCEPTED, None)
+                        } else {
+                            (
+                                MAV_RESULT_DENIED,
+                                Some("Offboard rejected: no setpoint stream".into()),
+                            )
+                        }
+                    }
+                    Px4Mode::Position | Px4Mode::AutoLand | Px4Mode::AutoLoiter => {
+                        let m = if m == Px4Mode::AutoLoiter {
+                            Px4Mode::Position
+                        } else {
+                            m
+                        };
+                        self.set_mode(t, m, s);
+                        (MAV_RESULT_ACCEPTED, None)
+                    }
+                    _ => (
+                        MAV_RESULT_UNSUPPORTED,
+                        Some(format!("Mode {} not emulated", m.name())),
+                    ),
+                }
+            }
+            MavCmd::MAV_CMD_NAV_LAND => {
+                self.set_mode(t, Px4Mode::AutoLand, s);
+                (MAV_RESULT_ACCEPTED, None)
+            }
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                let id = c.param1 as u32;
+                let Some(entry) = self.intervals.get_mut(&id) else {
+                    return (
+                        MAV_RESULT_DENIED,
+                        Some(format!("Message {id} not streamed")),
+                    );
+                };
+                let default = STREAMS.iter().find(|x| x.0 == id).and_then(|x| x.1);
+                entry.0 = match c.param2 {
+                    v if v < 0.0 => None,
+                    0.0 => default,
+                    v => Some((f64::from(v) * 1e-6).max(1e-3)),
+                };
+                entry.1 = t;
+                (MAV_RESULT_ACCEPTED, None)
+            }
+            MavCmd::MAV_CMD_INJECT_FAILURE => {
+                // Unit 101 = motors; any failure type scales N by the configured factor.
+                if (c.param1 - 101.0).abs() < 0.5 {
+                    self.injected
+                        .push(Injected::ActuatorLoss(self.injected_loss));
+                    (
+                        MAV_RESULT_ACCEPTED,
+                        Some(format!(
+                            "Failure injected: actuators x{}",
+                            self.injected_loss
+                        )),
+                    )
+                } else {
+                    (MAV_RESULT_UNSUPPORTED, None)
+                }
+            }
+            _ => (MAV_RESULT_UNSUPPORTED, None),
+        }
+    }
+
+    /// Message ids due at `t`.
+    pub fn due(&mut self, t: f64) -> Vec<u32> {
+        let mut out = Vec::new();
+        for (id, (iv, next)) in self.intervals.iter_mut() {
+            if let Some(iv) = iv {
+                if t + 1e-9 >= *next {
+                    out.push(*id);
+                    *next = if t - *next > *iv {
+                        t + *iv
+                    } else {
+                        *next + *iv
+                    };
+                }
+            }
+        }
+        out
+    }
+
+    /// Streaming interval of a message, s.
+    pub fn interval(&self, id: u32) -> Option<f64> {
+        self.intervals.get(&id).and_then(|x| x.0)
+    }
+
+    /// One control step: rotor force commands (identical-rotor mixer).
+    pub fn control(&mut self, t: f64, dt: f64, s: &FcuState, contacts: usize) -> [f64; 4] {
+        // Land detector: the feet on the ground, still, for a while.
+        if contacts >= 3 && s.v.norm() < 0.2 {
+            self.ground_time += dt;
+            self.air_time = 0.0;
+        } else if contacts == 0 {
+            self.air_time += dt;
+            self.ground_time = 0.0;
+        }
+        if self.landed && self.air_time > 0.2 {
+            self.landed = false;
+            self.journal.push((t, "in air".into()));
+        }
+        if !self.landed && self.ground_time > 0.5 {
+            self.landed = true;
+            self.journal.push((t, "landed".into()));
+            if self.mode == Px4Mode::AutoLand && self.armed {
+                self.armed = false;
+                self.say(
+                    t,
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "Landing detected, disarmed".into(),
+                );
+            }
+        }
+        if !self.armed {
+            return [0.0; 4];
+        }
+        // Offboard loss.
+        if self.mode == Px4Mode::Offboard && self.setpoint_age(t) > self.loss_timeout {
+            let to = match self.loss_action {
+                LossAction::Hold => Px4Mode::Position,
+                LossAction::Land => Px4Mode::AutoLand,
+            };
+            self.say(
+                t,
+                MavSeverity::MAV_SEVERITY_WARNING,
+                format!("Offboard lost, {}", to.name()),
+            );
+            self.set_mode(t, to, s);
+        }
+        let idle = 0.05;
+        let (w_sp, throttle) = match self.mode {
+            Px4Mode::Offboard => match self.setpoint.clone() {
+                Some((_, Setpoint::Rates { w, throttle })) => (w, throttle),
+                Some((_, Setpoint::Attitude { r, throttle })) => {
+                    (self.ctl.attitude_rates(s, &r), throttle)
+                }
+                None => (Vector3::zeros(), idle),
+            },
+            Px4Mode::AutoLand if !self.landed => {
+                let (r, thr) = self.ctl.position(
+                    s,
+                    &self.hold,
+                    Some(-self.ctl.gains.land_speed),
+                    self.hold_yaw,
+                    self.gravity,
+                    dt,
+                );
+                (self.ctl.attitude_rates(s, &r), thr)
+            }
+            _ if self.landed => (Vector3::zeros(), idle),
+            _ => {
+                let (r, thr) =
+                    self.ctl
+                        .position(s, &self.hold, None, self.hold_yaw, self.gravity, dt);
+                (self.ctl.attitude_rates(s, &r), thr)
+            }
+        };
+        self.ctl.rates(s, w_sp, throttle.max(idle), dt)
+    }
+
+    pub fn heartbeat(&self) -> MavMessage {
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if self.armed {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: self.mode.custom_mode(),
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: base,
+            system_status: if self.armed {
+                MavState::MAV_STATE_ACTIVE
+            } else {
+                MavState::MAV_STATE_STANDBY
+            },
+            mavlink_version: 3,
+        })
+    }
+
+    pub fn extended_sys_state(&self) -> MavMessage {
+        MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+            vtol_state: MavVtolState::MAV_VTOL_STATE_MC,
+            landed_state: if self.landed {
+                MavLandedState::MAV_LANDED_STATE_ON_GROUND
+            } else if self.mode == Px4Mode::AutoLand {
+                MavLandedState::MAV_LANDED_STATE_LANDING
+            } else {
+                MavLandedState::MAV_LANDED_STATE_IN_AIR
+            },
+        })
+    }
+}
