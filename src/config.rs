@@ -22,6 +22,74 @@ pub struct Config {
     pub control: ControlGains,
     pub servos: Servos,
     pub ik: IkSettings,
+    pub daemon: DaemonSettings,
+}
+
+/// Which autopilot firmware the FCU runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Profile {
+    Px4,
+    Ardupilot,
+}
+
+/// What the control loop sends the FCU (docs/control.md, "Actuation modes").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActuationMode {
+    /// Body rates and thrust (the FCU runs its rate loop only).
+    Rates,
+    /// Attitude quaternion and thrust (the FCU's attitude loop stands in for σ).
+    Attitude,
+}
+
+/// When the control loop ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TickSource {
+    /// On a timer at `rate_hz`.
+    Timer,
+    /// On every HIGHRES_IMU sample (lockstep SITL).
+    Telemetry,
+}
+
+/// The companion daemon (`aeromanip run`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaemonSettings {
+    pub profile: Profile,
+    /// `udpin:host:port` or `udpout:host:port` (a serial device on the vehicle).
+    pub fcu: String,
+    /// Ground-station endpoint, `udpout:host:port` or `udpin:host:port`.
+    pub gcs: String,
+    /// The SSC-32's serial device (a pty in the SITL).
+    pub servo_port: String,
+    pub servo_baud: u32,
+    /// Servo commands per second.
+    pub servo_rate_hz: f64,
+    pub tick: TickSource,
+    /// Control rate with the timer, Hz.
+    pub rate_hz: f64,
+    /// Rate asked of ATTITUDE, LOCAL_POSITION_NED and HIGHRES_IMU, Hz.
+    pub telemetry_hz: f64,
+    pub actuation: ActuationMode,
+    /// The controller's tuning for this vehicle (relative to this file).
+    pub gains: String,
+    /// The trajectory flown on MAV_CMD_MISSION_START (relative to this file).
+    pub trajectory: String,
+    /// The FCU's rate-loop bandwidth kω, rad/s.
+    pub rate_bandwidth: f64,
+    /// Largest body rate sent, rad/s.
+    pub max_body_rate: f64,
+    /// Our guess of the FCU's thrust curve.
+    pub thrust_max: f64,
+    pub thrust_model_factor: f64,
+    /// Climb speed of the take-off to the trajectory's start, m/s.
+    pub takeoff_speed: f64,
+    /// Telemetry older than this counts as lost, s.
+    pub link_timeout: f64,
+    /// Directory for the daemon's log (relative to the working directory).
+    pub log_dir: String,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -336,6 +404,36 @@ impl Config {
                 s.gripper.channel as f64,
                 "servo channels must be distinct".into(),
             );
+        }
+
+        let d = &self.daemon;
+        v.in_range_open_low("daemon.rate_hz", d.rate_hz, 0.0, 10_000.0);
+        v.in_range_open_low("daemon.telemetry_hz", d.telemetry_hz, 0.0, 1_000.0);
+        v.in_range_open_low("daemon.servo_rate_hz", d.servo_rate_hz, 0.0, 500.0);
+        v.positive("daemon.rate_bandwidth", d.rate_bandwidth);
+        v.positive("daemon.max_body_rate", d.max_body_rate);
+        v.positive("daemon.thrust_max", d.thrust_max);
+        v.in_range(
+            "daemon.thrust_model_factor",
+            d.thrust_model_factor,
+            0.0,
+            1.0,
+        );
+        v.positive("daemon.takeoff_speed", d.takeoff_speed);
+        v.positive("daemon.link_timeout", d.link_timeout);
+        v.positive("daemon.servo_baud", f64::from(d.servo_baud));
+        for (key, addr) in [("daemon.fcu", &d.fcu), ("daemon.gcs", &d.gcs)] {
+            if !(addr.starts_with("udpin:")
+                || addr.starts_with("udpout:")
+                || addr.starts_with("serial:"))
+            {
+                v.problems.push(Problem {
+                    line: None,
+                    key: key.to_string(),
+                    value: addr.clone(),
+                    why: "must be udpin:host:port, udpout:host:port or serial:/dev/…:baud".into(),
+                });
+            }
         }
 
         v.in_range_open_low("ik.dt", self.ik.dt, 0.0, 0.1);

@@ -15,5 +15,6 @@ pub mod mav;
 pub mod rotation;
 pub mod servo;
 pub mod ssc32;
+pub mod supervisor;
 pub mod tracker;
 pub mod trajectory;

@@ -1,6 +1,7 @@
 //! `aeromanip`: the command-line entry point.
 
 mod cli;
+mod daemon;
 
 use clap::Parser;
 use std::process::ExitCode;

@@ -3,6 +3,7 @@
 //! section VII, and (later) the FCU and SSC-32 emulators.
 
 pub mod fcu;
+pub mod live;
 pub mod plant;
 pub mod plot;
 pub mod pty;

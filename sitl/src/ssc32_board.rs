@@ -25,7 +25,6 @@ pub struct Board {
     pub commands: u64,
 }
 
-
 impl Board {
     pub fn malformed(&self) -> u64 {
         self.parser.malformed

@@ -2,6 +2,7 @@
 //! to stderr. Exit codes: 0 success, 1 the trajectory cannot be tracked or
 //! flown, 2 bad input or configuration.
 
+mod daemon;
 mod kin;
 mod track;
 
@@ -51,6 +52,10 @@ pub enum Command {
         #[command(flatten)]
         run: TrackArgs,
     },
+    /// The companion daemon: FCU link, GCS link, servos, control loop.
+    Run(daemon::RunArgs),
+    /// One command: the SITL, the daemon against it, a whole flight, metrics.
+    Demo(daemon::DemoArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -98,5 +103,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Ik => kin::ik(&cfg),
         Command::IkTrack { run, out } => track::ik_track(&cfg, &run, Some(&out)),
         Command::DryRun { run } => track::ik_track(&cfg, &run, None),
+        Command::Run(a) => daemon::run(cfg, &cli.config, &a),
+        Command::Demo(a) => daemon::demo(cfg, &cli.config, &a),
     }
 }

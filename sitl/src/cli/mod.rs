@@ -1,7 +1,9 @@
 //! Command-line front end.
 
 mod open_loop;
+mod run;
 mod sampling;
+mod score;
 mod sim;
 mod sweep;
 
@@ -22,12 +24,16 @@ struct Cli {
 enum Cmd {
     /// Integrate the plant under tabulated inputs (for checks against other tools).
     OpenLoop(open_loop::Args),
+    /// The live SITL: a PX4-like FCU over MAVLink/UDP and an SSC-32 on a pty.
+    Run(run::Args),
     /// The paper's section VII scenario, closed loop, offline.
     Sim(sim::SimArgs),
     /// The scenario flown many times against perturbed plants, in parallel.
     Sweep(sweep::Args),
     /// The control rate below which each loop of a tuning goes unstable.
     Sampling(sampling::Args),
+    /// Score a live flight: ground truth against the daemon's references.
+    Score(score::Args),
 }
 
 /// Failures that are the input's fault exit with 2, the run's with 1.
@@ -46,9 +52,11 @@ pub fn main() -> i32 {
     let cli = Cli::parse();
     let r = match cli.cmd {
         Cmd::OpenLoop(a) => open_loop::run(a),
+        Cmd::Run(a) => run::run(a),
         Cmd::Sim(a) => sim::run(a),
         Cmd::Sweep(a) => sweep::run(a),
         Cmd::Sampling(a) => sampling::run(a),
+        Cmd::Score(a) => score::run(a),
     };
     match r {
         Ok(()) => 0,

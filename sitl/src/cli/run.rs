@@ -1,0 +1,66 @@
+//! `aeromanip-sitl run`: the live SITL (FCU over MAVLink/UDP, SSC-32 on a pty).
+
+use super::Failure;
+use aeromanip_sitl::live::{run as run_live, RunArgs, SitlConfig};
+use anyhow::anyhow;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long, default_value = "config/sitl.toml")]
+    config: PathBuf,
+    /// Advance only when the setpoint answering the last sample has arrived.
+    #[arg(long)]
+    lockstep: bool,
+    /// Real-time factor when not in lockstep.
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Stop after this much simulated time, s.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Directory for truth.csv and summary.json.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Where telemetry goes (host:port), instead of the file's.
+    #[arg(long)]
+    fcu_address: Option<String>,
+    /// Where the SSC-32 pty is linked, instead of the file's.
+    #[arg(long)]
+    servo_link: Option<String>,
+    #[arg(long)]
+    system_id: Option<u8>,
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+pub fn run(a: Args) -> Result<(), Failure> {
+    if !(a.speed > 0.0 && a.speed.is_finite()) {
+        return Err(Failure::Input(anyhow!(
+            "--speed {}: must be positive",
+            a.speed
+        )));
+    }
+    let (cfg, vehicle) = SitlConfig::load(&a.config)?;
+    let args = RunArgs {
+        lockstep: a.lockstep,
+        speed: a.speed,
+        duration: a.duration,
+        out: a.out,
+        fcu_address: a.fcu_address,
+        servo_link: a.servo_link,
+        system_id: a.system_id,
+        seed: a.seed,
+    };
+    let s = run_live(&cfg, &vehicle, &args).map_err(Failure::Run)?;
+    println!("{}", serde_json::to_string(&s).expect("serialises"));
+    eprintln!(
+        "sitl: {:.1} s simulated in {:.1} s wall ({:.1}x); setpoint latency median {:.3} ms, p99 {:.3} ms over {} samples",
+        s.sim_seconds,
+        s.wall_seconds,
+        s.sim_seconds / s.wall_seconds.max(1e-9),
+        s.latency_median_ms,
+        s.latency_p99_ms,
+        s.latency_samples
+    );
+    Ok(())
+}

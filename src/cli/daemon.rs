@@ -1,0 +1,358 @@
+//! `aeromanip run` (the daemon) and `aeromanip demo` (the daemon against the
+//! SITL, one command).
+
+use crate::daemon::{self, Options};
+use aeromanip::config::{Config, TickSource};
+use anyhow::{bail, Context, Result};
+use mavlink::dialects::common::{MavCmd, MavResult};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// FCU address instead of daemon.fcu (udpin:host:port, udpout:host:port).
+    #[arg(long)]
+    pub fcu: Option<String>,
+    /// GCS address instead of daemon.gcs.
+    #[arg(long)]
+    pub gcs: Option<String>,
+    /// Servo serial device instead of daemon.servo_port.
+    #[arg(long)]
+    pub servo_port: Option<String>,
+    /// Tick on the FCU's HIGHRES_IMU samples (lockstep SITL) instead of a timer.
+    #[arg(long)]
+    pub tick_on_telemetry: bool,
+    /// Control rate (timer) instead of daemon.rate_hz.
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// Telemetry rate asked of the FCU instead of daemon.telemetry_hz.
+    #[arg(long)]
+    pub telemetry_hz: Option<f64>,
+    /// Log directory instead of daemon.log_dir.
+    #[arg(long)]
+    pub log_dir: Option<PathBuf>,
+}
+
+pub fn init_tracing() {
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+}
+
+fn apply(cfg: &mut Config, a: &RunArgs) -> Result<()> {
+    let d = &mut cfg.daemon;
+    if let Some(v) = &a.fcu {
+        d.fcu = v.clone();
+    }
+    if let Some(v) = &a.gcs {
+        d.gcs = v.clone();
+    }
+    if let Some(v) = &a.servo_port {
+        d.servo_port = v.clone();
+    }
+    if a.tick_on_telemetry {
+        d.tick = TickSource::Telemetry;
+    }
+    if let Some(r) = a.rate {
+        if !(r > 0.0 && r <= 10_000.0) {
+            bail!("--rate {r}: must lie in (0, 10000] Hz");
+        }
+        d.rate_hz = r;
+    }
+    if let Some(r) = a.telemetry_hz {
+        if !(r > 0.0 && r <= 1000.0) {
+            bail!("--telemetry-hz {r}: must lie in (0, 1000] Hz");
+        }
+        d.telemetry_hz = r;
+    }
+    if let Some(l) = &a.log_dir {
+        d.log_dir = l.display().to_string();
+    }
+    Ok(())
+}
+
+fn config_dir(path: &Option<PathBuf>) -> PathBuf {
+    match path {
+        Some(p) => p
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from(".")),
+        // The embedded config names files under config/ of the working tree.
+        None => PathBuf::from("config"),
+    }
+}
+
+pub fn run(mut cfg: Config, config_path: &Option<PathBuf>, a: &RunArgs) -> Result<ExitCode> {
+    apply(&mut cfg, a)?;
+    init_tracing();
+    let opts = Options {
+        config_dir: config_dir(config_path),
+        log_dir: PathBuf::from(&cfg.daemon.log_dir),
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(daemon::run_until_signal(cfg, opts))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Run directory (default runs/demo-<unix time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Real time at 250 Hz instead of lockstep at 1 kHz.
+    #[arg(long)]
+    pub realtime: bool,
+    /// The SITL binary (default: next to this one).
+    #[arg(long)]
+    pub sitl: Option<PathBuf>,
+    #[arg(long, default_value = "config/sitl.toml")]
+    pub sitl_config: PathBuf,
+    /// GCS address (a ground station may attach here at any time).
+    #[arg(long, default_value = "udpout:127.0.0.1:14550")]
+    pub gcs: String,
+}
+
+fn free_udp_port() -> Result<u16> {
+    let s = std::net::UdpSocket::bind("127.0.0.1:0")?;
+    Ok(s.local_addr()?.port())
+}
+
+pub fn demo(mut cfg: Config, config_path: &Option<PathBuf>, a: &DemoArgs) -> Result<ExitCode> {
+    init_tracing();
+    let out = a.out.clone().unwrap_or_else(|| {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        PathBuf::from(format!("runs/demo-{secs}"))
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("{}: cannot create", out.display()))?;
+    let sitl = match &a.sitl {
+        Some(p) => p.clone(),
+        None => std::env::current_exe()?.with_file_name("aeromanip-sitl"),
+    };
+    if !sitl.exists() {
+        bail!(
+            "{}: no SITL binary (build it: cargo build --release --workspace)",
+            sitl.display()
+        );
+    }
+    let port = free_udp_port()?;
+    let servo = out.join("ssc32");
+    cfg.daemon.fcu = format!("udpin:127.0.0.1:{port}");
+    cfg.daemon.gcs = a.gcs.clone();
+    cfg.daemon.servo_port = servo.display().to_string();
+    cfg.daemon.log_dir = out.display().to_string();
+    if a.realtime {
+        cfg.daemon.tick = TickSource::Timer;
+        cfg.daemon.rate_hz = 250.0;
+        cfg.daemon.telemetry_hz = 250.0;
+    } else {
+        cfg.daemon.tick = TickSource::Telemetry;
+        cfg.daemon.telemetry_hz = 1000.0;
+    }
+    let mut cmd = std::process::Command::new(&sitl);
+    cmd.args(["run", "--config"])
+        .arg(&a.sitl_config)
+        .args([
+            "--fcu-address",
+            &format!("127.0.0.1:{port}"),
+            "--servo-link",
+        ])
+        .arg(&servo)
+        .arg("--out")
+        .arg(out.join("sitl"));
+    if !a.realtime {
+        // Lockstep while setpoints stream; the quiet phases (before take-off,
+        // the landing) run 10x real time.
+        cmd.args(["--lockstep", "--speed", "10"]);
+    }
+    let log = std::fs::File::create(out.join("sitl.log"))?;
+    cmd.stderr(log).stdout(std::process::Stdio::piped());
+    let child = cmd
+        .spawn()
+        .with_context(|| format!("{}: cannot start", sitl.display()))?;
+    tracing::info!(sitl = %sitl.display(), pid = child.id(), port, run = %out.display(), "SITL started");
+
+    let opts = Options {
+        config_dir: config_dir(config_path),
+        log_dir: out.clone(),
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let wall = Instant::now();
+    let flown = rt.block_on(fly_demo(cfg, opts));
+    // Stop the SITL and collect its summary.
+    // SAFETY: sending SIGTERM to our own child.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGTERM);
+    }
+    let output = child.wait_with_output()?;
+    let wall = wall.elapsed().as_secs_f64();
+    flown?;
+    let summary: serde_json::Value =
+        serde_json::from_slice(&output.stdout).unwrap_or(serde_json::Value::Null);
+    let score = std::process::Command::new(&sitl)
+        .args(["score", "--truth"])
+        .arg(out.join("sitl/truth.csv"))
+        .arg("--daemon-log")
+        .arg(out.join("daemon.csv"))
+        .arg("--out")
+        .arg(&out)
+        .status()?;
+    let sim = summary["sim_seconds"].as_f64().unwrap_or(f64::NAN);
+    println!(
+        "demo: {:.1} s flown in {:.1} s wall ({:.1}x real time); setpoint latency median {:.3} ms, p99 {:.3} ms ({} samples); run directory {}",
+        sim,
+        wall,
+        sim / wall,
+        summary["latency_median_ms"].as_f64().unwrap_or(f64::NAN),
+        summary["latency_p99_ms"].as_f64().unwrap_or(f64::NAN),
+        summary["latency_samples"],
+        out.display()
+    );
+    Ok(if score.success() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+/// The demo flight: wait for the links, take off, fly the trajectory with
+/// the paper's events, land, stop.
+async fn fly_demo(cfg: Config, opts: Options) -> Result<()> {
+    let (h, joined) = daemon::start(cfg, opts).await?;
+    let tty = std::io::stderr().is_terminal();
+    let wait = |what: &'static str,
+                limit: f64,
+                pred: Box<dyn Fn(&daemon::control::Snapshot) -> bool + Send>| {
+        let mut rx = h.state.clone();
+        async move {
+            let start = Instant::now();
+            loop {
+                if pred(&rx.borrow()) {
+                    return Ok(());
+                }
+                if start.elapsed().as_secs_f64() > limit {
+                    bail!("demo: timed out waiting for {what}");
+                }
+                let _ = tokio::time::timeout(Duration::from_millis(200), rx.changed()).await;
+            }
+        }
+    };
+    let result: Result<()> = async {
+        wait(
+            "the FCU and the servo controller",
+            30.0,
+            Box::new(|s| s.fcu_system.is_some() && s.servo_alive),
+        )
+        .await?;
+        let r = h.command(MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0; 7]).await;
+        anyhow::ensure!(
+            r == MavResult::MAV_RESULT_ACCEPTED,
+            "takeoff refused: {r:?}"
+        );
+        wait(
+            "the take-off",
+            120.0,
+            Box::new(|s| s.state == aeromanip::supervisor::State::Hovering),
+        )
+        .await?;
+        let r = h.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]).await;
+        anyhow::ensure!(
+            r == MavResult::MAV_RESULT_ACCEPTED,
+            "mission start refused: {r:?}"
+        );
+        // The paper's events, on trajectory time.
+        let mut fired = [false; 3];
+        let mut rx = h.state.clone();
+        let mut last_print = Instant::now();
+        let mut tracked = false;
+        loop {
+            let s = *rx.borrow();
+            tracked |= s.state == aeromanip::supervisor::State::Tracking;
+            if tracked && s.state == aeromanip::supervisor::State::Hovering {
+                break;
+            }
+            if s.state == aeromanip::supervisor::State::Failsafe
+                || s.state == aeromanip::supervisor::State::Idle
+            {
+                bail!("demo: the flight ended in {}", s.state);
+            }
+            let tt = s.trajectory_time;
+            if tt >= 15.0 && !fired[0] {
+                fired[0] = true;
+                inject_failure(&h).await;
+            }
+            if tt >= 20.0 && !fired[1] {
+                fired[1] = true;
+                h.command(
+                    MavCmd::MAV_CMD_DO_GRIPPER,
+                    [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                )
+                .await;
+            }
+            if tt >= 40.0 && !fired[2] {
+                fired[2] = true;
+                h.command(
+                    MavCmd::MAV_CMD_DO_GRIPPER,
+                    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                )
+                .await;
+            }
+            if last_print.elapsed() > Duration::from_millis(500) {
+                last_print = Instant::now();
+                if tty {
+                    eprint!(
+                        "\rdemo: {} trajectory {:5.1} / {:.0} s  ",
+                        s.state, tt, s.trajectory_duration
+                    );
+                } else {
+                    tracing::info!(state = %s.state, trajectory_time = tt, "demo progress");
+                }
+            }
+            let _ = tokio::time::timeout(Duration::from_millis(100), rx.changed()).await;
+        }
+        if tty {
+            eprintln!();
+        }
+        let r = h.command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]).await;
+        anyhow::ensure!(r == MavResult::MAV_RESULT_ACCEPTED, "land refused: {r:?}");
+        wait(
+            "landing and disarm",
+            120.0,
+            Box::new(|s| s.state == aeromanip::supervisor::State::Idle),
+        )
+        .await?;
+        Ok(())
+    }
+    .await;
+    let _ = h.shutdown.send(true);
+    joined.await??;
+    result
+}
+
+async fn inject_failure(h: &daemon::Handle) {
+    use mavlink::dialects::common::COMMAND_LONG_DATA;
+    let m = aeromanip::mav::MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: 101.0, // FAILURE_UNIT_SYSTEM_MOTOR
+        param2: 3.0,   // FAILURE_TYPE_SLOW
+        command: MavCmd::MAV_CMD_INJECT_FAILURE,
+        target_system: 0,
+        target_component: 1,
+        ..Default::default()
+    });
+    let _ = h.to_fcu.send(m).await;
+    tracing::info!("actuator loss injected");
+}

@@ -1,0 +1,91 @@
+//! The SSC-32 serial port, on a thread of its own (blocking I/O): writes the
+//! moves it is given, polls QP at 2 Hz to know the board is alive, and holds
+//! the arm where it is when told to stop.
+
+use aeromanip::ssc32::{encode, Command};
+use std::io::{Read, Write};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+pub struct ServoPort {
+    pub tx: mpsc::Sender<Command>,
+    pub alive: Arc<AtomicBool>,
+    pub handle: std::thread::JoinHandle<()>,
+}
+
+/// Open `path` and serve it until the sender is dropped.
+pub fn spawn(path: String, baud: u32, channels: Vec<u8>) -> ServoPort {
+    let (tx, rx) = mpsc::channel::<Command>();
+    let alive = Arc::new(AtomicBool::new(false));
+    let flag = alive.clone();
+    let handle = std::thread::spawn(move || {
+        let mut port: Option<Box<dyn serialport::SerialPort>> = None;
+        let mut last_poll = Instant::now() - Duration::from_secs(10);
+        let mut last_try = Instant::now() - Duration::from_secs(10);
+        let mut last_answer = Instant::now() - Duration::from_secs(10);
+        loop {
+            if port.is_none() && last_try.elapsed() > Duration::from_millis(500) {
+                last_try = Instant::now();
+                match serialport::new(&path, baud)
+                    .timeout(Duration::from_millis(1))
+                    .open()
+                {
+                    Ok(p) => {
+                        tracing::info!(port = %path, baud, "servo controller port open");
+                        port = Some(p);
+                    }
+                    Err(e) => tracing::debug!(port = %path, error = %e, "servo port not open yet"),
+                }
+            }
+            // Take everything queued; only the newest move matters (a stale
+            // target is never sent after a fresher one).
+            let mut latest = match rx.recv_timeout(Duration::from_millis(5)) {
+                Ok(c) => Some(c),
+                Err(mpsc::RecvTimeoutError::Timeout) => None,
+                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            };
+            let mut closed = false;
+            loop {
+                match rx.try_recv() {
+                    Ok(c) => latest = Some(c),
+                    Err(mpsc::TryRecvError::Empty) => break,
+                    Err(mpsc::TryRecvError::Disconnected) => {
+                        closed = true;
+                        break;
+                    }
+                }
+            }
+            if let (Some(cmd), Some(p)) = (latest.as_ref(), port.as_mut()) {
+                if let Err(e) = p.write_all(&encode(cmd)) {
+                    tracing::warn!(error = %e, "servo write failed; reopening");
+                    port = None;
+                }
+            }
+            if let Some(p) = port.as_mut() {
+                if last_poll.elapsed() > Duration::from_millis(500) {
+                    last_poll = Instant::now();
+                    let _ = p.write_all(&encode(&Command::QueryPulse {
+                        channels: channels.clone(),
+                    }));
+                }
+                let mut buf = [0u8; 64];
+                if let Ok(n) = p.read(&mut buf) {
+                    if n > 0 {
+                        last_answer = Instant::now();
+                    }
+                }
+            }
+            flag.store(
+                last_answer.elapsed() < Duration::from_millis(1500),
+                Ordering::Relaxed,
+            );
+            if closed {
+                break;
+            }
+        }
+        tracing::info!("servo port closed");
+    });
+    ServoPort { tx, alive, handle }
+}

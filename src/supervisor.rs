@@ -1,0 +1,346 @@
+//! The companion's flight states and every transition between them, in one
+//! place: driven by commands (from a ground station or the demo) and by what
+//! the FCU reports. Pure: time and FCU status are arguments.
+
+use std::fmt;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum State {
+    /// On the ground, disarmed (or armed by someone else, idle).
+    Idle,
+    /// Streaming, arming, switching to OFFBOARD, climbing to the start.
+    TakingOff,
+    /// At the trajectory's start (or its end), holding the pose.
+    Hovering,
+    Tracking,
+    /// Paused mid-trajectory, holding the pose it had.
+    Holding,
+    /// The FCU's AUTO.LAND is bringing it down; setpoints stopped.
+    Landing,
+    /// Link lost or the FCU left OFFBOARD on its own; setpoints stopped,
+    /// the FCU's own failsafe flies.
+    Failsafe,
+}
+
+impl State {
+    pub fn name(self) -> &'static str {
+        match self {
+            State::Idle => "IDLE",
+            State::TakingOff => "TAKING_OFF",
+            State::Hovering => "HOVERING",
+            State::Tracking => "TRACKING",
+            State::Holding => "HOLDING",
+            State::Landing => "LANDING",
+            State::Failsafe => "FAILSAFE",
+        }
+    }
+
+    /// Whether the control loop streams setpoints in this state.
+    pub fn streams(self) -> bool {
+        matches!(
+            self,
+            State::TakingOff | State::Hovering | State::Tracking | State::Holding
+        )
+    }
+}
+
+impl fmt::Display for State {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Command {
+    Takeoff,
+    Start,
+    Pause,
+    Resume,
+    Land,
+    /// true: close.
+    Gripper(bool),
+}
+
+/// What the companion knows about the FCU and its other links.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Status {
+    pub fcu_link: bool,
+    pub servo_link: bool,
+    pub armed: bool,
+    pub offboard: bool,
+    pub landed: bool,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Decision {
+    Accepted,
+    /// Makes no sense now (MAV_RESULT_DENIED).
+    Denied(String),
+    /// Would make sense shortly (MAV_RESULT_TEMPORARILY_REJECTED).
+    TemporarilyRejected(String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transition {
+    pub at: f64,
+    pub from: State,
+    pub to: State,
+    pub why: String,
+}
+
+/// Progress the control task reports.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Progress {
+    pub takeoff_done: bool,
+    pub trajectory_done: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct Supervisor {
+    state: State,
+    since: f64,
+    /// OFFBOARD and armed have been seen since the take-off began.
+    airborne_control: bool,
+    pub transitions: Vec<Transition>,
+}
+
+impl Default for Supervisor {
+    fn default() -> Self {
+        Supervisor {
+            state: State::Idle,
+            since: 0.0,
+            airborne_control: false,
+            transitions: Vec::new(),
+        }
+    }
+}
+
+impl Supervisor {
+    pub fn state(&self) -> State {
+        self.state
+    }
+
+    /// Time the current state was entered.
+    pub fn since(&self) -> f64 {
+        self.since
+    }
+
+    fn go(&mut self, t: f64, to: State, why: impl Into<String>) -> Transition {
+        let tr = Transition {
+            at: t,
+            from: self.state,
+            to,
+            why: why.into(),
+        };
+        self.state = to;
+        self.since = t;
+        if to == State::TakingOff {
+            self.airborne_control = false;
+        }
+        self.transitions.push(tr.clone());
+        tr
+    }
+
+    /// A command; returns the decision and the transition it caused.
+    pub fn command(&mut self, t: f64, c: Command, s: &Status) -> (Decision, Option<Transition>) {
+        use Decision::*;
+        use State::*;
+        let st = self.state;
+        let deny = |why: &str| (Denied(why.to_string()), None);
+        match c {
+            Command::Takeoff => match st {
+                Idle if !s.fcu_link => (TemporarilyRejected("no FCU heartbeat".into()), None),
+                Idle if !s.landed => deny("FCU reports not landed"),
+                Idle => (Accepted, Some(self.go(t, TakingOff, "takeoff command"))),
+                _ => deny(&format!("cannot take off in {st}")),
+            },
+            Command::Start => match st {
+                Hovering => (Accepted, Some(self.go(t, Tracking, "mission start"))),
+                Tracking => deny("already tracking"),
+                _ => deny(&format!("take off first ({st})")),
+            },
+            Command::Pause => match st {
+                Tracking => (Accepted, Some(self.go(t, Holding, "pause"))),
+                _ => deny(&format!("nothing to pause in {st}")),
+            },
+            Command::Resume => match st {
+                Holding => (Accepted, Some(self.go(t, Tracking, "resume"))),
+                _ => deny(&format!("nothing to resume in {st}")),
+            },
+            Command::Land => match st {
+                TakingOff | Hovering | Tracking | Holding | Failsafe => {
+                    (Accepted, Some(self.go(t, Landing, "land command")))
+                }
+                Landing => (Accepted, None),
+                Idle => deny("already on the ground"),
+            },
+            Command::Gripper(_) => {
+                if s.servo_link {
+                    (Accepted, None)
+                } else {
+                    (
+                        TemporarilyRejected("servo controller not answering".into()),
+                        None,
+                    )
+                }
+            }
+        }
+    }
+
+    /// Link health and progress; returns the transition, if any.
+    pub fn update(&mut self, t: f64, s: &Status, p: Progress) -> Option<Transition> {
+        use State::*;
+        let st = self.state;
+        if st.streams() && st != TakingOff && !s.fcu_link {
+            return Some(self.go(t, Failsafe, "FCU link lost"));
+        }
+        match st {
+            TakingOff => {
+                if !s.fcu_link {
+                    return Some(self.go(t, Failsafe, "FCU link lost during takeoff"));
+                }
+                if s.armed && s.offboard {
+                    self.airborne_control = true;
+                } else if self.airborne_control {
+                    return Some(self.go(t, Failsafe, "FCU left OFFBOARD during takeoff"));
+                } else if t - self.since > 10.0 {
+                    return Some(self.go(t, Idle, "FCU did not arm or enter OFFBOARD within 10 s"));
+                }
+                if p.takeoff_done {
+                    return Some(self.go(t, Hovering, "at the trajectory's start"));
+                }
+                None
+            }
+            Hovering | Tracking | Holding if !(s.armed && s.offboard) => {
+                Some(self.go(t, Failsafe, "FCU left OFFBOARD"))
+            }
+            Tracking if p.trajectory_done => Some(self.go(t, Hovering, "trajectory complete")),
+            Landing | Failsafe if s.landed && !s.armed => {
+                Some(self.go(t, Idle, "landed and disarmed"))
+            }
+            _ => None,
+        }
+    }
+
+    /// Whether the take-off's climb may begin (the FCU follows our setpoints).
+    pub fn in_control(&self) -> bool {
+        self.airborne_control
+            || matches!(
+                self.state,
+                State::Hovering | State::Tracking | State::Holding
+            )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ok() -> Status {
+        Status {
+            fcu_link: true,
+            servo_link: true,
+            armed: false,
+            offboard: false,
+            landed: true,
+        }
+    }
+
+    #[test]
+    fn a_whole_flight() {
+        let mut s = Supervisor::default();
+        let mut st = ok();
+        assert_eq!(
+            s.command(0.0, Command::Start, &st).0,
+            Decision::Denied("take off first (IDLE)".into())
+        );
+        assert_eq!(s.command(0.0, Command::Takeoff, &st).0, Decision::Accepted);
+        assert!(s.state().streams());
+        assert_eq!(s.update(1.0, &st, Progress::default()), None);
+        st.armed = true;
+        st.offboard = true;
+        assert!(s.update(2.0, &st, Progress::default()).is_none());
+        assert!(s.in_control());
+        st.landed = false;
+        let tr = s
+            .update(
+                8.0,
+                &st,
+                Progress {
+                    takeoff_done: true,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+        assert_eq!((tr.from, tr.to), (State::TakingOff, State::Hovering));
+        assert_eq!(s.command(8.0, Command::Start, &st).0, Decision::Accepted);
+        assert_eq!(s.command(9.0, Command::Pause, &st).0, Decision::Accepted);
+        assert_eq!(s.state(), State::Holding);
+        assert!(matches!(
+            s.command(9.5, Command::Pause, &st).0,
+            Decision::Denied(_)
+        ));
+        assert_eq!(s.command(10.0, Command::Resume, &st).0, Decision::Accepted);
+        s.update(
+            70.0,
+            &st,
+            Progress {
+                trajectory_done: true,
+                ..Default::default()
+            },
+        );
+        assert_eq!(s.state(), State::Hovering);
+        assert_eq!(s.command(71.0, Command::Land, &st).0, Decision::Accepted);
+        assert!(!s.state().streams());
+        st.offboard = false;
+        st.landed = true;
+        st.armed = false;
+        s.update(80.0, &st, Progress::default());
+        assert_eq!(s.state(), State::Idle);
+        assert_eq!(s.transitions.len(), 8);
+    }
+
+    #[test]
+    fn link_loss_and_mode_loss_go_to_failsafe_and_bad_commands_are_refused() {
+        let mut s = Supervisor::default();
+        let mut st = ok();
+        st.fcu_link = false;
+        assert!(matches!(
+            s.command(0.0, Command::Takeoff, &st).0,
+            Decision::TemporarilyRejected(_)
+        ));
+        st.fcu_link = true;
+        s.command(0.0, Command::Takeoff, &st);
+        st.armed = true;
+        st.offboard = true;
+        s.update(1.0, &st, Progress::default());
+        s.update(
+            5.0,
+            &st,
+            Progress {
+                takeoff_done: true,
+                ..Default::default()
+            },
+        );
+        st.offboard = false;
+        let tr = s.update(6.0, &st, Progress::default()).unwrap();
+        assert_eq!(tr.to, State::Failsafe);
+        assert!(matches!(
+            s.command(6.0, Command::Start, &st).0,
+            Decision::Denied(_)
+        ));
+        st.servo_link = false;
+        assert!(matches!(
+            s.command(6.0, Command::Gripper(true), &st).0,
+            Decision::TemporarilyRejected(_)
+        ));
+        // A takeoff that never gets OFFBOARD gives up.
+        let mut s = Supervisor::default();
+        let st = ok();
+        s.command(0.0, Command::Takeoff, &st);
+        assert_eq!(
+            s.update(11.0, &st, Progress::default()).unwrap().to,
+            State::Idle
+        );
+    }
+}

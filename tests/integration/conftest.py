@@ -1,0 +1,140 @@
+"""Real processes on free ports: the SITL and the daemon, with pymavlink as
+the ground station. Every wait has a timeout; nothing sleeps blindly."""
+
+import os
+import signal
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+BIN = Path(os.environ.get("AEROMANIP_BIN_DIR", REPO / "target" / "debug"))
+
+
+def free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class Proc:
+    def __init__(self, args, log: Path):
+        self.log_path = log
+        self.log = open(log, "wb")
+        self.p = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT, cwd=REPO)
+
+    def stop(self, sig=signal.SIGTERM, timeout=10.0):
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+            try:
+                self.p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait(5)
+        self.log.close()
+        return self.p.returncode
+
+    def text(self) -> str:
+        if not self.log.closed:
+            self.log.flush()
+        return self.log_path.read_text(errors="replace")
+
+
+class Rig:
+    """One SITL, one daemon and a ground station, all on their own ports."""
+
+    def __init__(self, tmp: Path, lockstep: bool):
+        self.tmp = tmp
+        self.fcu_port = free_port()
+        self.gcs_port = free_port()
+        self.servo = tmp / "ssc32"
+        self.lockstep = lockstep
+        self.sitl = None
+        self.daemon = None
+        self.gcs = None
+
+    def start_sitl(self, extra=()):
+        args = [str(BIN / "aeromanip-sitl"), "run", "--config", str(REPO / "config" / "sitl.toml"),
+                "--fcu-address", f"127.0.0.1:{self.fcu_port}", "--servo-link", str(self.servo),
+                "--out", str(self.tmp / "sitl")]
+        if self.lockstep:
+            args += ["--lockstep", "--speed", "5"]
+        self.sitl = Proc(args + list(extra), self.tmp / "sitl.log")
+        wait_for(lambda: self.servo.exists(), 20, "the SITL's pty link")
+
+    def start_daemon(self):
+        args = [str(BIN / "aeromanip"), "run", "--fcu", f"udpin:127.0.0.1:{self.fcu_port}",
+                "--gcs", f"udpout:127.0.0.1:{self.gcs_port}", "--servo-port", str(self.servo),
+                "--log-dir", str(self.tmp / "daemon")]
+        if self.lockstep:
+            args += ["--tick-on-telemetry", "--telemetry-hz", "1000"]
+        self.daemon = Proc(args, self.tmp / "daemon.log")
+
+    def connect_gcs(self):
+        self.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.gcs_port}", source_system=255, source_component=190)
+        return self.gcs
+
+    def close(self):
+        if self.gcs is not None:
+            self.gcs.close()
+        for p in (self.daemon, self.sitl):
+            if p is not None:
+                p.stop()
+
+
+def wait_for(pred, timeout, what):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.02)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def recv(conn, types, timeout, cond=lambda m: True, what=None):
+    """The first message of `types` satisfying `cond` within `timeout`."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = conn.recv_match(type=types, blocking=True, timeout=max(0.01, end - time.monotonic()))
+        if m is not None and cond(m):
+            return m
+    raise AssertionError(f"timed out after {timeout} s waiting for {what or types}")
+
+
+def command(conn, cmd, params=(0,) * 7, target_component=191, target_system=1, timeout=10.0):
+    """Send COMMAND_LONG and return its COMMAND_ACK (and STATUSTEXTs seen)."""
+    conn.mav.command_long_send(target_system, target_component, cmd, 0, *params)
+    texts = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.5)
+        if m is None:
+            continue
+        if m.get_type() == "STATUSTEXT":
+            texts.append(m.text)
+        elif m.command == cmd:
+            return m, texts
+    raise AssertionError(f"no COMMAND_ACK for {cmd}")
+
+
+@pytest.fixture
+def rig_factory(tmp_path):
+    rigs = []
+
+    def make(lockstep=False):
+        r = Rig(tmp_path, lockstep)
+        rigs.append(r)
+        return r
+
+    yield make
+    for r in rigs:
+        r.close()

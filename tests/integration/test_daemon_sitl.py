@@ -1,0 +1,169 @@
+"""The daemon and the SITL as real processes, pymavlink as the ground station."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import termios
+import time
+import tty
+
+from conftest import BIN, REPO, command, mavutil, recv, wait_for
+
+M = mavutil.mavlink
+
+
+def test_both_heartbeats_reach_the_ground_station(rig_factory):
+    rig = rig_factory()
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    fcu = recv(gcs, "HEARTBEAT", 15, lambda m: m.get_srcComponent() == 1, "the FCU's heartbeat, forwarded")
+    assert fcu.autopilot == M.MAV_AUTOPILOT_PX4 and fcu.type == M.MAV_TYPE_QUADROTOR
+    comp = recv(gcs, "HEARTBEAT", 5, lambda m: m.get_srcComponent() == 191, "the companion's heartbeat")
+    assert comp.type == M.MAV_TYPE_ONBOARD_CONTROLLER and comp.autopilot == M.MAV_AUTOPILOT_INVALID
+    # The companion takes the vehicle's system id from the FCU.
+    wait_for(lambda: recv(gcs, "HEARTBEAT", 3, lambda m: m.get_srcComponent() == 191).get_srcSystem() == fcu.get_srcSystem(), 10, "system id")
+
+
+def test_commands_in_the_wrong_state_are_refused_with_the_right_ack(rig_factory):
+    rig = rig_factory()
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 15, lambda m: m.get_srcComponent() == 191)
+    ack, texts = command(gcs, M.MAV_CMD_MISSION_START)
+    assert ack.result == M.MAV_RESULT_DENIED
+    assert any("take off first" in t for t in texts), texts
+    ack, _ = command(gcs, M.MAV_CMD_NAV_LAND)
+    assert ack.result == M.MAV_RESULT_DENIED
+    ack, _ = command(gcs, M.MAV_CMD_DO_PAUSE_CONTINUE, (0, 0, 0, 0, 0, 0, 0))
+    assert ack.result == M.MAV_RESULT_DENIED
+    ack, _ = command(gcs, M.MAV_CMD_DO_SET_ROI)
+    assert ack.result == M.MAV_RESULT_UNSUPPORTED
+    # A command for the FCU goes through the companion and is answered by it.
+    ack, _ = command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0), target_component=1)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+
+
+def test_full_flight_tracks_the_helix_and_lands(rig_factory, tmp_path):
+    rig = rig_factory(lockstep=True)
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_ACCEPTED, 30, "takeoff accepted (links up)")
+    recv(gcs, "STATUSTEXT", 120, lambda m: "-> HOVERING" in m.text, "hovering at the start")
+    ack, _ = command(gcs, M.MAV_CMD_MISSION_START)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    # Taking off again while flying makes no sense.
+    ack, _ = command(gcs, M.MAV_CMD_NAV_TAKEOFF)
+    assert ack.result == M.MAV_RESULT_DENIED
+    recv(gcs, "STATUSTEXT", 300, lambda m: "trajectory complete" in m.text, "the end of the trajectory")
+    ack, _ = command(gcs, M.MAV_CMD_NAV_LAND)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    recv(gcs, "STATUSTEXT", 120, lambda m: "-> IDLE" in m.text, "landed and disarmed")
+    assert rig.daemon.stop() == 0
+    rig.sitl.stop()
+    out = tmp_path / "score"
+    r = subprocess.run([str(BIN / "aeromanip-sitl"), "score", "--no-events", "--truth", str(tmp_path / "sitl" / "truth.csv"),
+                        "--daemon-log", str(tmp_path / "daemon" / "daemon.csv"), "--out", str(out)],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["tracking"]["pos_rms_m"] < 0.03, m["tracking"]
+    assert m["tracking"]["ori_rms_deg"] < 3.0, m["tracking"]
+    assert m["max_rotor_force_n"] < 6.0
+    # On the ground, disarmed, at the end.
+    rows = list(csv.DictReader(open(tmp_path / "sitl" / "truth.csv")))
+    assert rows[-1]["armed"] == "0" and int(rows[-1]["contacts"]) >= 3
+    summary = json.loads((tmp_path / "sitl" / "summary.json").read_text())
+    assert summary["latency_samples"] > 50_000 and summary["mavlink_bad_datagrams"] == 0
+
+
+def test_sigkill_mid_flight_makes_the_fcu_leave_offboard_and_hold(rig_factory):
+    rig = rig_factory(lockstep=False)
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_ACCEPTED, 30, "takeoff accepted")
+    recv(gcs, "STATUSTEXT", 60, lambda m: "-> HOVERING" in m.text, "hovering")
+    rig.daemon.p.send_signal(signal.SIGKILL)
+    rig.daemon.p.wait(5)
+    killed = time.monotonic()
+    # The SITL still sends its telemetry to the daemon's (now free) port.
+    fcu = mavutil.mavlink_connection(f"udpin:127.0.0.1:{rig.fcu_port}", source_system=255)
+    try:
+        hb = recv(fcu, "HEARTBEAT", 10, lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF != 6, "the FCU out of OFFBOARD")
+        left = time.monotonic() - killed
+        assert (hb.custom_mode >> 16) & 0xFF == 3, "POSCTL (hold) is the configured action"
+        assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, "still armed, holding"
+        # COM_OF_LOSS_T is 1 s; heartbeats come at 1 Hz.
+        assert left < 1.0 + 1.2, left
+        # Holding: two seconds later (60 samples at 30 Hz) it is where it was.
+        z0 = recv(fcu, "LOCAL_POSITION_NED", 5).z
+        for _ in range(60):
+            z1 = recv(fcu, "LOCAL_POSITION_NED", 5).z
+        assert z0 < -0.5 and abs(z1 - z0) < 0.3, (z0, z1)
+    finally:
+        fcu.close()
+
+
+def test_sigterm_ends_the_daemon_cleanly(rig_factory, tmp_path):
+    rig = rig_factory()
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 1, "the FCU, through the daemon")
+    recv(gcs, "HEARTBEAT", 5, lambda m: m.get_srcComponent() == 191)
+    recv(gcs, "HEARTBEAT", 5, lambda m: m.get_srcComponent() == 191, "a second companion heartbeat")
+    assert rig.daemon.stop(signal.SIGTERM) == 0
+    text = rig.daemon.text()
+    assert "SIGTERM" in text and "control task stopped" in text, text[-2000:]
+    log = (tmp_path / "daemon" / "daemon.csv").read_text()
+    assert log.startswith("t,state") and log.endswith("\n") and len(log.splitlines()) > 5
+
+
+def _open_raw(path):
+    fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
+    tty.setraw(fd)
+    attrs = termios.tcgetattr(fd)
+    attrs[6][termios.VMIN] = 0
+    attrs[6][termios.VTIME] = 1  # 0.1 s reads
+    termios.tcsetattr(fd, termios.TCSANOW, attrs)
+    return fd
+
+
+def _read(fd, n, timeout):
+    end = time.monotonic() + timeout
+    out = b""
+    while len(out) < n and time.monotonic() < end:
+        out += os.read(fd, n - len(out))
+    return out
+
+
+def test_ssc32_emulator_answers_like_the_board_and_ignores_garbage(rig_factory):
+    rig = rig_factory()
+    rig.start_sitl()
+    fd = _open_raw(str(rig.servo))
+    try:
+        os.write(fd, b"VER\r")
+        assert _read(fd, 15, 3) == b"SSC32-V2.50USB\r"
+        os.write(fd, b"#0P1500#1P1200\r")
+        os.write(fd, b"QP 0 1\r")
+        assert list(_read(fd, 2, 3)) == [150, 120]
+        os.write(fd, b"#0P2000T500\rQ\r")
+        assert _read(fd, 1, 3) == b"+"
+        wait_for(lambda: (os.write(fd, b"Q\r"), _read(fd, 1, 1))[1] == b".", 10, "the move to finish")
+        # Garbage gets no answer, and the board still works afterwards.
+        os.write(fd, b"hello\r\x01\x02junk\r#77P1500\r")
+        assert _read(fd, 1, 0.5) == b""
+        os.write(fd, b"ver\r")
+        assert _read(fd, 15, 3) == b"SSC32-V2.50USB\r"
+    finally:
+        os.close(fd)
+    rig.sitl.stop()
+    summary = json.loads((rig.tmp / "sitl" / "summary.json").read_text())
+    assert summary["ssc32_malformed"] == 3
