@@ -134,6 +134,14 @@ impl Cursor<'_> {
             .parse()
             .ok()
     }
+    /// Digits only (channels carry no sign).
+    fn unsigned(&mut self) -> Option<i64> {
+        self.skip_ws();
+        match self.s.get(self.i) {
+            Some(c) if c.is_ascii_digit() => self.number(),
+            _ => None,
+        }
+    }
     fn done(&mut self) -> bool {
         self.skip_ws();
         self.i >= self.s.len()
@@ -158,7 +166,7 @@ pub fn parse_command(text: &[u8]) -> Result<Command, Ssc32Error> {
         let mut moves = Vec::new();
         let mut offset = None;
         while c.eat(b'#') {
-            let ch = channel(c.number())?;
+            let ch = channel(c.unsigned())?;
             if !c.eat(b'P') {
                 return Err(bad("P expected after the channel"));
             }
@@ -166,6 +174,9 @@ pub fn parse_command(text: &[u8]) -> Result<Command, Ssc32Error> {
                 let v = c.number().ok_or_else(|| bad("offset expected"))?;
                 if !(-100..=100).contains(&v) {
                     return Err(bad("offset outside ±100 µs"));
+                }
+                if offset.is_some() {
+                    return Err(bad("one offset per command"));
                 }
                 offset = Some((ch, v as i16));
                 continue;
@@ -209,12 +220,15 @@ pub fn parse_command(text: &[u8]) -> Result<Command, Ssc32Error> {
         Command::Version
     } else if c.eat_word("STOP") {
         Command::Stop {
-            channel: channel(c.number())?,
+            channel: channel(c.unsigned())?,
         }
     } else if c.eat_word("QP") {
         let mut channels = Vec::new();
-        while let Some(v) = c.number() {
+        while let Some(v) = c.unsigned() {
             channels.push(channel(Some(v))?);
+        }
+        if !c.done() {
+            return Err(bad("channel number expected"));
         }
         if channels.is_empty() {
             return Err(bad("QP needs a channel"));
@@ -236,6 +250,8 @@ pub fn parse_command(text: &[u8]) -> Result<Command, Ssc32Error> {
 #[derive(Debug, Default, Clone)]
 pub struct StreamParser {
     buf: Vec<u8>,
+    /// The current line outgrew any command: refused at its CR.
+    overflow: bool,
     /// Commands refused by [`parse_command`] (and over-long lines).
     pub malformed: u64,
     /// Commands cancelled with ESC.
@@ -251,24 +267,27 @@ impl StreamParser {
         for &b in bytes {
             match b {
                 CR => {
-                    if !self.buf.is_empty() {
+                    if self.overflow {
+                        self.malformed += 1;
+                    } else if !self.buf.is_empty() {
                         match parse_command(&self.buf) {
                             Ok(c) => out.push(c),
                             Err(_) => self.malformed += 1,
                         }
                     }
                     self.buf.clear();
+                    self.overflow = false;
                 }
                 ESC => {
                     self.cancelled += 1;
                     self.buf.clear();
+                    self.overflow = false;
                 }
                 _ => {
                     if self.buf.len() < MAX_LINE {
                         self.buf.push(b);
-                    } else if self.buf.len() == MAX_LINE {
-                        // Counted once, at the CR that ends it.
-                        self.buf.push(b);
+                    } else {
+                        self.overflow = true;
                     }
                 }
             }
@@ -390,10 +409,19 @@ mod tests {
         let mut p = StreamParser::default();
         assert!(p.feed(b"#0P15").is_empty());
         assert_eq!(p.feed(b"00\r").len(), 1);
-        // An endless line does not grow the buffer without bound.
+        // An endless line does not grow the buffer without bound, and a
+        // command hidden at the end of one is not taken.
         let mut p = StreamParser::default();
         p.feed(&vec![b'1'; 100_000]);
         p.feed(b"\r");
         assert_eq!(p.malformed, 1);
+        let mut long = b"#0P1500".to_vec();
+        long.extend(vec![b' '; 300]);
+        long.extend(b"#1P2000\r");
+        assert!(p.feed(&long).is_empty());
+        assert_eq!(p.malformed, 2);
+        // Channels carry no sign; two offsets in one command are refused.
+        assert!(parse_command(b"#-0P1500").is_err() && parse_command(b"QP +3").is_err());
+        assert!(parse_command(b"#0PO10#1PO20").is_err());
     }
 }

@@ -222,6 +222,16 @@ impl Supervisor {
         }
     }
 
+    /// Something the control loop cannot go on with (IK or controller
+    /// failure): stop streaming and let the FCU's failsafe hold.
+    pub fn fault(&mut self, t: f64, why: &str) -> Option<Transition> {
+        if self.state.streams() {
+            Some(self.go(t, State::Failsafe, why))
+        } else {
+            None
+        }
+    }
+
     /// Whether the take-off's climb may begin (the FCU follows our setpoints).
     pub fn in_control(&self) -> bool {
         self.airborne_control
@@ -334,6 +344,11 @@ mod tests {
             s.command(6.0, Command::Gripper(true), &st).0,
             Decision::TemporarilyRejected(_)
         ));
+        // A fault while flying stops the stream; on the ground it changes nothing.
+        let mut f = Supervisor::default();
+        assert_eq!(f.fault(0.0, "IK failed"), None);
+        f.command(0.0, Command::Takeoff, &ok());
+        assert_eq!(f.fault(1.0, "IK failed").unwrap().to, State::Failsafe);
         // A takeoff that never gets OFFBOARD gives up.
         let mut s = Supervisor::default();
         let st = ok();

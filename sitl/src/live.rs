@@ -459,7 +459,9 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         for m in fcu.outbox.drain(..).collect::<Vec<_>>() {
             link.broadcast(&m);
         }
-        let time_boot_ms = (t * 1e3).round() as u32;
+        // The same ms the daemon derives from HIGHRES_IMU.time_usec (truncated).
+        let time_usec = (t * 1e6).round() as u64;
+        let time_boot_ms = (time_usec / 1000) as u32;
         let mut sent_imu = false;
         for id in fcu.due(t) {
             let msg = match id {
@@ -527,7 +529,7 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
             let af = frames::body_flu_to_frd(&f_m);
             let wf = frames::body_flu_to_frd(&w_m);
             link.broadcast(&MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA {
-                time_usec: (t * 1e6).round() as u64,
+                time_usec,
                 xacc: af.x as f32,
                 yacc: af.y as f32,
                 zacc: af.z as f32,

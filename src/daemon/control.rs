@@ -206,6 +206,18 @@ impl ControlTask {
         let _ = self.to_fcu.send(m).await;
     }
 
+    async fn send_land(&self) {
+        let (main, sub) = match self.cfg.daemon.profile {
+            Profile::Px4 => Px4Mode::AutoLand.main_sub(),
+            Profile::Ardupilot => (9.0, 0.0), // LAND
+        };
+        self.fcu_command(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, main, sub, 0.0, 0.0, 0.0, 0.0],
+        )
+        .await;
+    }
+
     fn offboard_mode(&self) -> (f32, f32) {
         match self.cfg.daemon.profile {
             Profile::Px4 => Px4Mode::Offboard.main_sub(),
@@ -390,7 +402,11 @@ impl ControlTask {
         let v = self.shared.view.lock().unwrap();
         let now = Instant::now();
         let timeout = self.cfg.daemon.link_timeout;
-        let fcu_link = v.age(0, now) < 3.0 && v.age(30, now) < timeout.max(0.05);
+        let mut fcu_link = v.age(0, now) < 3.0 && v.age(30, now) < timeout.max(0.05);
+        if self.cfg.daemon.tick == TickSource::Telemetry {
+            // Ticks come from HIGHRES_IMU: without it nothing can fly.
+            fcu_link &= v.age(105, now) < timeout.max(0.05);
+        }
         let s = Status {
             fcu_link,
             servo_link: self.servo_alive.load(Ordering::Relaxed),
@@ -515,6 +531,14 @@ impl ControlTask {
             };
             // In telemetry mode the 50 ms wake-up sees no new sample: it only
             // keeps commands and the supervisor going.
+            if matches!(last_t, Some(l) if t + 1.0 < l) {
+                tracing::warn!(
+                    was = last_t.unwrap_or(0.0),
+                    now = t,
+                    "FCU clock went back (reboot?): restarting the tick clock"
+                );
+                last_t = None;
+            }
             let fresh = !matches!(last_t, Some(l) if t <= l);
             let dt = match last_t {
                 Some(l) if t > l => t - l,
@@ -524,9 +548,13 @@ impl ControlTask {
                 last_t = Some(t);
             }
             let (st, _custom, _mode, sys) = self.status();
-            if sys.is_some() && (!heard || (t - self.last_interval_request > 5.0 && !st.fcu_link)) {
+            // Telemetry requests run on the wall clock: the FCU's may be stopped.
+            let wall = self.started.elapsed().as_secs_f64();
+            if sys.is_some()
+                && (!heard || (wall - self.last_interval_request > 5.0 && !st.fcu_link))
+            {
                 heard = true;
-                self.last_interval_request = t;
+                self.last_interval_request = wall;
                 self.request_telemetry().await;
             }
             while let Ok(req) = cmds.try_recv() {
@@ -543,7 +571,23 @@ impl ControlTask {
             let state = self.sup.state();
             let mut out = None;
             if !fresh {
+                let mut snap = *self.state_tx.borrow();
+                snap.state = state;
+                snap.fcu_system = sys;
+                snap.servo_alive = st.servo_link;
+                let _ = self.state_tx.send(snap);
                 continue;
+            }
+            if state == State::Landing && st.armed && t - self.last_request > 1.0 {
+                // Until the FCU is in its landing mode, ask again.
+                let landing = match self.cfg.daemon.profile {
+                    Profile::Px4 => _mode == Px4Mode::AutoLand,
+                    Profile::Ardupilot => _custom == 9,
+                };
+                if !landing {
+                    self.last_request = t;
+                    self.send_land().await;
+                }
             }
             if state.streams() {
                 self.streaming_since.get_or_insert(t);
@@ -661,8 +705,8 @@ impl ControlTask {
         let reference = match rg.step(&ee, self.sigma_r) {
             Ok((r, _)) => r,
             Err(e) => {
-                tracing::error!(error = %e, "IK failed: holding");
-                self.phase = Phase::Hold { at: still(&ee) };
+                tracing::error!(error = %e, "IK failed");
+                self.fail(t, "IK failed").await;
                 return None;
             }
         };
@@ -671,6 +715,7 @@ impl ControlTask {
             Ok(o) => o,
             Err(e) => {
                 tracing::error!(error = %e, "controller refused the measurement");
+                self.fail(t, "controller fault").await;
                 return None;
             }
         };
@@ -703,6 +748,12 @@ impl ControlTask {
             rates: sp.body_rates,
             dob: out.disturbance,
         })
+    }
+
+    async fn fail(&mut self, t: f64, why: &str) {
+        if let Some(tr) = self.sup.fault(t, why) {
+            self.on_transition(&tr, t).await;
+        }
     }
 
     fn write_log(&mut self, t: f64, state: State, m: &Measurement, out: Option<&TickOut>) {

@@ -48,7 +48,8 @@ impl FcuView {
             armed: false,
             mode: Px4Mode::Other(0),
             custom_mode: 0,
-            landed: true,
+            // Unknown until EXTENDED_SYS_STATE says: no take-off before.
+            landed: false,
             position: Vector3::zeros(),
             velocity: Vector3::zeros(),
             euler: [0.0; 3],

@@ -111,6 +111,8 @@ pub async fn start(
     });
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
     let (to_fcu_tx, mut to_fcu_rx) = mpsc::channel::<MavMessage>(256);
+    // GCS traffic for the FCU, forwarded with its own header.
+    let (fwd_fcu_tx, mut fwd_fcu_rx) = mpsc::channel::<(MavHeader, MavMessage)>(256);
     let (to_gcs_tx, mut to_gcs_rx) = mpsc::channel::<(MavHeader, MavMessage)>(1024);
     let (cmd_tx, cmd_rx) = mpsc::channel::<CommandRequest>(64);
     let (state_tx, state_rx) = watch::channel(control::Snapshot::default());
@@ -160,6 +162,7 @@ pub async fn start(
                         seq = seq.wrapping_add(1);
                         fcu.send(h, &m).await;
                     }
+                    Some((h, m)) = fwd_fcu_rx.recv() => fcu.send(h, &m).await,
                     _ = stop.changed() => break,
                 }
             }
@@ -175,7 +178,7 @@ pub async fn start(
     let gcs_task = {
         let mut stop = shutdown_rx.clone();
         let cmd_tx = cmd_tx.clone();
-        let to_fcu = to_fcu_tx.clone();
+        let to_fcu = fwd_fcu_tx;
         let own_sys = own_sys.clone();
         tokio::spawn(async move {
             let mut buf = vec![0u8; 4096];
@@ -196,10 +199,20 @@ pub async fn start(
                                 MavMessage::COMMAND_LONG(c) if c.target_component == COMPANION_COMPONENT && (c.target_system == me || c.target_system == 0) => {
                                     let _ = cmd_tx.send(CommandRequest { cmd: c.clone(), from: (h.system_id as u8, h.component_id), reply: None }).await;
                                 }
-                                MavMessage::HEARTBEAT(_) => {}
+                                MavMessage::COMMAND_INT(c) if c.target_component == COMPANION_COMPONENT && (c.target_system == me || c.target_system == 0) => {
+                                    let long = COMMAND_LONG_DATA {
+                                        param1: c.param1, param2: c.param2, param3: c.param3, param4: c.param4,
+                                        param5: c.x as f32, param6: c.y as f32, param7: c.z,
+                                        command: c.command, target_system: c.target_system, target_component: c.target_component,
+                                        confirmation: 0,
+                                    };
+                                    let _ = cmd_tx.send(CommandRequest { cmd: long, from: (h.system_id as u8, h.component_id), reply: None }).await;
+                                }
+                                // Our own peers' heartbeats stay here; signing setup is never forwarded.
+                                MavMessage::HEARTBEAT(_) | MavMessage::SETUP_SIGNING(_) => {}
                                 _ => {
-                                    // Everything else is for the FCU (or broadcast).
-                                    let _ = to_fcu.try_send(m);
+                                    // Everything else is for the FCU (or broadcast), as the GCS sent it.
+                                    let _ = to_fcu.try_send((h, m));
                                 }
                             }
                         }
@@ -237,11 +250,15 @@ pub async fn start(
     let handle = Handle {
         commands: cmd_tx,
         state: state_rx,
-        shutdown: shutdown_tx,
+        shutdown: shutdown_tx.clone(),
         to_fcu: to_fcu_tx,
     };
+    let stop_all = shutdown_tx.clone();
     let joined = tokio::spawn(async move {
         let r = control_task.await;
+        // However the control task ended, nothing else may outlive it (a
+        // companion that heartbeats without a control loop would lie).
+        let _ = stop_all.send(true);
         let _ = fcu_task.await;
         let _ = gcs_task.await;
         drop(servo.tx);
@@ -267,11 +284,15 @@ pub fn companion_heartbeat() -> MavMessage {
 
 /// Run until SIGINT or SIGTERM.
 pub async fn run_until_signal(cfg: Config, opts: Options) -> Result<()> {
-    let (handle, joined) = start(cfg, opts).await?;
+    let (handle, mut joined) = start(cfg, opts).await?;
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     tokio::select! {
         _ = tokio::signal::ctrl_c() => tracing::info!("SIGINT: shutting down"),
         _ = term.recv() => tracing::info!("SIGTERM: shutting down"),
+        r = &mut joined => {
+            tracing::error!("a task ended on its own: shutting down");
+            return r?;
+        }
     }
     let _ = handle.shutdown.send(true);
     joined.await?

@@ -45,6 +45,17 @@ def test_commands_in_the_wrong_state_are_refused_with_the_right_ack(rig_factory)
     # A command for the FCU goes through the companion and is answered by it.
     ack, _ = command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0), target_component=1)
     assert ack.result == M.MAV_RESULT_ACCEPTED
+    assert ack.target_system == 255, "the FCU answers the GCS itself, not the companion"
+    # PX4's rule: no OFFBOARD without a setpoint stream (the daemon is idle).
+    ack, texts = command(gcs, M.MAV_CMD_DO_SET_MODE, (1, 6, 0, 0, 0, 0, 0), target_component=1)
+    assert ack.result == M.MAV_RESULT_DENIED
+    # The FCU's reason follows its ACK.
+    if not any("no setpoint stream" in t for t in texts):
+        recv(gcs, "STATUSTEXT", 5, lambda m: "no setpoint stream" in m.text, "the FCU's reason")
+    # COMMAND_INT reaches the companion too.
+    gcs.mav.command_int_send(1, 191, 0, M.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    ack = recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_MISSION_START)
+    assert ack.result == M.MAV_RESULT_DENIED
 
 
 def test_full_flight_tracks_the_helix_and_lands(rig_factory, tmp_path):
