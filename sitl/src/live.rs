@@ -7,6 +7,7 @@ use crate::plant::contact::Ground;
 use crate::plant::{Plant, PlantParams};
 use crate::pty::Pty;
 use crate::sim::noise::Noise;
+use crate::sim::scenario::NoiseSpec;
 use crate::ssc32_board::{Board, ServoPhysics};
 use aeromanip::config::Config;
 use aeromanip::control::ThrustCurve;
@@ -56,14 +57,6 @@ pub struct Start {
     pub position: [f64; 2],
     pub yaw_deg: f64,
     pub joints_deg: [f64; 2],
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct NoiseSpec {
-    pub mean: f64,
-    pub std: f64,
-    pub seed: u64,
 }
 
 #[derive(Debug, Clone, Deserialize)]

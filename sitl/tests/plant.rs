@@ -109,14 +109,7 @@ fn check_translation(plant: &Plant, u: &[f64; 6], nud: &Vec8) {
     let c = Config::embedded();
     let qv = plant.q();
     let qdd = qdd_from(plant, nud);
-    let mass = ArmMass {
-        m0: c.arm.m0,
-        m1: c.arm.m1,
-        m2: c.arm.m2,
-        f1: c.arm.link1_com_fraction,
-        f2: c.arm.link2_com_fraction,
-        payload: 0.0,
-    };
+    let mass: ArmMass = aeromanip::tracker::TrackerParams::from_config(&c).arm_mass;
     let fm = arm_force_on_body(&c.arm_geometry(), &mass, &qv, &plant.qd(), &qdd, 9.81);
     let rb = euler_zyx_to_matrix(qv[3], qv[4], qv[5]);
     let thrust: f64 = u[..4].iter().sum();

@@ -27,6 +27,9 @@ pub struct Reference {
 pub struct ReferenceGenerator {
     tracker: Tracker,
     hint: Option<IkHint>,
+    /// Ticks where the IK at σb,r failed (a joint limit, typically during a
+    /// transient) and the plan's ζr was used instead.
+    pub fallbacks: u64,
 }
 
 impl ReferenceGenerator {
@@ -34,6 +37,7 @@ impl ReferenceGenerator {
         ReferenceGenerator {
             tracker: Tracker::new(params),
             hint: None,
+            fallbacks: 0,
         }
     }
 
@@ -42,7 +46,8 @@ impl ReferenceGenerator {
     }
 
     /// The next tick's reference; `sigma_r` is the controller's latest σb,r
-    /// (None before the first tick, when the plan's σ is used).
+    /// (None before the first tick, when the plan's σ is used). Errors only
+    /// when the plan itself fails.
     pub fn step(
         &mut self,
         ee: &EeReference,
@@ -55,7 +60,9 @@ impl ReferenceGenerator {
         if let Some(sigma) = sigma_r {
             let p = self.tracker.params();
             let hint = self.hint.unwrap_or_else(|| IkHint::continuing(&zeta));
-            zeta = solve_ik(
+            // Where σb,r asks the arm for something it cannot do, the plan
+            // (feasible by construction) stands in: the tick goes on.
+            match solve_ik(
                 &p.geometry,
                 &ee.p,
                 &ee.r,
@@ -63,8 +70,10 @@ impl ReferenceGenerator {
                 &hint,
                 p.limits.as_ref(),
                 p.singular_tol,
-            )?
-            .zeta;
+            ) {
+                Ok(sol) => zeta = sol.zeta,
+                Err(_) => self.fallbacks += 1,
+            }
         }
         self.hint = Some(IkHint::continuing(&zeta));
         let reference = Reference {
@@ -75,5 +84,33 @@ impl ReferenceGenerator {
             sigma_dd: [plan.qdd[SIGMA_IN_Q[0]], plan.qdd[SIGMA_IN_Q[1]]],
         };
         Ok((reference, plan))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use crate::trajectory::load_trajectory;
+
+    #[test]
+    fn an_infeasible_sigma_falls_back_to_the_plan() {
+        let c = Config::embedded();
+        let t = load_trajectory(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("config/trajectories/helix_fixed.toml"),
+        )
+        .unwrap();
+        let mut g = ReferenceGenerator::new(TrackerParams::from_config(&c));
+        let (r0, plan) = g.step(&t.sample(0.0), None).unwrap();
+        assert_eq!(r0.zeta[4], plan.q[6]);
+        // A 1 rad roll would need joint 1 far outside its limits.
+        let (r1, plan1) = g.step(&t.sample(0.001), Some([0.0, 1.0])).unwrap();
+        assert_eq!(g.fallbacks, 1);
+        assert_eq!(r1.zeta[4], plan1.q[6]);
+        // A small one is taken.
+        let (r2, plan2) = g.step(&t.sample(0.002), Some([0.01, -0.01])).unwrap();
+        assert_eq!(g.fallbacks, 1);
+        assert!((r2.zeta[4] - plan2.q[6]).abs() > 1e-4);
     }
 }

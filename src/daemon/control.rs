@@ -702,7 +702,17 @@ impl ControlTask {
         let (Some(rg), Some(ctl)) = (self.refgen.as_mut(), self.controller.as_mut()) else {
             return None;
         };
+        let before = rg.fallbacks;
         let reference = match rg.step(&ee, self.sigma_r) {
+            Ok((r, _)) if rg.fallbacks > before => {
+                if rg.fallbacks.is_power_of_two() {
+                    tracing::warn!(
+                        count = rg.fallbacks,
+                        "IK at σb,r outside the joint limits: using the plan"
+                    );
+                }
+                r
+            }
             Ok((r, _)) => r,
             Err(e) => {
                 tracing::error!(error = %e, "IK failed");

@@ -149,6 +149,12 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
                     break;
                 }
             };
+            // Offline, an infeasible σb,r ends the run (the daemon falls back
+            // to the plan and goes on).
+            if refgen.fallbacks > 0 {
+                stopped = Some((t, "IK: σb,r needs the joints outside their limits".into()));
+                break;
+            }
         }
         let (q, qd) = (plant.q(), plant.qd());
         let acc = plant.accel();
