@@ -461,27 +461,20 @@ impl ControlTask {
                 if let Some(tr) = tr {
                     self.on_transition(&tr, t).await;
                 }
-                match decision {
-                    Decision::Accepted => MavResult::MAV_RESULT_ACCEPTED,
-                    Decision::Denied(why) => {
-                        tracing::warn!(command = ?c.command, %why, "command denied");
-                        self.say(
-                            MavSeverity::MAV_SEVERITY_WARNING,
-                            &format!("{} denied: {why}", short(c.command)),
-                        )
-                        .await;
-                        MavResult::MAV_RESULT_DENIED
-                    }
-                    Decision::TemporarilyRejected(why) => {
-                        tracing::warn!(command = ?c.command, %why, "command rejected for now");
-                        self.say(
-                            MavSeverity::MAV_SEVERITY_WARNING,
-                            &format!("{} rejected: {why}", short(c.command)),
-                        )
-                        .await;
-                        MavResult::MAV_RESULT_TEMPORARILY_REJECTED
-                    }
+                let (result, refusal) = match decision {
+                    Decision::Accepted => (MavResult::MAV_RESULT_ACCEPTED, None),
+                    Decision::Denied(why) => (MavResult::MAV_RESULT_DENIED, Some(("denied", why))),
+                    Decision::TemporarilyRejected(why) => (
+                        MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                        Some(("rejected", why)),
+                    ),
+                };
+                if let Some((word, why)) = refusal {
+                    tracing::warn!(command = ?c.command, %why, "command {word}");
+                    let text = format!("{} {word}: {why}", short(c.command));
+                    self.say(MavSeverity::MAV_SEVERITY_WARNING, &text).await;
                 }
+                result
             }
         };
         let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
