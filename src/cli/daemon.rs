@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {
-    /// FCU address instead of daemon.fcu (udpin:host:port, udpout:host:port).
+    /// FCU address instead of daemon.fcu (udpin:host:port, udpout:host:port, serial:/dev/ttyX:baud).
     #[arg(long)]
     pub fcu: Option<String>,
     /// GCS address instead of daemon.gcs.

@@ -167,7 +167,7 @@ pub async fn start(
                 }
             }
             tracing::info!(
-                bad_datagrams = fcu.decoder.bad_datagrams,
+                errors = fcu.errors(),
                 frames = fcu.decoder.frames,
                 "FCU link closed"
             );
