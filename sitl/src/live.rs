@@ -317,7 +317,6 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
     let truth_every = ((cfg.rate_hz / cfg.truth_rate_hz).round() as u64).max(1);
 
     let started = Instant::now();
-    let _ = started;
     let mut buf = vec![0u8; 4096];
     let mut pending_imu: VecDeque<(u32, Instant)> = VecDeque::new();
     let mut latencies: Vec<f64> = Vec::new();
@@ -325,7 +324,6 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
     let mut timeouts = 0u64;
     let mut loss = 1.0;
     let mut k: u64 = 0;
-    let mut u_rotor = [0.0; 4];
     // Wall-clock pacing restarts from here whenever lockstep hands over.
     let mut anchor = (Instant::now(), 0.0f64);
     let mut stream_live = true;
@@ -448,7 +446,7 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         }
 
         // Flight control and the plant.
-        u_rotor = fcu.control(t, dt, &est, plant.contacts());
+        let mut u_rotor = fcu.control(t, dt, &est, plant.contacts());
         for m in fcu.outbox.drain(..).collect::<Vec<_>>() {
             link.broadcast(&m);
         }
@@ -649,6 +647,5 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
             serde_json::to_string_pretty(&summary)? + "\n",
         )?;
     }
-    let _ = u_rotor;
     Ok(summary)
 }

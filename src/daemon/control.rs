@@ -540,7 +540,7 @@ impl ControlTask {
             if fresh {
                 last_t = Some(t);
             }
-            let (st, _custom, _mode, sys) = self.status();
+            let (st, custom, mode, sys) = self.status();
             // Telemetry requests run on the wall clock: the FCU's may be stopped.
             let wall = self.started.elapsed().as_secs_f64();
             if sys.is_some()
@@ -574,8 +574,8 @@ impl ControlTask {
             if state == State::Landing && st.armed && t - self.last_request > 1.0 {
                 // Until the FCU is in its landing mode, ask again.
                 let landing = match self.cfg.daemon.profile {
-                    Profile::Px4 => _mode == Px4Mode::AutoLand,
-                    Profile::Ardupilot => _custom == 9,
+                    Profile::Px4 => mode == Px4Mode::AutoLand,
+                    Profile::Ardupilot => custom == 9,
                 };
                 if !landing {
                     self.last_request = t;
