@@ -7,7 +7,7 @@ use crate::plant::contact::Ground;
 use crate::plant::{Plant, PlantParams};
 use crate::pty::Pty;
 use crate::sim::noise::Noise;
-use crate::sim::scenario::NoiseSpec;
+use crate::sim::scenario::{Event, NoiseSpec};
 use crate::ssc32_board::{Board, ServoPhysics};
 use aeromanip::config::Config;
 use aeromanip::control::ThrustCurve;
@@ -49,6 +49,10 @@ pub struct SitlConfig {
     pub fcu: FcuSpec,
     pub servos: ServoSpec,
     pub payload: PayloadSpec,
+    /// Timed events, at simulated time (the gripper and
+    /// MAV_CMD_INJECT_FAILURE cause them too).
+    #[serde(default)]
+    pub events: Vec<Event>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -113,6 +117,19 @@ impl SitlConfig {
             path.display(),
             c.substeps
         );
+        for (i, e) in c.events.iter().enumerate() {
+            let ok = match *e {
+                Event::ActuatorLoss { at, factor } => at >= 0.0 && factor > 0.0 && factor <= 1.0,
+                Event::Pick { at, mass } => at >= 0.0 && mass > 0.0 && mass.is_finite(),
+                Event::Release { at } => at >= 0.0,
+            };
+            anyhow::ensure!(
+                ok,
+                "{}: events[{i}] = {e:?}: times must be ≥ 0, factors in (0, 1], masses > 0",
+                path.display()
+            );
+        }
+        c.events.sort_by(|a, b| a.at().total_cmp(&b.at()));
         Ok((c, vehicle))
     }
 }
@@ -327,6 +344,7 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
     // Wall-clock pacing restarts from here whenever lockstep hands over.
     let mut anchor = (Instant::now(), 0.0f64);
     let mut stream_live = true;
+    let mut next_event = 0;
     let mut seen_setpoints = 0u64;
 
     loop {
@@ -404,6 +422,19 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         if setpoints > seen_setpoints {
             seen_setpoints = setpoints;
             stream_live = true;
+        }
+        while next_event < cfg.events.len() && cfg.events[next_event].at() <= t + 0.5 * dt {
+            let e = cfg.events[next_event];
+            match e {
+                Event::ActuatorLoss { factor, .. } => {
+                    loss = factor;
+                    plant.set_actuator_loss(factor);
+                }
+                Event::Pick { mass, .. } => plant.pick(mass),
+                Event::Release { .. } => plant.release(),
+            }
+            fcu.journal.push((t, format!("event: {}", e.label())));
+            next_event += 1;
         }
         for inj in fcu.injected.drain(..) {
             let Injected::ActuatorLoss(f) = inj;

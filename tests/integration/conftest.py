@@ -61,8 +61,9 @@ class Rig:
         self.daemon = None
         self.gcs = None
 
-    def start_sitl(self, extra=()):
-        args = [str(BIN / "aeromanip-sitl"), "run", "--config", str(REPO / "config" / "sitl.toml"),
+    def start_sitl(self, extra=(), config=None):
+        config = config or REPO / "config" / "sitl.toml"
+        args = [str(BIN / "aeromanip-sitl"), "run", "--config", str(config),
                 "--fcu-address", f"127.0.0.1:{self.fcu_port}", "--servo-link", str(self.servo),
                 "--out", str(self.tmp / "sitl")]
         if self.lockstep:

@@ -178,3 +178,22 @@ def test_ssc32_emulator_answers_like_the_board_and_ignores_garbage(rig_factory):
     rig.sitl.stop()
     summary = json.loads((rig.tmp / "sitl" / "summary.json").read_text())
     assert summary["ssc32_malformed"] == 3
+
+
+def test_timed_events_from_the_sitl_config_reach_the_plant(rig_factory, tmp_path):
+    cfg = (REPO / "config" / "sitl.toml").read_text()
+    cfg += "\n[[events]]\nkind = \"pick\"\nat = 0.3\nmass = 0.15\n\n[[events]]\nkind = \"actuator_loss\"\nat = 0.6\nfactor = 0.8\n"
+    path = tmp_path / "sitl.toml"
+    path.write_text(cfg)
+    rig = rig_factory()
+    rig.start_sitl(extra=("--duration", "1.0"), config=path)
+    assert rig.sitl.p.wait(20) == 0
+    rows = list(csv.DictReader(open(tmp_path / "sitl" / "truth.csv")))
+    at = lambda t: min(rows, key=lambda r: abs(float(r["t"]) - t))
+    assert at(0.2)["payload"] == "0" and at(0.5)["payload"] == "0.15"
+    assert at(0.5)["actuator_factor"] == "1" and at(0.9)["actuator_factor"] == "0.8"
+    # A bad event is refused at start, naming it.
+    path.write_text(cfg.replace("factor = 0.8", "factor = 1.5"))
+    r = subprocess.run([str(BIN / "aeromanip-sitl"), "run", "--config", str(path), "--duration", "0.1"],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 2 and "events[1]" in r.stderr, r.stderr
