@@ -510,7 +510,7 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
                 }
                 31 => {
                     let qn = frames::quaternion_nwu_flu_to_ned_frd(
-                        crate::fcu::control::quaternion_of(&r_m),
+                        aeromanip::rotation::matrix_to_quaternion(&r_m),
                     );
                     let wf = frames::body_flu_to_frd(&w_m);
                     MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {

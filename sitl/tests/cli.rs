@@ -3,8 +3,12 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn bin() -> Command {
+/// Run the binary to completion with `args`.
+fn run(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_aeromanip-sitl"))
+        .args(args)
+        .output()
+        .unwrap()
 }
 
 fn repo(p: &str) -> PathBuf {
@@ -39,16 +43,13 @@ fn sim_writes_the_log_the_plots_and_the_table() {
         "[[events]]\nkind = \"pick\"\nat = 5.5\nmass = 0.2\n",
     );
     let out = dir.path().join("run");
-    let o = bin()
-        .args([
-            "sim",
-            "--scenario",
-            s.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    let o = run(&[
+        "sim",
+        "--scenario",
+        s.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),
@@ -92,16 +93,13 @@ fn a_bad_scenario_is_refused_naming_the_file_line_and_key() {
         6.0,
         "[[events]]\nkind = \"actuator_loss\"\nat = 2.0\nfactor = 1.5\n",
     );
-    let o = bin()
-        .args([
-            "sim",
-            "--scenario",
-            s.to_str().unwrap(),
-            "--out",
-            dir.path().join("x").to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    let o = run(&[
+        "sim",
+        "--scenario",
+        s.to_str().unwrap(),
+        "--out",
+        dir.path().join("x").to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(2));
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
@@ -110,16 +108,13 @@ fn a_bad_scenario_is_refused_naming_the_file_line_and_key() {
     );
     // An unknown key is refused too.
     let s = short_scenario(dir.path(), 6.0, "colour = \"red\"\n");
-    let o = bin()
-        .args([
-            "sim",
-            "--scenario",
-            s.to_str().unwrap(),
-            "--out",
-            dir.path().join("x").to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    let o = run(&[
+        "sim",
+        "--scenario",
+        s.to_str().unwrap(),
+        "--out",
+        dir.path().join("x").to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("colour"));
 }
@@ -134,18 +129,15 @@ fn open_loop_keeps_its_format_and_free_fall_is_free_fall() {
     )
     .unwrap();
     let out = dir.path().join("out.csv");
-    let o = bin()
-        .args([
-            "open-loop",
-            "--inputs",
-            inputs.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--q0",
-            "0,0,10,0,0,0,1.5707963267948966,0",
-        ])
-        .output()
-        .unwrap();
+    let o = run(&[
+        "open-loop",
+        "--inputs",
+        inputs.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--q0",
+        "0,0,10,0,0,0,1.5707963267948966,0",
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = std::fs::read_to_string(&out).unwrap();
     let rows: Vec<Vec<f64>> = text
@@ -172,30 +164,24 @@ fn open_loop_refuses_bad_rows_by_line_and_field() {
     let dir = tempfile::tempdir().unwrap();
     let inputs = dir.path().join("in.csv");
     std::fs::write(&inputs, "0,1,1,1,1,0,0\n0.1,1,x,1,1,0,0\n").unwrap();
-    let o = bin()
-        .args([
-            "open-loop",
-            "--inputs",
-            inputs.to_str().unwrap(),
-            "--out",
-            dir.path().join("o.csv").to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    let o = run(&[
+        "open-loop",
+        "--inputs",
+        inputs.to_str().unwrap(),
+        "--out",
+        dir.path().join("o.csv").to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(2));
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("in.csv:2") && e.contains("F2"), "{e}");
     std::fs::write(&inputs, "0,1,1,1,1,0,0\n0.0,1,1,1,1,0,0\n").unwrap();
-    let o = bin()
-        .args([
-            "open-loop",
-            "--inputs",
-            inputs.to_str().unwrap(),
-            "--out",
-            dir.path().join("o.csv").to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    let o = run(&[
+        "open-loop",
+        "--inputs",
+        inputs.to_str().unwrap(),
+        "--out",
+        dir.path().join("o.csv").to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("does not increase"));
 }

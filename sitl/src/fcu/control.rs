@@ -4,7 +4,6 @@
 //! are not). It knows only the bare quadrotor's inertia, not the arm.
 
 use aeromanip::control::ThrustCurve;
-use aeromanip::rotation::{matrix_to_quaternion, quaternion_to_matrix};
 use nalgebra::{Matrix3, Matrix4, UnitQuaternion, Vector3, Vector4};
 use serde::Deserialize;
 
@@ -164,13 +163,4 @@ impl FcuController {
 /// Yaw of a rotation (ZYX).
 pub fn yaw_of(r: &Matrix3<f64>) -> f64 {
     r[(1, 0)].atan2(r[(0, 0)])
-}
-
-/// A rotation from a quaternion [w, x, y, z] (normalised).
-pub fn rotation_of(q: [f64; 4]) -> Matrix3<f64> {
-    quaternion_to_matrix(q)
-}
-
-pub fn quaternion_of(r: &Matrix3<f64>) -> [f64; 4] {
-    matrix_to_quaternion(r)
 }

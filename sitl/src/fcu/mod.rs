@@ -180,7 +180,7 @@ impl Fcu {
                     let q = d.q.map(f64::from);
                     let q = aeromanip::frames::quaternion_ned_frd_to_nwu_flu(q);
                     Setpoint::Attitude {
-                        r: control::rotation_of(q),
+                        r: aeromanip::rotation::quaternion_to_matrix(q),
                         throttle,
                     }
                 };
