@@ -60,8 +60,20 @@ pub struct DaemonSettings {
     pub profile: Profile,
     /// `udpin:host:port` or `udpout:host:port` (a serial device on the vehicle).
     pub fcu: String,
-    /// Ground-station endpoint, `udpout:host:port` or `udpin:host:port`.
-    pub gcs: String,
+    /// Ground-station endpoints: one address, or a list of addresses and
+    /// `{ address, signing }` tables (`udpin:`, `udpout:`, `udpbcast:`).
+    #[serde(deserialize_with = "gcs_links")]
+    pub gcs: Vec<GcsLink>,
+    /// Route between the FCU and the ground stations (false when
+    /// mavlink-router does it): the companion then only serves itself.
+    #[serde(default = "yes")]
+    pub forward: bool,
+    /// FCU streams above this rate are thinned toward ground stations, Hz (0: no limit).
+    #[serde(default = "default_gcs_stream_hz")]
+    pub gcs_stream_hz: f64,
+    /// Companion telemetry to ground stations, Hz (0 off).
+    #[serde(default = "default_gcs_telemetry_hz")]
+    pub gcs_telemetry_hz: f64,
     /// The SSC-32's serial device (a pty in the SITL).
     pub servo_port: String,
     pub servo_baud: u32,
@@ -77,6 +89,18 @@ pub struct DaemonSettings {
     pub gains: String,
     /// The trajectory flown on MAV_CMD_MISSION_START (relative to this file).
     pub trajectory: String,
+    /// More trajectories, selectable by index (MAV_CMD_USER_1, TRAJ_INDEX):
+    /// index 0 is `trajectory`, then these in order.
+    #[serde(default)]
+    pub trajectories: Vec<String>,
+    /// The selected one (0 = `trajectory`).
+    #[serde(default)]
+    pub trajectory_index: usize,
+    /// Limits of the path planned to a streamed end-effector target.
+    #[serde(default = "default_target_speed")]
+    pub target_speed: f64,
+    #[serde(default = "default_target_accel")]
+    pub target_accel: f64,
     /// The FCU's rate-loop bandwidth kω, rad/s.
     pub rate_bandwidth: f64,
     /// Largest body rate sent, rad/s.
@@ -88,8 +112,127 @@ pub struct DaemonSettings {
     pub takeoff_speed: f64,
     /// Telemetry older than this counts as lost, s.
     pub link_timeout: f64,
-    /// Directory for the daemon's log (relative to the working directory).
+    /// On FAILSAFE: 0 stop the setpoints and leave it to the FCU's
+    /// offboard-loss action, 1 also command the FCU to land.
+    #[serde(default)]
+    pub failsafe_action: u8,
+    /// Directory for the daemon's log and .tlogs (relative to the working directory).
     pub log_dir: String,
+    /// Record every link as a .tlog in the log directory.
+    #[serde(default = "yes")]
+    pub tlog: bool,
+    /// A .tlog is rotated when it reaches this size, MB.
+    #[serde(default = "default_tlog_max_mb")]
+    pub tlog_max_mb: f64,
+    /// Where the parameter file and the signing timestamps live (relative
+    /// to this file's directory).
+    #[serde(default = "default_state_dir")]
+    pub state_dir: String,
+    #[serde(default)]
+    pub signing: SigningSettings,
+}
+
+/// One ground-station endpoint.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GcsLink {
+    pub address: String,
+    /// This link's signing policy instead of `signing.gcs`.
+    #[serde(default)]
+    pub signing: Option<crate::mav::signing::Policy>,
+}
+
+impl GcsLink {
+    pub fn new(address: &str) -> Self {
+        GcsLink {
+            address: address.into(),
+            signing: None,
+        }
+    }
+}
+
+fn gcs_links<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<GcsLink>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Entry {
+        Address(String),
+        Table(GcsLink),
+    }
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Spec {
+        One(String),
+        Many(Vec<Entry>),
+    }
+    Ok(match Spec::deserialize(d)? {
+        Spec::One(a) => vec![GcsLink::new(&a)],
+        Spec::Many(v) => v
+            .into_iter()
+            .map(|e| match e {
+                Entry::Address(a) => GcsLink::new(&a),
+                Entry::Table(t) => t,
+            })
+            .collect(),
+    })
+}
+
+/// MAVLink 2 signing (`[daemon.signing]`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SigningSettings {
+    /// A file holding the 32-byte key as 64 hex digits (relative to this file's directory).
+    pub key_file: Option<String>,
+    /// Or a passphrase; the key is its SHA-256, as MAVProxy and QGC derive it.
+    pub passphrase: Option<String>,
+    /// Policy of the ground-station links.
+    #[serde(default = "default_gcs_policy")]
+    pub gcs: crate::mav::signing::Policy,
+    /// Policy of the FCU link.
+    #[serde(default = "default_fcu_policy")]
+    pub fcu: crate::mav::signing::Policy,
+    /// If not empty, only these system ids are heard on ground-station links.
+    #[serde(default)]
+    pub allowed_systems: Vec<u8>,
+}
+
+impl Default for SigningSettings {
+    fn default() -> Self {
+        SigningSettings {
+            key_file: None,
+            passphrase: None,
+            gcs: default_gcs_policy(),
+            fcu: default_fcu_policy(),
+            allowed_systems: Vec::new(),
+        }
+    }
+}
+
+fn default_gcs_policy() -> crate::mav::signing::Policy {
+    crate::mav::signing::Policy::Require
+}
+fn default_fcu_policy() -> crate::mav::signing::Policy {
+    crate::mav::signing::Policy::Off
+}
+fn yes() -> bool {
+    true
+}
+fn default_gcs_stream_hz() -> f64 {
+    20.0
+}
+fn default_gcs_telemetry_hz() -> f64 {
+    10.0
+}
+fn default_target_speed() -> f64 {
+    0.3
+}
+fn default_target_accel() -> f64 {
+    0.5
+}
+fn default_tlog_max_mb() -> f64 {
+    64.0
+}
+fn default_state_dir() -> String {
+    ".".into()
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -422,18 +565,65 @@ impl Config {
         v.positive("daemon.takeoff_speed", d.takeoff_speed);
         v.positive("daemon.link_timeout", d.link_timeout);
         v.positive("daemon.servo_baud", f64::from(d.servo_baud));
-        for (key, addr) in [("daemon.fcu", &d.fcu), ("daemon.gcs", &d.gcs)] {
-            if !(addr.starts_with("udpin:")
-                || addr.starts_with("udpout:")
-                || addr.starts_with("serial:"))
+        let mut addrs = vec![("daemon.fcu".to_string(), d.fcu.clone())];
+        for (i, g) in d.gcs.iter().enumerate() {
+            addrs.push((format!("daemon.gcs[{i}]"), g.address.clone()));
+        }
+        for (key, addr) in addrs {
+            if !["udpin:", "udpout:", "udpbcast:", "serial:"]
+                .iter()
+                .any(|k| addr.starts_with(k))
             {
                 v.problems.push(Problem {
                     line: None,
-                    key: key.to_string(),
+                    key: if key.starts_with("daemon.gcs") {
+                        "daemon.gcs".into()
+                    } else {
+                        key.clone()
+                    },
                     value: addr.clone(),
-                    why: "must be udpin:host:port, udpout:host:port or serial:/dev/…:baud".into(),
+                    why: format!(
+                        "{key} must be udpin:host:port, udpout:host:port, udpbcast:host:port or serial:/dev/…:baud"
+                    ),
                 });
             }
+        }
+        if d.gcs.is_empty() {
+            v.problems.push(Problem {
+                line: None,
+                key: "daemon.gcs".into(),
+                value: "[]".into(),
+                why: "needs at least one ground-station endpoint".into(),
+            });
+        }
+        v.in_range("daemon.gcs_stream_hz", d.gcs_stream_hz, 0.0, 1000.0);
+        v.in_range("daemon.gcs_telemetry_hz", d.gcs_telemetry_hz, 0.0, 100.0);
+        v.in_range("daemon.target_speed", d.target_speed, 0.01, 3.0);
+        v.in_range("daemon.target_accel", d.target_accel, 0.01, 10.0);
+        v.in_range(
+            "daemon.failsafe_action",
+            f64::from(d.failsafe_action),
+            0.0,
+            1.0,
+        );
+        v.in_range_open_low("daemon.tlog_max_mb", d.tlog_max_mb, 0.0, 1e6);
+        if d.trajectory_index > d.trajectories.len() {
+            v.fail(
+                "daemon.trajectory_index",
+                d.trajectory_index as f64,
+                format!(
+                    "only {} trajectories are loaded (0 is daemon.trajectory)",
+                    d.trajectories.len() + 1
+                ),
+            );
+        }
+        if d.signing.key_file.is_some() && d.signing.passphrase.is_some() {
+            v.problems.push(Problem {
+                line: None,
+                key: "daemon.signing".into(),
+                value: "key_file and passphrase".into(),
+                why: "give one of key_file and passphrase, not both".into(),
+            });
         }
 
         v.in_range_open_low("ik.dt", self.ik.dt, 0.0, 0.1);

@@ -12,6 +12,7 @@ pub mod dry_run;
 pub mod frames;
 pub mod kinematics;
 pub mod mav;
+pub mod params;
 pub mod rotation;
 pub mod servo;
 pub mod ssc32;

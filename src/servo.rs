@@ -13,6 +13,9 @@ pub struct ServoDriver {
     last: Option<[f64; 2]>,
     /// Targets clamped to the travel so far.
     pub clamped: u64,
+    /// A gripper pulse set by hand (MAV_CMD_DO_SET_SERVO), until the next
+    /// open/close command.
+    pub manual_gripper_us: Option<f64>,
 }
 
 impl ServoDriver {
@@ -22,11 +25,17 @@ impl ServoDriver {
             gripper: s.gripper.clone(),
             last: None,
             clamped: 0,
+            manual_gripper_us: None,
         }
     }
 
     /// Joint angles of the pulses last commanded (the arm's estimate when the
     /// servos report nothing).
+    /// New gripper pulses (they are only end points: safe at any time).
+    pub fn set_gripper(&mut self, g: &crate::config::Gripper) {
+        self.gripper = g.clone();
+    }
+
     pub fn commanded_angles(&self) -> Option<[f64; 2]> {
         self.last.map(|p| {
             [
@@ -62,10 +71,10 @@ impl ServoDriver {
         }
         let first = self.last.is_none();
         self.last = Some(pulses);
-        let g = if gripper_closed {
-            self.gripper.closed_us
-        } else {
-            self.gripper.open_us
+        let g = match self.manual_gripper_us {
+            Some(us) => us,
+            None if gripper_closed => self.gripper.closed_us,
+            None => self.gripper.open_us,
         };
         let mv = |channel: u8, p: f64| ServoMove {
             channel,

@@ -15,9 +15,21 @@ pub struct RunArgs {
     /// FCU address instead of daemon.fcu (udpin:host:port, udpout:host:port, serial:/dev/ttyX:baud).
     #[arg(long)]
     pub fcu: Option<String>,
-    /// GCS address instead of daemon.gcs.
+    /// GCS endpoint instead of daemon.gcs (repeat for several).
     #[arg(long)]
-    pub gcs: Option<String>,
+    pub gcs: Option<Vec<String>>,
+    /// Directory of the parameter file and signing timestamps instead of daemon.state_dir.
+    #[arg(long)]
+    pub state_dir: Option<PathBuf>,
+    /// Signing key file (64 hex digits) instead of daemon.signing.key_file.
+    #[arg(long)]
+    pub signing_key_file: Option<PathBuf>,
+    /// Signing policy of the GCS links: off, accept_unsigned, require.
+    #[arg(long)]
+    pub signing: Option<String>,
+    /// Don't route between the FCU and the GCS links (mavlink-router does it).
+    #[arg(long)]
+    pub no_forward: bool,
     /// Servo serial device instead of daemon.servo_port.
     #[arg(long)]
     pub servo_port: Option<String>,
@@ -51,7 +63,28 @@ fn apply(cfg: &mut Config, a: &RunArgs) -> Result<()> {
         d.fcu = v.clone();
     }
     if let Some(v) = &a.gcs {
-        d.gcs = v.clone();
+        d.gcs = v
+            .iter()
+            .map(|a| aeromanip::config::GcsLink::new(a))
+            .collect();
+    }
+    if let Some(p) = &a.state_dir {
+        d.state_dir = p.display().to_string();
+    }
+    if let Some(p) = &a.signing_key_file {
+        d.signing.key_file = Some(p.display().to_string());
+        d.signing.passphrase = None;
+    }
+    if let Some(s) = &a.signing {
+        d.signing.gcs = match s.as_str() {
+            "off" => aeromanip::mav::signing::Policy::Off,
+            "accept_unsigned" => aeromanip::mav::signing::Policy::AcceptUnsigned,
+            "require" => aeromanip::mav::signing::Policy::Require,
+            _ => bail!("--signing {s:?}: expected off, accept_unsigned or require"),
+        };
+    }
+    if a.no_forward {
+        d.forward = false;
     }
     if let Some(v) = &a.servo_port {
         d.servo_port = v.clone();
@@ -149,7 +182,7 @@ pub fn demo(mut cfg: Config, config_path: &Option<PathBuf>, a: &DemoArgs) -> Res
     let port = free_udp_port()?;
     let servo = out.join("ssc32");
     cfg.daemon.fcu = format!("udpin:127.0.0.1:{port}");
-    cfg.daemon.gcs = a.gcs.clone();
+    cfg.daemon.gcs = vec![aeromanip::config::GcsLink::new(&a.gcs)];
     cfg.daemon.servo_port = servo.display().to_string();
     cfg.daemon.log_dir = out.display().to_string();
     if a.realtime {

@@ -122,6 +122,15 @@ impl Controller {
         &self.p
     }
 
+    /// New PD gains from the next tick; Mn and the observers keep their
+    /// state (changing those needs a new controller, on the ground).
+    pub fn retune(&mut self, g: &ControlGains) {
+        self.p.gains.kp_zeta = g.kp_zeta;
+        self.p.gains.kd_zeta = g.kd_zeta;
+        self.p.gains.kp_sigma = g.kp_sigma;
+        self.p.gains.kd_sigma = g.kd_sigma;
+    }
+
     /// Current disturbance estimates, q order.
     pub fn estimates(&self) -> [f64; 8] {
         std::array::from_fn(|i| {

@@ -1,7 +1,8 @@
 //! The control tick: supervisor, references, the DOb loops in rate (or
 //! attitude) mode, setpoints to the FCU, joint targets to the servos.
 
-use super::{CommandRequest, Options, Shared};
+use super::telemetry;
+use super::{resolve, CommandRequest, Options, Shared, TargetUpdate};
 use aeromanip::config::{ActuationMode, Config, GainsFile, Profile, TickSource};
 use aeromanip::control::{
     Actuation, Controller, ControllerParams, Measurement, MixerParams, NominalModel, RateMode,
@@ -9,13 +10,15 @@ use aeromanip::control::{
 };
 use aeromanip::frames;
 use aeromanip::kinematics::Q8;
-use aeromanip::mav::{status_text, MavHeader, MavMessage, Px4Mode, AUTOPILOT_COMPONENT};
+use aeromanip::mav::retry::{CommandKey, RetryFilter};
+use aeromanip::mav::{status_text, MavMessage, Px4Mode, AUTOPILOT_COMPONENT};
 use aeromanip::rotation::{euler_zyx_to_matrix, matrix_to_euler_zyx, matrix_to_quaternion};
 use aeromanip::servo::ServoDriver;
 use aeromanip::supervisor::{
     Command as SupCmd, Decision, Progress, State, Status, Supervisor, Transition,
 };
 use aeromanip::tracker::TrackerParams;
+use aeromanip::trajectory::live_target::{TargetLimits, TargetPath};
 use aeromanip::trajectory::{
     load_trajectory, EeReference, OrientationPath, PositionPath, PositionWaypoints, Trajectory,
 };
@@ -74,18 +77,63 @@ enum Phase {
     Track {
         t0: f64,
     },
+    /// Towards (then at) a streamed end-effector target.
+    Live {
+        path: Box<TargetPath>,
+    },
 }
+
+/// A command answered IN_PROGRESS whose final result is still to come.
+struct LongOp {
+    command: MavCmd,
+    key: CommandKey,
+    from: (u8, u8),
+    reply: Option<tokio::sync::oneshot::Sender<MavResult>>,
+    last_report: f64,
+}
+
+/// Tick timing over the last telemetry period.
+#[derive(Default)]
+struct TickStats {
+    ticks: u64,
+    sum_s: f64,
+    max_s: f64,
+}
+
+/// Streamed targets older than this no longer count as a stream.
+const TARGET_STREAM_TIMEOUT: f64 = 1.0;
+/// Angular limits of paths to streamed targets.
+const TARGET_RATE: f64 = 0.5;
+const TARGET_ANGULAR_ACCEL: f64 = 1.0;
+/// Streamed targets must keep the body this high, m.
+const MIN_BODY_HEIGHT: f64 = 0.5;
+/// A retry later than this after the original is a new command.
+const RETRY_WINDOW: f64 = 5.0;
 
 pub struct ControlTask {
     cfg: Config,
     shared: Arc<Shared>,
     to_fcu: mpsc::Sender<MavMessage>,
-    to_gcs: mpsc::Sender<(MavHeader, MavMessage)>,
+    to_gcs: mpsc::Sender<MavMessage>,
     servo_tx: std::sync::mpsc::Sender<aeromanip::ssc32::Command>,
     servo_alive: Arc<AtomicBool>,
     state_tx: watch::Sender<Snapshot>,
+    cfg_rx: watch::Receiver<Config>,
+    /// A parameter change that waits for the ground.
+    pending_cfg: Option<Config>,
+    params_tx: mpsc::Sender<(MavMessage, (u8, u8))>,
+    trajectories: Vec<Trajectory>,
     trajectory: Trajectory,
-    gains: GainsFile,
+    retries: RetryFilter<MavResult>,
+    long_op: Option<LongOp>,
+    last_target: Option<f64>,
+    last_target_refused: Option<f64>,
+    last_telemetry: f64,
+    last_out: Option<(EeReference, [f64; 8])>,
+    tick_stats: TickStats,
+    telemetry_dirty: bool,
+    /// Messages a command asked for, sent after its ACK.
+    after_ack: Vec<MavMessage>,
     sup: Supervisor,
     phase: Phase,
     refgen: Option<ReferenceGenerator>,
@@ -103,15 +151,6 @@ pub struct ControlTask {
     started: Instant,
 }
 
-fn resolve(dir: &std::path::Path, p: &str) -> std::path::PathBuf {
-    let p = std::path::Path::new(p);
-    if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        dir.join(p)
-    }
-}
-
 impl ControlTask {
     #[allow(clippy::too_many_arguments)]
     pub fn new(
@@ -119,16 +158,25 @@ impl ControlTask {
         opts: &Options,
         shared: Arc<Shared>,
         to_fcu: mpsc::Sender<MavMessage>,
-        to_gcs: mpsc::Sender<(MavHeader, MavMessage)>,
+        to_gcs: mpsc::Sender<MavMessage>,
         servo_tx: std::sync::mpsc::Sender<aeromanip::ssc32::Command>,
         servo_alive: Arc<AtomicBool>,
         state_tx: watch::Sender<Snapshot>,
+        cfg_rx: watch::Receiver<Config>,
+        params_tx: mpsc::Sender<(MavMessage, (u8, u8))>,
     ) -> Result<Self> {
         let d = &cfg.daemon;
         let gains =
             GainsFile::from_file(&resolve(&opts.config_dir, &d.gains)).context("daemon.gains")?;
-        let trajectory = load_trajectory(&resolve(&opts.config_dir, &d.trajectory))
-            .context("daemon.trajectory")?;
+        let mut trajectories = vec![load_trajectory(&resolve(&opts.config_dir, &d.trajectory))
+            .context("daemon.trajectory")?];
+        for (i, t) in d.trajectories.iter().enumerate() {
+            trajectories.push(
+                load_trajectory(&resolve(&opts.config_dir, t))
+                    .with_context(|| format!("daemon.trajectories[{i}]"))?,
+            );
+        }
+        let trajectory = trajectories[d.trajectory_index.min(trajectories.len() - 1)].clone();
         std::fs::create_dir_all(&opts.log_dir)
             .with_context(|| format!("{}: cannot create", opts.log_dir.display()))?;
         let path = opts.log_dir.join("daemon.csv");
@@ -151,8 +199,20 @@ impl ControlTask {
             servo_tx,
             servo_alive,
             state_tx,
+            cfg_rx,
+            pending_cfg: None,
+            params_tx,
+            trajectories,
             trajectory,
-            gains,
+            retries: RetryFilter::new(RETRY_WINDOW),
+            long_op: None,
+            last_target: None,
+            last_target_refused: None,
+            last_telemetry: f64::NEG_INFINITY,
+            last_out: None,
+            tick_stats: TickStats::default(),
+            telemetry_dirty: false,
+            after_ack: Vec::new(),
             sup: Supervisor::default(),
             phase: Phase::None,
             refgen: None,
@@ -175,14 +235,7 @@ impl ControlTask {
     }
 
     async fn to_gcs(&self, m: MavMessage) {
-        let _ = self.to_gcs.try_send((
-            MavHeader {
-                system_id: 0,
-                component_id: 0,
-                sequence: 0,
-            },
-            m,
-        ));
+        let _ = self.to_gcs.try_send(m);
     }
 
     async fn say(&self, severity: MavSeverity, text: &str) {
@@ -249,7 +302,7 @@ impl ControlTask {
             }),
         };
         self.controller = Some(Controller::new(ControllerParams {
-            gains: self.gains.control.clone(),
+            gains: c.control.clone(),
             sigma_form: SigmaForm::Exact,
             use_dob: true,
             nominal: NominalModel::from_config(c),
@@ -315,7 +368,14 @@ impl ControlTask {
                 )
                 .await;
             }
-            State::Idle | State::Failsafe => {
+            State::Failsafe => {
+                self.phase = Phase::None;
+                if self.cfg.daemon.failsafe_action == 1 {
+                    tracing::warn!("failsafe action: land");
+                    self.send_land().await;
+                }
+            }
+            State::Idle => {
                 self.phase = Phase::None;
             }
         }
@@ -428,75 +488,606 @@ impl ControlTask {
         }
     }
 
-    async fn handle_command(&mut self, req: CommandRequest, t: f64, st: &Status) {
-        use MavCmd::*;
-        let c = &req.cmd;
-        let sup_cmd = match c.command {
-            MAV_CMD_NAV_TAKEOFF => Some(SupCmd::Takeoff),
-            MAV_CMD_MISSION_START => Some(SupCmd::Start),
-            MAV_CMD_DO_PAUSE_CONTINUE => Some(if c.param1 < 0.5 {
-                SupCmd::Pause
-            } else {
-                SupCmd::Resume
-            }),
-            MAV_CMD_NAV_LAND => Some(SupCmd::Land),
-            MAV_CMD_DO_GRIPPER => Some(SupCmd::Gripper(c.param2 >= 0.5)),
-            _ => None,
+    async fn ack(&self, command: MavCmd, result: MavResult, progress: u8, to: (u8, u8)) {
+        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command,
+            result,
+            progress,
+            result_param2: 0,
+            target_system: to.0,
+            target_component: to.1,
+        });
+        self.to_gcs(ack).await;
+    }
+
+    async fn refuse(&self, command: MavCmd, result: MavResult, why: &str) -> MavResult {
+        let word = match result {
+            MavResult::MAV_RESULT_TEMPORARILY_REJECTED => "rejected",
+            MavResult::MAV_RESULT_UNSUPPORTED => "unsupported",
+            MavResult::MAV_RESULT_FAILED => "failed",
+            _ => "denied",
         };
-        let result = match sup_cmd {
-            None => {
+        tracing::warn!(command = ?command, %why, "command {word}");
+        self.say(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!("{} {word}: {why}", short(command)),
+        )
+        .await;
+        result
+    }
+
+    async fn handle_command(&mut self, req: CommandRequest, t: f64, st: &Status) {
+        let c = req.cmd.clone();
+        let params = [
+            c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+        ];
+        let key = CommandKey::new(req.from, c.command as u32, params);
+        let wall = self.started.elapsed().as_secs_f64();
+        if let Some(r) = self.retries.retry_of(&key, c.confirmation, wall) {
+            tracing::info!(command = ?c.command, confirmation = c.confirmation, result = ?r, "retry of a command already handled: answered, not run again");
+            self.ack(c.command, r, 0, req.from).await;
+            if let Some(tx) = req.reply {
+                let _ = tx.send(r);
+            }
+            return;
+        }
+        let result = self.execute(&c, t, st, req.from).await;
+        self.retries.record(key, c.confirmation, wall, result);
+        self.ack(c.command, result, 0, req.from).await;
+        for m in std::mem::take(&mut self.after_ack) {
+            self.to_gcs(m).await;
+        }
+        if result == MavResult::MAV_RESULT_IN_PROGRESS {
+            if let Some(old) = self.long_op.take() {
+                // A new long operation supersedes the running one.
+                self.finish(old, MavResult::MAV_RESULT_CANCELLED).await;
+            }
+            self.long_op = Some(LongOp {
+                command: c.command,
+                key,
+                from: req.from,
+                reply: req.reply,
+                last_report: wall,
+            });
+        } else if let Some(r) = req.reply {
+            let _ = r.send(result);
+        }
+    }
+
+    async fn finish(&mut self, op: LongOp, result: MavResult) {
+        tracing::info!(command = ?op.command, ?result, "command finished");
+        self.retries.update(&op.key, result);
+        self.ack(op.command, result, 100, op.from).await;
+        if let Some(r) = op.reply {
+            let _ = r.send(result);
+        }
+    }
+
+    /// IN_PROGRESS reports once a second, then the final result.
+    async fn progress_long_op(&mut self, t: f64) {
+        let Some(op) = &self.long_op else { return };
+        let state = self.sup.state();
+        let outcome = match op.command {
+            MavCmd::MAV_CMD_NAV_TAKEOFF => match state {
+                State::TakingOff => None,
+                State::Hovering | State::Tracking | State::Holding => {
+                    Some(MavResult::MAV_RESULT_ACCEPTED)
+                }
+                _ => Some(MavResult::MAV_RESULT_FAILED),
+            },
+            _ => match state {
+                State::Landing => None,
+                State::Idle => Some(MavResult::MAV_RESULT_ACCEPTED),
+                _ => Some(MavResult::MAV_RESULT_FAILED),
+            },
+        };
+        let wall = self.started.elapsed().as_secs_f64();
+        match outcome {
+            Some(r) => {
+                let op = self.long_op.take().unwrap();
+                self.finish(op, r).await;
+            }
+            None if wall - op.last_report >= 1.0 => {
+                let progress = match &self.phase {
+                    Phase::Takeoff { path, t0: Some(t0) } => {
+                        (100.0 * (t - t0) / path.duration()).clamp(0.0, 99.0) as u8
+                    }
+                    Phase::Takeoff { .. } => 0,
+                    // Landing is the FCU's: how far is not known here.
+                    _ => u8::MAX,
+                };
+                let (command, from) = (op.command, op.from);
+                if let Some(op) = self.long_op.as_mut() {
+                    op.last_report = wall;
+                }
+                self.ack(command, MavResult::MAV_RESULT_IN_PROGRESS, progress, from)
+                    .await;
+            }
+            None => {}
+        }
+    }
+
+    async fn execute(
+        &mut self,
+        c: &COMMAND_LONG_DATA,
+        t: f64,
+        st: &Status,
+        from: (u8, u8),
+    ) -> MavResult {
+        use MavCmd::*;
+        let sup_cmd = match c.command {
+            MAV_CMD_NAV_TAKEOFF => SupCmd::Takeoff,
+            MAV_CMD_MISSION_START => {
+                if let Some(why) = self.away_from_start() {
+                    return self
+                        .refuse(c.command, MavResult::MAV_RESULT_DENIED, &why)
+                        .await;
+                }
+                SupCmd::Start
+            }
+            MAV_CMD_DO_PAUSE_CONTINUE => {
+                if c.param1 < 0.5 {
+                    SupCmd::Pause
+                } else {
+                    SupCmd::Resume
+                }
+            }
+            MAV_CMD_NAV_LAND => SupCmd::Land,
+            MAV_CMD_DO_GRIPPER => SupCmd::Gripper(c.param2 >= 0.5),
+            MAV_CMD_DO_SET_SERVO => return self.set_servo(c).await,
+            MAV_CMD_USER_1 => return self.select_trajectory(c, from).await,
+            MAV_CMD_REQUEST_MESSAGE => return self.request_message(c).await,
+            _ => {
                 self.say(
                     MavSeverity::MAV_SEVERITY_INFO,
                     &format!("{} unsupported by companion", short(c.command)),
                 )
                 .await;
-                MavResult::MAV_RESULT_UNSUPPORTED
-            }
-            Some(sc) => {
-                let (decision, tr) = self.sup.command(t, sc, st);
-                if let (Decision::Accepted, SupCmd::Gripper(closed)) = (&decision, sc) {
-                    self.gripper_closed = closed;
-                    tracing::info!(closed, "gripper");
-                }
-                if let Some(tr) = tr {
-                    self.on_transition(&tr, t).await;
-                }
-                let (result, refusal) = match decision {
-                    Decision::Accepted => (MavResult::MAV_RESULT_ACCEPTED, None),
-                    Decision::Denied(why) => (MavResult::MAV_RESULT_DENIED, Some(("denied", why))),
-                    Decision::TemporarilyRejected(why) => (
-                        MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                        Some(("rejected", why)),
-                    ),
-                };
-                if let Some((word, why)) = refusal {
-                    tracing::warn!(command = ?c.command, %why, "command {word}");
-                    let text = format!("{} {word}: {why}", short(c.command));
-                    self.say(MavSeverity::MAV_SEVERITY_WARNING, &text).await;
-                }
-                result
+                return MavResult::MAV_RESULT_UNSUPPORTED;
             }
         };
-        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-            command: c.command,
-            result,
-            progress: 0,
-            result_param2: 0,
-            target_system: req.from.0,
-            target_component: req.from.1,
+        let (decision, tr) = self.sup.command(t, sup_cmd, st);
+        if let (Decision::Accepted, SupCmd::Gripper(closed)) = (&decision, sup_cmd) {
+            self.gripper_closed = closed;
+            self.servo.manual_gripper_us = None;
+            tracing::info!(closed, "gripper");
+        }
+        if let Some(tr) = tr {
+            self.on_transition(&tr, t).await;
+        }
+        match decision {
+            Decision::Accepted => match sup_cmd {
+                SupCmd::Takeoff | SupCmd::Land => MavResult::MAV_RESULT_IN_PROGRESS,
+                _ => MavResult::MAV_RESULT_ACCEPTED,
+            },
+            Decision::Denied(why) => {
+                self.refuse(c.command, MavResult::MAV_RESULT_DENIED, &why)
+                    .await
+            }
+            Decision::TemporarilyRejected(why) => {
+                self.refuse(c.command, MavResult::MAV_RESULT_TEMPORARILY_REJECTED, &why)
+                    .await
+            }
+        }
+    }
+
+    /// Why MISSION_START would jump: the vehicle was moved off the
+    /// trajectory's start by streamed targets (or it ended elsewhere).
+    fn away_from_start(&self) -> Option<String> {
+        if self.sup.state() != State::Hovering {
+            return None;
+        }
+        let at = self.last_ee?;
+        let start = self.trajectory.sample(0.0);
+        let d = (at.p - start.p).norm();
+        let a = aeromanip::rotation::rotation_angle_between(&at.r, &start.r);
+        (d > 0.02 || a > 1f64.to_radians()).then(|| {
+            format!(
+                "{d:.2} m, {:.0} deg from the start: stream a target there",
+                a.to_degrees()
+            )
+        })
+    }
+
+    /// MAV_CMD_DO_SET_SERVO: param1 the SSC-32 channel, param2 the pulse, µs.
+    async fn set_servo(&mut self, c: &COMMAND_LONG_DATA) -> MavResult {
+        let cmd = c.command;
+        let channel = c.param1;
+        let us = f64::from(c.param2);
+        let s = &self.cfg.servos;
+        let state = self.sup.state();
+        if channel.fract() != 0.0 || !(0.0..=31.0).contains(&channel) {
+            return self
+                .refuse(
+                    cmd,
+                    MavResult::MAV_RESULT_DENIED,
+                    &format!("no servo channel {channel}"),
+                )
+                .await;
+        }
+        let ch = channel as u8;
+        if ch == s.gripper.channel {
+            let (lo, hi) = (
+                s.gripper.open_us.min(s.gripper.closed_us),
+                s.gripper.open_us.max(s.gripper.closed_us),
+            );
+            if !(lo..=hi).contains(&us) {
+                return self
+                    .refuse(
+                        cmd,
+                        MavResult::MAV_RESULT_DENIED,
+                        &format!("gripper {us} us outside [{lo}, {hi}]"),
+                    )
+                    .await;
+            }
+            if matches!(state, State::Tracking | State::Holding) {
+                return self
+                    .refuse(cmd, MavResult::MAV_RESULT_DENIED, "not while tracking")
+                    .await;
+            }
+            self.servo.manual_gripper_us = Some(us);
+            tracing::info!(channel = ch, pulse_us = us, "manual gripper pulse");
+            return MavResult::MAV_RESULT_ACCEPTED;
+        }
+        let joint = if ch == s.joint1.channel {
+            0
+        } else if ch == s.joint2.channel {
+            1
+        } else {
+            return self
+                .refuse(
+                    cmd,
+                    MavResult::MAV_RESULT_DENIED,
+                    &format!("channel {ch} is no arm servo"),
+                )
+                .await;
+        };
+        let cal = if joint == 0 { &s.joint1 } else { &s.joint2 };
+        let [lo, hi] = cal.travel_us;
+        if !(lo..=hi).contains(&us) {
+            return self
+                .refuse(
+                    cmd,
+                    MavResult::MAV_RESULT_DENIED,
+                    &format!("{us} us outside travel [{lo}, {hi}]"),
+                )
+                .await;
+        }
+        if state != State::Idle {
+            // In the air the σ loop owns the joints.
+            return self
+                .refuse(
+                    cmd,
+                    MavResult::MAV_RESULT_DENIED,
+                    &format!("joints by hand only on the ground ({state})"),
+                )
+                .await;
+        }
+        // Through the driver, so the move keeps the servo's speed.
+        self.joints_ref[joint] = cal.angle_for(us);
+        tracing::info!(
+            channel = ch,
+            pulse_us = us,
+            angle = self.joints_ref[joint],
+            "manual joint pulse"
+        );
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// MAV_CMD_USER_1: param1 = index selects a loaded trajectory (it is
+    /// the TRAJ_INDEX parameter); param1 = -1 lists them as STATUSTEXT.
+    async fn select_trajectory(&mut self, c: &COMMAND_LONG_DATA, from: (u8, u8)) -> MavResult {
+        if c.param1 < 0.0 {
+            for (i, tr) in self.trajectories.iter().enumerate() {
+                let mark = if i == self.cfg.daemon.trajectory_index {
+                    "*"
+                } else {
+                    " "
+                };
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("{mark}traj {i}: {} ({:.0} s)", tr.name, tr.duration()),
+                )
+                .await;
+            }
+            return MavResult::MAV_RESULT_ACCEPTED;
+        }
+        let n = self.trajectories.len();
+        if c.param1.fract() != 0.0 || c.param1 as usize >= n {
+            return self
+                .refuse(
+                    c.command,
+                    MavResult::MAV_RESULT_DENIED,
+                    &format!("no trajectory {} (0..{})", c.param1, n - 1),
+                )
+                .await;
+        }
+        if matches!(self.sup.state(), State::Tracking | State::Holding) {
+            return self
+                .refuse(
+                    c.command,
+                    MavResult::MAV_RESULT_DENIED,
+                    "not while tracking",
+                )
+                .await;
+        }
+        // Through the parameter service, so the choice is persisted like any other.
+        let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: c.param1,
+            target_system: 0,
+            target_component: aeromanip::mav::COMPANION_COMPONENT,
+            param_id: "TRAJ_INDEX".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_INT32,
         });
-        self.to_gcs(ack).await;
-        if let Some(r) = req.reply {
-            let _ = r.send(result);
+        if self.params_tx.send((set, from)).await.is_err() {
+            return MavResult::MAV_RESULT_FAILED;
+        }
+        let i = c.param1 as usize;
+        self.say(
+            MavSeverity::MAV_SEVERITY_INFO,
+            &format!("trajectory {i}: {}", self.trajectories[i].name),
+        )
+        .await;
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// MAV_CMD_REQUEST_MESSAGE for the companion's own messages.
+    async fn request_message(&mut self, c: &COMMAND_LONG_DATA) -> MavResult {
+        let id = c.param1;
+        let msgs: Vec<MavMessage> = match id as u32 {
+            148 if id.fract() == 0.0 => vec![autopilot_version()],
+            0 => vec![MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: telemetry::state_number(self.sup.state()) as u32,
+                mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                base_mode: MavModeFlag::empty(),
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+            })],
+            331 | 85 | 250 | 252 => {
+                let all = telemetry::report(&self.cfg, &self.telemetry_sample());
+                all.into_iter()
+                    .filter(|m| mavlink::Message::message_id(m) == id as u32)
+                    .collect()
+            }
+            _ => Vec::new(),
+        };
+        if msgs.is_empty() {
+            return self
+                .refuse(
+                    c.command,
+                    MavResult::MAV_RESULT_DENIED,
+                    &format!("message {id} not available"),
+                )
+                .await;
+        }
+        // Sent after the ACK, as the protocol says.
+        self.after_ack = msgs;
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    /// A streamed end-effector target (NED at the boundary, NWU inside).
+    async fn on_target(&mut self, u: TargetUpdate, t: f64) {
+        let state = self.sup.state();
+        let base = match (&self.phase, self.last_ee) {
+            (Phase::Live { path }, Some(ee)) => Some((path.target_p, path.target_r, ee)),
+            (Phase::Hold { at }, Some(ee)) => Some((at.p, at.r, ee)),
+            _ => None,
+        };
+        let Some((mut p, mut r, from)) = base.filter(|_| state == State::Hovering) else {
+            self.last_target = None;
+            // One line per refused stream, not per message.
+            if self.last_target_refused.is_none_or(|l| t - l > 5.0) {
+                self.last_target_refused = Some(t);
+                self.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("target ignored: only while HOVERING ({state})"),
+                )
+                .await;
+            }
+            return;
+        };
+        match &u.msg {
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => {
+                let ignore = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_X_IGNORE
+                    | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Y_IGNORE
+                    | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE;
+                if m.type_mask.intersects(ignore)
+                    || m.coordinate_frame != MavFrame::MAV_FRAME_LOCAL_NED
+                {
+                    self.say(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "target ignored: needs a LOCAL_NED position",
+                    )
+                    .await;
+                    return;
+                }
+                p = frames::world_ned_to_nwu(&Vector3::new(m.x.into(), m.y.into(), m.z.into()));
+            }
+            MavMessage::SET_ATTITUDE_TARGET(m) => {
+                if m.type_mask
+                    .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+                {
+                    return;
+                }
+                let q = frames::quaternion_ned_frd_to_nwu_flu(m.q.map(f64::from));
+                let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+                if !(n > 0.5 && n < 1.5) {
+                    self.say(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "target ignored: quaternion not unit",
+                    )
+                    .await;
+                    return;
+                }
+                r = aeromanip::rotation::quaternion_to_matrix(q.map(|x| x / n));
+            }
+            _ => return,
+        }
+        if !p.iter().all(|x| x.is_finite()) {
+            return;
+        }
+        // Unchanged targets (a steady stream) keep the path already planned.
+        if let Phase::Live { path } = &self.phase {
+            if (path.target_p - p).norm() < 1e-4
+                && aeromanip::rotation::rotation_angle_between(&path.target_r, &r) < 1e-4
+            {
+                self.last_target = Some(t);
+                return;
+            }
+        }
+        if let Some(why) = self.unreachable(&p, &r) {
+            tracing::warn!(target = ?p, %why, "target refused");
+            self.say(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!("target refused: {why}"),
+            )
+            .await;
+            return;
+        }
+        let lim = TargetLimits {
+            speed: self.cfg.daemon.target_speed,
+            accel: self.cfg.daemon.target_accel,
+            rate: TARGET_RATE,
+            angular_accel: TARGET_ANGULAR_ACCEL,
+        };
+        let path = TargetPath::plan(t, &from, p, r, &lim);
+        if self.last_target.is_none() {
+            tracing::info!(from = ?u.from, target = ?p, duration = path.duration(), "streamed target: path planned");
+        }
+        self.last_target = Some(t);
+        self.phase = Phase::Live {
+            path: Box::new(path),
+        };
+    }
+
+    /// Whether the end-effector can be held at (p, r): the IK at rest
+    /// within the joint and tilt limits, the body clear of the ground.
+    fn unreachable(&self, p: &Vector3<f64>, r: &nalgebra::Matrix3<f64>) -> Option<String> {
+        let at = EeReference {
+            p: *p,
+            v: Vector3::zeros(),
+            a: Vector3::zeros(),
+            r: *r,
+            w: Vector3::zeros(),
+            wd: Vector3::zeros(),
+        };
+        let mut rg = ReferenceGenerator::new(TrackerParams::from_config(&self.cfg));
+        match rg.step(&at, None) {
+            Err(e) => Some(format!("no IK solution ({e})")),
+            Ok((reference, tp)) => {
+                let l = &self.cfg.limits;
+                let [t1, t2] = [reference.zeta[4], reference.zeta[5]];
+                if !(l.theta1[0]..=l.theta1[1]).contains(&t1)
+                    || !(l.theta2[0]..=l.theta2[1]).contains(&t2)
+                {
+                    return Some("outside the joint limits".into());
+                }
+                if tp.q[2] < MIN_BODY_HEIGHT {
+                    return Some(format!("body would be {:.2} m above ground", tp.q[2]));
+                }
+                None
+            }
+        }
+    }
+
+    /// A new parameter set from the parameter service.
+    fn apply_config(&mut self, new: Config) {
+        let live = &mut self.cfg;
+        live.control.kp_zeta = new.control.kp_zeta;
+        live.control.kd_zeta = new.control.kd_zeta;
+        live.control.kp_sigma = new.control.kp_sigma;
+        live.control.kd_sigma = new.control.kd_sigma;
+        live.daemon.link_timeout = new.daemon.link_timeout;
+        live.daemon.failsafe_action = new.daemon.failsafe_action;
+        live.daemon.takeoff_speed = new.daemon.takeoff_speed;
+        live.daemon.target_speed = new.daemon.target_speed;
+        live.daemon.target_accel = new.daemon.target_accel;
+        live.daemon.gcs_telemetry_hz = new.daemon.gcs_telemetry_hz;
+        live.servos.gripper = new.servos.gripper.clone();
+        if let Some(c) = self.controller.as_mut() {
+            c.retune(&self.cfg.control);
+        }
+        self.servo.set_gripper(&self.cfg.servos.gripper);
+        if new.daemon.trajectory_index != self.cfg.daemon.trajectory_index
+            && !matches!(self.sup.state(), State::Tracking | State::Holding)
+        {
+            self.cfg.daemon.trajectory_index = new.daemon.trajectory_index;
+            self.trajectory = self.trajectories[new.daemon.trajectory_index].clone();
+            tracing::info!(index = new.daemon.trajectory_index, trajectory = %self.trajectory.name, "trajectory selected");
+        }
+        // The rest waits for the ground.
+        self.pending_cfg = Some(new);
+    }
+
+    fn apply_on_ground(&mut self) {
+        let Some(new) = self.pending_cfg.take() else {
+            return;
+        };
+        if format!("{:?}", new.servos) != format!("{:?}", self.cfg.servos) {
+            let manual = self.servo.manual_gripper_us;
+            self.servo = ServoDriver::new(&new.servos);
+            self.servo.manual_gripper_us = manual;
+        }
+        if new.daemon.telemetry_hz != self.cfg.daemon.telemetry_hz {
+            self.telemetry_dirty = true;
+        }
+        self.cfg = new;
+        self.trajectory = self.trajectories[self.cfg.daemon.trajectory_index].clone();
+    }
+
+    fn telemetry_sample(&self) -> telemetry::Sample {
+        let (m, _, _) = self.measurement();
+        let st = &self.tick_stats;
+        let wall = self.started.elapsed().as_secs_f64();
+        let period = (wall - self.last_telemetry).max(1e-3);
+        telemetry::Sample {
+            time_boot_ms: (wall * 1e3) as u32,
+            m,
+            reference: self.last_out.map(|o| o.0),
+            dob: self.last_out.map(|o| o.1),
+            joints_cmd: self.joints_ref,
+            joints_est: self.servo.commanded_angles().unwrap_or(self.joints_ref),
+            gripper_closed: self.gripper_closed,
+            state: self.sup.state(),
+            loop_rate_hz: if period.is_finite() {
+                st.ticks as f64 / period
+            } else {
+                0.0
+            },
+            tick_mean_ms: if st.ticks > 0 {
+                st.sum_s / st.ticks as f64 * 1e3
+            } else {
+                0.0
+            },
+            tick_max_ms: st.max_s * 1e3,
+            overruns: self.state_tx.borrow().overruns,
+            ik_fallbacks: self.refgen.as_ref().map(|r| r.fallbacks).unwrap_or(0),
+        }
+    }
+
+    async fn send_telemetry(&mut self) {
+        let hz = self.cfg.daemon.gcs_telemetry_hz;
+        let wall = self.started.elapsed().as_secs_f64();
+        if hz <= 0.0 || wall - self.last_telemetry < 1.0 / hz {
+            return;
+        }
+        let sample = self.telemetry_sample();
+        self.last_telemetry = wall;
+        self.tick_stats = TickStats::default();
+        for m in telemetry::report(&self.cfg, &sample) {
+            self.to_gcs(m).await;
         }
     }
 
     pub async fn run(
         mut self,
         mut cmds: mpsc::Receiver<CommandRequest>,
+        mut targets: mpsc::Receiver<TargetUpdate>,
         mut stop: watch::Receiver<bool>,
     ) -> Result<()> {
-        let period = Duration::from_secs_f64(1.0 / self.cfg.daemon.rate_hz);
+        let mut rate = self.cfg.daemon.rate_hz;
+        let mut period = Duration::from_secs_f64(1.0 / rate);
         let mut timer = tokio::time::interval(period);
         timer.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
         let telemetry = self.cfg.daemon.tick == TickSource::Telemetry;
@@ -516,6 +1107,25 @@ impl ControlTask {
                 _ = stop.changed() => break,
             }
             let tick_start = Instant::now();
+            // Parameters: live ones now, the rest once on the ground.
+            if self.cfg_rx.has_changed().unwrap_or(false) {
+                let new = self.cfg_rx.borrow_and_update().clone();
+                self.apply_config(new);
+            }
+            if self.sup.state() == State::Idle {
+                self.apply_on_ground();
+                if self.cfg.daemon.rate_hz != rate {
+                    rate = self.cfg.daemon.rate_hz;
+                    period = Duration::from_secs_f64(1.0 / rate);
+                    timer = tokio::time::interval(period);
+                    timer.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+                    tracing::info!(rate_hz = rate, "control rate changed");
+                }
+                if self.telemetry_dirty {
+                    self.telemetry_dirty = false;
+                    heard = false;
+                }
+            }
             let (m, sample_ms, sample_time) = self.measurement();
             let t = if telemetry {
                 sample_time
@@ -553,6 +1163,20 @@ impl ControlTask {
             while let Ok(req) = cmds.try_recv() {
                 self.handle_command(req, t, &st).await;
             }
+            while let Ok(u) = targets.try_recv() {
+                self.on_target(u, t).await;
+            }
+            if let (Phase::Live { .. }, Some(l)) = (&self.phase, self.last_target) {
+                if t - l > TARGET_STREAM_TIMEOUT {
+                    self.last_target = None;
+                    tracing::info!("target stream stopped: holding the last target");
+                    self.say(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        "target stream stopped: holding",
+                    )
+                    .await;
+                }
+            }
             let progress = Progress {
                 takeoff_done: matches!(&self.phase, Phase::Takeoff { path, t0: Some(t0) } if t - t0 >= path.duration()),
                 trajectory_done: matches!(self.phase, Phase::Track { t0 } if t - t0 >= self.trajectory.duration()),
@@ -560,6 +1184,8 @@ impl ControlTask {
             if let Some(tr) = self.sup.update(t, &st, progress) {
                 self.on_transition(&tr, t).await;
             }
+            self.progress_long_op(t).await;
+            self.send_telemetry().await;
 
             let state = self.sup.state();
             let mut out = None;
@@ -609,6 +1235,9 @@ impl ControlTask {
                     }
                 } else {
                     out = self.fly(t, dt, &m, sample_ms).await;
+                    if let Some(o) = &out {
+                        self.last_out = Some((o.ee, o.dob));
+                    }
                 }
             } else {
                 self.streaming_since = None;
@@ -630,9 +1259,14 @@ impl ControlTask {
                 self.write_log(t, state, &m, out.as_ref());
             }
             ticks += 1;
-            if tick_start.elapsed() > period && !telemetry {
+            let took = tick_start.elapsed();
+            if took > period && !telemetry {
                 overruns += 1;
             }
+            let ts = &mut self.tick_stats;
+            ts.ticks += 1;
+            ts.sum_s += took.as_secs_f64();
+            ts.max_s = ts.max_s.max(took.as_secs_f64());
             let traj_t = match self.phase {
                 Phase::Track { t0 } => t - t0,
                 _ => 0.0,
@@ -689,6 +1323,7 @@ impl ControlTask {
             }
             Phase::Hold { at } => *at,
             Phase::Track { t0 } => self.trajectory.sample(t - *t0),
+            Phase::Live { path } => path.sample(t),
             Phase::None => return None,
         };
         self.last_ee = Some(ee);
@@ -811,6 +1446,37 @@ struct TickOut {
     throttle: f64,
     rates: Vector3<f64>,
     dob: [f64; 8],
+}
+
+/// AUTOPILOT_VERSION of the companion: what it speaks, and its version.
+pub fn autopilot_version() -> MavMessage {
+    let v: Vec<u32> = env!("CARGO_PKG_VERSION")
+        .split('.')
+        .map(|x| x.parse().unwrap_or(0))
+        .collect();
+    // Major, minor, patch in the top three bytes; 0xFF: a release.
+    let sw = (v.first().copied().unwrap_or(0) << 24)
+        | (v.get(1).copied().unwrap_or(0) << 16)
+        | (v.get(2).copied().unwrap_or(0) << 8)
+        | 0xff;
+    MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+        capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
+        uid: 0,
+        flight_sw_version: sw,
+        middleware_sw_version: sw,
+        os_sw_version: 0,
+        board_version: 0,
+        vendor_id: 0,
+        product_id: 0,
+        flight_custom_version: [0; 8],
+        middleware_custom_version: [0; 8],
+        os_custom_version: [0; 8],
+        uid2: [0; 18],
+    })
 }
 
 /// A command's name without the MAV_CMD_ prefix (STATUSTEXT holds 50 characters).

@@ -1,207 +1,205 @@
-//! MAVLink endpoints.
-//! - `udpin:host:port` binds and answers the peers that wrote to it.
+//! MAVLink endpoints, the transport layer: bytes in and out, nothing parsed.
+//! - `udpin:host:port` binds and serves every peer that writes to it.
 //! - `udpout:host:port` sends to that address from an ephemeral port.
+//! - `udpbcast:host:port` like udpout, to a broadcast address.
 //! - `serial:/dev/ttyX:baud` is a byte stream. Two threads do its blocking
-//!   I/O: the reader keeps partial frames between reads, and the writer
-//!   writes whole frames.
+//!   I/O; frames may span reads (the router's splitter keeps partial ones).
+//!
+//! A reader sends every datagram (or serial read) to the router as an
+//! [`Inbound`]; the router writes through the [`LinkTx`].
 
-use aeromanip::mav::{encode, Decoder, MavHeader, MavMessage};
 use anyhow::{bail, Context, Result};
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use tokio::net::UdpSocket;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, watch};
 
-enum Transport {
-    Udp(UdpSocket),
-    Serial {
-        rx: mpsc::Receiver<(MavHeader, MavMessage)>,
-        tx: std::sync::mpsc::Sender<Vec<u8>>,
-        errors: Arc<AtomicU64>,
-    },
+/// The address a serial link's bytes appear to come from.
+pub const SERIAL_PEER: SocketAddr =
+    SocketAddr::new(std::net::IpAddr::V4(std::net::Ipv4Addr::UNSPECIFIED), 0);
+
+#[derive(Debug)]
+pub struct Inbound {
+    pub link: usize,
+    pub peer: SocketAddr,
+    pub bytes: Vec<u8>,
+    /// A stream chunk (serial) rather than a whole datagram.
+    pub stream: bool,
 }
 
-pub struct Endpoint {
-    transport: Transport,
-    /// Fixed destination (udpout) or none until a peer writes (udpin).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// Serves whoever writes to it; one port per peer.
+    UdpIn,
+    /// One fixed destination (udpout, udpbcast); one port.
+    UdpOut,
+    Serial,
+}
+
+#[derive(Clone)]
+pub enum LinkTx {
+    Udp(Arc<UdpSocket>),
+    Serial(std::sync::mpsc::Sender<Vec<u8>>),
+}
+
+impl LinkTx {
+    pub async fn send(&self, bytes: &[u8], to: SocketAddr) -> bool {
+        match self {
+            LinkTx::Udp(s) => s.send_to(bytes, to).await.is_ok(),
+            LinkTx::Serial(tx) => tx.send(bytes.to_vec()).is_ok(),
+        }
+    }
+}
+
+pub struct Opened {
+    pub tx: LinkTx,
+    pub kind: Kind,
+    /// The udpout/udpbcast destination.
     pub fixed: Option<SocketAddr>,
-    pub peers: Vec<SocketAddr>,
-    pub decoder: Decoder,
     pub description: String,
 }
 
-/// The address a serial link's messages appear to come from.
-const SERIAL_PEER: SocketAddr =
-    SocketAddr::new(std::net::IpAddr::V4(std::net::Ipv4Addr::UNSPECIFIED), 0);
-
-impl Endpoint {
-    pub async fn open(addr: &str) -> Result<Endpoint> {
-        let (kind, rest) = addr
-            .split_once(':')
-            .context("address needs a kind: udpin:, udpout:, serial:")?;
-        if kind == "serial" {
-            return Self::open_serial(addr, rest);
-        }
-        let target: SocketAddr = rest
-            .parse()
-            .with_context(|| format!("{addr}: not host:port"))?;
-        let (sock, fixed, description) = match kind {
-            "udpin" => {
-                let sock = UdpSocket::bind(target)
-                    .await
-                    .with_context(|| format!("{addr}: cannot bind"))?;
-                let local = sock.local_addr()?;
-                (sock, None, format!("listening on udp {local}"))
-            }
-            "udpout" => {
-                let sock = UdpSocket::bind("0.0.0.0:0")
-                    .await
-                    .context("cannot bind an ephemeral port")?;
-                let local = sock.local_addr()?;
-                (
-                    sock,
-                    Some(target),
-                    format!("sending to udp {target} from {local}"),
-                )
-            }
-            _ => bail!("{addr}: unknown kind {kind:?} (udpin, udpout, serial)"),
-        };
-        Ok(Endpoint {
-            transport: Transport::Udp(sock),
-            fixed,
-            peers: Vec::new(),
-            decoder: Decoder::default(),
-            description,
-        })
+/// Open an endpoint and start its reader.
+pub async fn open(
+    addr: &str,
+    link: usize,
+    inbound: mpsc::Sender<Inbound>,
+    stop: watch::Receiver<bool>,
+) -> Result<Opened> {
+    let (kind, rest) = addr
+        .split_once(':')
+        .context("address needs a kind: udpin:, udpout:, udpbcast:, serial:")?;
+    if kind == "serial" {
+        return open_serial(addr, rest, link, inbound);
     }
+    let target: SocketAddr = rest
+        .parse()
+        .with_context(|| format!("{addr}: not host:port"))?;
+    let (sock, kind, fixed, description) = match kind {
+        "udpin" => {
+            let sock = UdpSocket::bind(target)
+                .await
+                .with_context(|| format!("{addr}: cannot bind"))?;
+            let local = sock.local_addr()?;
+            (sock, Kind::UdpIn, None, format!("listening on udp {local}"))
+        }
+        "udpout" | "udpbcast" => {
+            let sock = UdpSocket::bind("0.0.0.0:0")
+                .await
+                .context("cannot bind an ephemeral port")?;
+            if kind == "udpbcast" {
+                sock.set_broadcast(true)
+                    .with_context(|| format!("{addr}: cannot enable broadcast"))?;
+            }
+            let local = sock.local_addr()?;
+            (
+                sock,
+                Kind::UdpOut,
+                Some(target),
+                format!("sending to udp {target} from {local}"),
+            )
+        }
+        _ => bail!("{addr}: unknown kind {kind:?} (udpin, udpout, udpbcast, serial)"),
+    };
+    let sock = Arc::new(sock);
+    let rx = sock.clone();
+    let mut stop = stop;
+    tokio::spawn(async move {
+        let mut buf = vec![0u8; 65_536];
+        loop {
+            tokio::select! {
+                r = rx.recv_from(&mut buf) => match r {
+                    Ok((n, from)) => {
+                        let m = Inbound { link, peer: from, bytes: buf[..n].to_vec(), stream: false };
+                        if inbound.send(m).await.is_err() {
+                            break;
+                        }
+                    }
+                    // ICMP errors from a vanished peer: keep serving the others.
+                    Err(_) => continue,
+                },
+                _ = stop.changed() => break,
+            }
+        }
+    });
+    Ok(Opened {
+        tx: LinkTx::Udp(sock),
+        kind,
+        fixed,
+        description,
+    })
+}
 
-    fn open_serial(addr: &str, rest: &str) -> Result<Endpoint> {
-        let (path, baud) = rest
-            .rsplit_once(':')
-            .with_context(|| format!("{addr}: expected serial:/dev/…:baud"))?;
-        let baud: u32 = baud
-            .parse()
-            .with_context(|| format!("{addr}: baud {baud:?} is not a number"))?;
-        let port = serialport::new(path, baud)
-            .timeout(std::time::Duration::from_millis(100))
-            .open()
-            .with_context(|| format!("{addr}: cannot open {path}"))?;
-        let mut writer = port
-            .try_clone()
-            .with_context(|| format!("{addr}: cannot share the port"))?;
-        let (msg_tx, msg_rx) = mpsc::channel(1024);
-        let (byte_tx, byte_rx) = std::sync::mpsc::channel::<Vec<u8>>();
-        let errors = Arc::new(AtomicU64::new(0));
-        let errs = errors.clone();
-        std::thread::spawn(move || {
-            let mut reader = mavlink::MavlinkReader::new(port);
-            loop {
-                match reader.read_any_message::<MavMessage>() {
-                    Ok(m) => {
-                        if msg_tx.blocking_send(m).is_err() {
-                            break;
-                        }
-                    }
-                    Err(mavlink::error::MessageReadError::Io(e))
-                        if e.kind() == std::io::ErrorKind::TimedOut =>
-                    {
-                        if msg_tx.is_closed() {
-                            break;
-                        }
-                    }
-                    Err(mavlink::error::MessageReadError::Io(e)) => {
-                        tracing::warn!(error = %e, "serial MAVLink link: read failed");
+fn open_serial(
+    addr: &str,
+    rest: &str,
+    link: usize,
+    inbound: mpsc::Sender<Inbound>,
+) -> Result<Opened> {
+    let (path, baud) = rest
+        .rsplit_once(':')
+        .with_context(|| format!("{addr}: expected serial:/dev/…:baud"))?;
+    let baud: u32 = baud
+        .parse()
+        .with_context(|| format!("{addr}: baud {baud:?} is not a number"))?;
+    let mut port = serialport::new(path, baud)
+        .timeout(std::time::Duration::from_millis(100))
+        .open()
+        .with_context(|| format!("{addr}: cannot open {path}"))?;
+    let mut writer = port
+        .try_clone()
+        .with_context(|| format!("{addr}: cannot share the port"))?;
+    let (byte_tx, byte_rx) = std::sync::mpsc::channel::<Vec<u8>>();
+    std::thread::spawn(move || {
+        use std::io::Read;
+        let mut buf = [0u8; 4096];
+        loop {
+            match port.read(&mut buf) {
+                Ok(0) => {}
+                Ok(n) => {
+                    let m = Inbound {
+                        link,
+                        peer: SERIAL_PEER,
+                        bytes: buf[..n].to_vec(),
+                        stream: true,
+                    };
+                    if inbound.blocking_send(m).is_err() {
                         break;
                     }
-                    Err(_) => {
-                        errs.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {
+                    if inbound.is_closed() {
+                        break;
                     }
                 }
-            }
-        });
-        std::thread::spawn(move || {
-            use std::io::Write;
-            while let Ok(b) = byte_rx.recv() {
-                if writer.write_all(&b).is_err() {
+                Err(e) => {
+                    tracing::warn!(error = %e, "serial MAVLink link: read failed");
                     break;
                 }
             }
-        });
-        Ok(Endpoint {
-            transport: Transport::Serial {
-                rx: msg_rx,
-                tx: byte_tx,
-                errors,
-            },
-            fixed: None,
-            peers: Vec::new(),
-            decoder: Decoder::default(),
-            description: format!("serial {path} at {baud} baud"),
-        })
-    }
-
-    /// Frames the link could not parse (serial) or datagrams without a frame (UDP).
-    pub fn errors(&self) -> u64 {
-        match &self.transport {
-            Transport::Udp(_) => self.decoder.bad_datagrams,
-            Transport::Serial { errors, .. } => errors.load(Ordering::Relaxed),
         }
-    }
-
-    /// The next datagram's (or serial frame's) messages; remembers UDP senders.
-    pub async fn recv(
-        &mut self,
-        buf: &mut [u8],
-    ) -> std::io::Result<(SocketAddr, Vec<(MavHeader, MavMessage)>)> {
-        match &mut self.transport {
-            Transport::Udp(sock) => {
-                let (n, from) = sock.recv_from(buf).await?;
-                if !self.peers.contains(&from) {
-                    tracing::info!(peer = %from, link = %self.description, "new peer");
-                    self.peers.push(from);
-                }
-                Ok((from, self.decoder.decode(&buf[..n])))
-            }
-            Transport::Serial { rx, .. } => match rx.recv().await {
-                Some(m) => {
-                    self.decoder.frames += 1;
-                    Ok((SERIAL_PEER, vec![m]))
-                }
-                None => {
-                    // The reader thread ended: nothing more will come.
-                    std::future::pending::<()>().await;
-                    unreachable!()
-                }
-            },
-        }
-    }
-
-    /// Send to the fixed destination and every peer heard from (UDP), or
-    /// down the line (serial).
-    pub async fn send(&self, header: MavHeader, msg: &MavMessage) {
-        let bytes = encode(header, msg);
-        match &self.transport {
-            Transport::Udp(sock) => {
-                if let Some(t) = self.fixed {
-                    let _ = sock.send_to(&bytes, t).await;
-                }
-                for p in &self.peers {
-                    if Some(*p) != self.fixed {
-                        let _ = sock.send_to(&bytes, p).await;
-                    }
-                }
-            }
-            Transport::Serial { tx, .. } => {
-                let _ = tx.send(bytes);
+    });
+    std::thread::spawn(move || {
+        use std::io::Write;
+        while let Ok(b) = byte_rx.recv() {
+            if writer.write_all(&b).is_err() {
+                break;
             }
         }
-    }
+    });
+    Ok(Opened {
+        tx: LinkTx::Serial(byte_tx),
+        kind: Kind::Serial,
+        fixed: None,
+        description: format!("serial {path} at {baud} baud"),
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use aeromanip::mav::frame::FrameSplitter;
+    use aeromanip::mav::{encode, Decoder, MavHeader, MavMessage};
     use mavlink::dialects::common::*;
     use std::io::{Read, Write};
     use std::os::fd::{FromRawFd, OwnedFd};
@@ -242,7 +240,9 @@ mod tests {
     #[tokio::test]
     async fn a_serial_link_carries_frames_both_ways_even_split_across_writes() {
         let (mut master, path) = pty();
-        let mut ep = Endpoint::open(&format!("serial:{path}:921600"))
+        let (in_tx, mut in_rx) = mpsc::channel(16);
+        let (_stop_tx, stop_rx) = watch::channel(false);
+        let ep = open(&format!("serial:{path}:921600"), 3, in_tx, stop_rx)
             .await
             .unwrap();
         let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -265,22 +265,29 @@ mod tests {
         master.flush().unwrap();
         tokio::time::sleep(std::time::Duration::from_millis(20)).await;
         master.write_all(&bytes[5..]).unwrap();
-        let mut buf = [0u8; 16];
-        let (_, got) = tokio::time::timeout(std::time::Duration::from_secs(5), ep.recv(&mut buf))
-            .await
-            .unwrap()
-            .unwrap();
-        assert_eq!(got[0].1, hb);
+        // The transport hands over bytes; the splitter reassembles the frame.
+        let mut split = FrameSplitter::default();
+        let mut got = Vec::new();
+        while got.is_empty() {
+            let m = tokio::time::timeout(std::time::Duration::from_secs(5), in_rx.recv())
+                .await
+                .unwrap()
+                .unwrap();
+            assert_eq!((m.link, m.stream), (3, true));
+            got.extend(split.push_stream(&m.bytes));
+        }
+        assert_eq!(got[0].decode().unwrap(), hb);
+        assert!(split.errors.garbage_bytes >= 9);
         // And out the other way.
-        ep.send(
+        let out_frame = encode(
             MavHeader {
                 system_id: 1,
                 component_id: 191,
                 sequence: 7,
             },
             &hb,
-        )
-        .await;
+        );
+        assert!(ep.tx.send(&out_frame, SERIAL_PEER).await);
         let mut out = vec![0u8; bytes.len()];
         let mut n = 0;
         let end = std::time::Instant::now() + std::time::Duration::from_secs(5);

@@ -1,33 +1,37 @@
 //! `aeromanip run`: the companion daemon, the I/O shell around the library.
 //!
 //! Tasks (tokio), joined by channels and one shutdown signal:
-//! - `fcu`: the FCU link. Telemetry into [`FcuView`] (converted to the paper
-//!   frame once), HIGHRES_IMU samples as tick triggers, outgoing setpoints
-//!   and commands.
-//! - `gcs`: the ground-station link. Heartbeat as component 191, FCU
-//!   traffic forwarded both ways, COMMAND_LONGs for 191 to the control task.
+//! - one reader per link (FCU and every GCS endpoint): bytes to the router.
+//! - `router`: frames, signatures, .tlogs, the FCU view, routing between
+//!   links, the companion's heartbeat and link statistics.
+//! - `params`: the parameter service; accepted sets are persisted, then
+//!   published to the control task.
 //! - `control`: the tick. Supervisor, IK tracker, ζ and σ loops, rate-mode
-//!   setpoints, servo targets.
+//!   setpoints, servo targets, commands, streamed targets, telemetry.
 //! - the servo port: a thread, blocking serial I/O.
 //!
 //! SIGINT/SIGTERM (or the demo's stop) set the shutdown signal. Every task
 //! returns; the control task stops its setpoints, holds the arm and flushes
-//! its log.
+//! its log; the router flushes the .tlogs and saves the signing clock.
 
 pub mod control;
 pub mod fcu_view;
 pub mod link;
+pub mod param_service;
+pub mod router;
 pub mod servo_port;
+pub mod telemetry;
+pub mod tlog;
 
 use aeromanip::config::Config;
-use aeromanip::mav::{MavHeader, MavMessage, COMPANION_COMPONENT};
-use anyhow::Result;
+use aeromanip::mav::signing::{SigningKey, Verifier};
+use aeromanip::mav::{MavMessage, COMPANION_COMPONENT};
+use aeromanip::params::ParamTable;
+use anyhow::{Context, Result};
 use fcu_view::FcuView;
-use link::Endpoint;
 use mavlink::dialects::common::*;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, oneshot, watch, Notify};
 
 /// A command for the control task, from a GCS or the demo.
@@ -36,8 +40,16 @@ pub struct CommandRequest {
     pub cmd: COMMAND_LONG_DATA,
     /// The GCS that sent it (sys, comp), for the ACK.
     pub from: (u8, u8),
-    /// Internal callers get the result here too.
+    /// Internal callers get the final result here too.
     pub reply: Option<oneshot::Sender<MavResult>>,
+}
+
+/// A streamed end-effector target (SET_POSITION_TARGET_LOCAL_NED or
+/// SET_ATTITUDE_TARGET addressed to the companion).
+#[derive(Debug, Clone)]
+pub struct TargetUpdate {
+    pub msg: MavMessage,
+    pub from: (u8, u8),
 }
 
 /// Things the running daemon exposes to an embedding (the demo).
@@ -50,7 +62,7 @@ pub struct Handle {
 }
 
 impl Handle {
-    /// Send a command as if from a GCS and wait for its result.
+    /// Send a command as if from a GCS and wait for its final result.
     pub async fn command(&self, command: MavCmd, params: [f32; 7]) -> MavResult {
         let (tx, rx) = oneshot::channel();
         let cmd = COMMAND_LONG_DATA {
@@ -95,140 +107,136 @@ pub struct Shared {
     pub sample: Notify,
 }
 
+pub fn resolve(dir: &Path, p: &str) -> PathBuf {
+    let p = Path::new(p);
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        dir.join(p)
+    }
+}
+
+fn signing_key(cfg: &Config, dir: &Path) -> Result<Option<SigningKey>> {
+    let s = &cfg.daemon.signing;
+    if let Some(f) = &s.key_file {
+        let path = resolve(dir, f);
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("daemon.signing.key_file {}: cannot read", path.display()))?;
+        let k = SigningKey::from_hex(&text)
+            .with_context(|| format!("daemon.signing.key_file {}", path.display()))?;
+        return Ok(Some(k));
+    }
+    Ok(s.passphrase.as_deref().map(SigningKey::from_passphrase))
+}
+
 /// Start every task; returns the handle and a future that ends with them.
 pub async fn start(
-    cfg: Config,
+    mut cfg: Config,
     opts: Options,
 ) -> Result<(Handle, tokio::task::JoinHandle<Result<()>>)> {
+    // The gains file's tuning is what the parameters expose and change.
+    let gains =
+        aeromanip::config::GainsFile::from_file(&resolve(&opts.config_dir, &cfg.daemon.gains))
+            .context("daemon.gains")?;
+    cfg.control = gains.control.clone();
+    let state_dir = resolve(&opts.config_dir, &cfg.daemon.state_dir);
+    let table = ParamTable::new(1 + cfg.daemon.trajectories.len());
+    let param_path = state_dir.join("aeromanip.params");
+    let param_values = param_service::load(&mut cfg, &table, &param_path)?;
+    if !param_values.is_empty() {
+        tracing::info!(file = %param_path.display(), changed = param_values.len(), "parameters loaded");
+    }
+    let key = signing_key(&cfg, &opts.config_dir)?;
+    let clock_file = state_dir.join("signing.timestamp");
+    let saved_clock = if key.is_some() {
+        router::load_clock(&clock_file)?
+    } else {
+        0
+    };
+
     let d = cfg.daemon.clone();
-    let mut fcu = Endpoint::open(&d.fcu).await?;
-    let mut gcs = Endpoint::open(&d.gcs).await?;
-    tracing::info!(fcu = %d.fcu, link = %fcu.description, "FCU link");
-    tracing::info!(gcs = %d.gcs, link = %gcs.description, "GCS link");
+    let (shutdown_tx, shutdown_rx) = watch::channel(false);
+    let (inbound_tx, inbound_rx) = mpsc::channel(4096);
+    let tlog_dir = opts.log_dir.clone();
+    let tlog_max = (d.tlog_max_mb * 1e6) as u64;
+    let allowed =
+        (!d.signing.allowed_systems.is_empty()).then(|| d.signing.allowed_systems.clone());
+    let mut links = Vec::new();
+    let mut addrs = vec![(d.fcu.clone(), true, d.signing.fcu)];
+    for g in &d.gcs {
+        addrs.push((g.address.clone(), false, g.signing.unwrap_or(d.signing.gcs)));
+    }
+    for (i, (addr, is_fcu, policy)) in addrs.into_iter().enumerate() {
+        let opened = link::open(&addr, i, inbound_tx.clone(), shutdown_rx.clone()).await?;
+        let name = if is_fcu {
+            "fcu".to_string()
+        } else {
+            format!("gcs{}", i - 1)
+        };
+        let verifier = Verifier::new(
+            key.clone(),
+            policy,
+            if is_fcu { None } else { allowed.clone() },
+        );
+        tracing::info!(link = %name, address = %addr, transport = %opened.description, signing = ?verifier.policy(), "link open");
+        let tlog = if d.tlog {
+            Some(
+                tlog::Tlog::create(&tlog_dir, &name, tlog_max).with_context(|| {
+                    format!("{}: cannot create the {name} tlog", tlog_dir.display())
+                })?,
+            )
+        } else {
+            None
+        };
+        links.push(router::Link::new(
+            &name, opened, is_fcu, i as u8, verifier, tlog,
+        ));
+    }
+    drop(inbound_tx);
+
     let shared = Arc::new(Shared {
         view: Mutex::new(FcuView::new(cfg.environment.gravity)),
         sample: Notify::new(),
     });
-    let (shutdown_tx, shutdown_rx) = watch::channel(false);
-    let (to_fcu_tx, mut to_fcu_rx) = mpsc::channel::<MavMessage>(256);
-    // GCS traffic for the FCU, forwarded with its own header.
-    let (fwd_fcu_tx, mut fwd_fcu_rx) = mpsc::channel::<(MavHeader, MavMessage)>(256);
-    let (to_gcs_tx, mut to_gcs_rx) = mpsc::channel::<(MavHeader, MavMessage)>(1024);
+    let (to_fcu_tx, to_fcu_rx) = mpsc::channel::<MavMessage>(256);
+    let (to_gcs_tx, to_gcs_rx) = mpsc::channel::<MavMessage>(1024);
     let (cmd_tx, cmd_rx) = mpsc::channel::<CommandRequest>(64);
+    let (target_tx, target_rx) = mpsc::channel::<TargetUpdate>(64);
+    let (param_tx, param_rx) = mpsc::channel(64);
+    let params_for_control = param_tx.clone();
     let (state_tx, state_rx) = watch::channel(control::Snapshot::default());
+    let (cfg_tx, cfg_rx) = watch::channel(cfg.clone());
     let own_sys = Arc::new(Mutex::new(1u8));
 
-    // FCU link.
-    let fcu_task = {
-        let shared = shared.clone();
-        let to_gcs = to_gcs_tx.clone();
-        let mut stop = shutdown_rx.clone();
-        let own_sys = own_sys.clone();
-        tokio::spawn(async move {
-            let mut buf = vec![0u8; 4096];
-            let mut seq: u8 = 0;
-            let mut forwarded: std::collections::HashMap<u32, Instant> = Default::default();
-            loop {
-                tokio::select! {
-                    r = fcu.recv(&mut buf) => {
-                        let Ok((_, msgs)) = r else { continue };
-                        let now = Instant::now();
-                        for (h, m) in msgs {
-                            let sample = {
-                                let mut v = shared.view.lock().unwrap();
-                                let first = v.system_id.is_none();
-                                let s = v.update(&h, &m, now);
-                                if first && v.system_id.is_some() {
-                                    tracing::info!(system = h.system_id, "FCU heartbeat: vehicle system id learnt");
-                                    *own_sys.lock().unwrap() = h.system_id as u8;
-                                }
-                                s
-                            };
-                            if sample {
-                                shared.sample.notify_one();
-                            }
-                            // Forward to the GCS, high-rate streams thinned to 20 Hz.
-                            let id = fcu_view::msg_id(&m);
-                            let high = matches!(id, 30 | 31 | 32 | 105);
-                            let due = !high || forwarded.get(&id).is_none_or(|t| now - *t >= Duration::from_millis(50));
-                            if due {
-                                forwarded.insert(id, now);
-                                let _ = to_gcs.try_send((h, m));
-                            }
-                        }
-                    }
-                    Some(m) = to_fcu_rx.recv() => {
-                        let h = MavHeader { system_id: u32::from(*own_sys.lock().unwrap()), component_id: COMPANION_COMPONENT, sequence: seq };
-                        seq = seq.wrapping_add(1);
-                        fcu.send(h, &m).await;
-                    }
-                    Some((h, m)) = fwd_fcu_rx.recv() => fcu.send(h, &m).await,
-                    _ = stop.changed() => break,
-                }
-            }
-            tracing::info!(
-                errors = fcu.errors(),
-                frames = fcu.decoder.frames,
-                "FCU link closed"
-            );
-        })
-    };
+    let router = router::Router::new(
+        links,
+        shared.clone(),
+        own_sys.clone(),
+        d.forward,
+        d.gcs_stream_hz,
+        router::Channels {
+            commands: cmd_tx.clone(),
+            targets: target_tx,
+            params: param_tx,
+        },
+        key,
+        Some(clock_file),
+        saved_clock,
+        state_rx.clone(),
+    );
+    let router_task =
+        tokio::spawn(router.run(inbound_rx, to_fcu_rx, to_gcs_rx, shutdown_rx.clone()));
 
-    // GCS link.
-    let gcs_task = {
-        let mut stop = shutdown_rx.clone();
-        let cmd_tx = cmd_tx.clone();
-        let to_fcu = fwd_fcu_tx;
-        let own_sys = own_sys.clone();
-        tokio::spawn(async move {
-            let mut buf = vec![0u8; 4096];
-            let mut seq: u8 = 0;
-            let mut hb = tokio::time::interval(Duration::from_secs(1));
-            loop {
-                tokio::select! {
-                    _ = hb.tick() => {
-                        let h = MavHeader { system_id: u32::from(*own_sys.lock().unwrap()), component_id: COMPANION_COMPONENT, sequence: seq };
-                        seq = seq.wrapping_add(1);
-                        gcs.send(h, &companion_heartbeat()).await;
-                    }
-                    r = gcs.recv(&mut buf) => {
-                        let Ok((_, msgs)) = r else { continue };
-                        let me = *own_sys.lock().unwrap();
-                        for (h, m) in msgs {
-                            match &m {
-                                MavMessage::COMMAND_LONG(c) if c.target_component == COMPANION_COMPONENT && (c.target_system == me || c.target_system == 0) => {
-                                    let _ = cmd_tx.send(CommandRequest { cmd: c.clone(), from: (h.system_id as u8, h.component_id), reply: None }).await;
-                                }
-                                MavMessage::COMMAND_INT(c) if c.target_component == COMPANION_COMPONENT && (c.target_system == me || c.target_system == 0) => {
-                                    let long = COMMAND_LONG_DATA {
-                                        param1: c.param1, param2: c.param2, param3: c.param3, param4: c.param4,
-                                        param5: c.x as f32, param6: c.y as f32, param7: c.z,
-                                        command: c.command, target_system: c.target_system, target_component: c.target_component,
-                                        confirmation: 0,
-                                    };
-                                    let _ = cmd_tx.send(CommandRequest { cmd: long, from: (h.system_id as u8, h.component_id), reply: None }).await;
-                                }
-                                // Our own peers' heartbeats stay here; signing setup is never forwarded.
-                                MavMessage::HEARTBEAT(_) | MavMessage::SETUP_SIGNING(_) => {}
-                                _ => {
-                                    // Everything else is for the FCU (or broadcast), as the GCS sent it.
-                                    let _ = to_fcu.try_send((h, m));
-                                }
-                            }
-                        }
-                    }
-                    Some((h, m)) = to_gcs_rx.recv() => {
-                        let h = if h.component_id == 0 {
-                            MavHeader { system_id: u32::from(*own_sys.lock().unwrap()), component_id: COMPANION_COMPONENT, sequence: { seq = seq.wrapping_add(1); seq } }
-                        } else { h };
-                        gcs.send(h, &m).await;
-                    }
-                    _ = stop.changed() => break,
-                }
-            }
-            tracing::info!("GCS link closed");
-        })
+    let params = param_service::ParamService {
+        table,
+        cfg: cfg.clone(),
+        values: param_values,
+        path: param_path,
+        state: state_rx.clone(),
+        to_gcs: to_gcs_tx.clone(),
+        publish: cfg_tx,
     };
+    let param_task = tokio::spawn(params.run(param_rx, shutdown_rx.clone()));
 
     let servo = servo_port::spawn(
         d.servo_port.clone(),
@@ -244,8 +252,10 @@ pub async fn start(
         servo.tx.clone(),
         servo.alive.clone(),
         state_tx,
+        cfg_rx,
+        params_for_control,
     )?;
-    let control_task = tokio::spawn(ctl.run(cmd_rx, shutdown_rx.clone()));
+    let control_task = tokio::spawn(ctl.run(cmd_rx, target_rx, shutdown_rx.clone()));
 
     let handle = Handle {
         commands: cmd_tx,
@@ -259,8 +269,8 @@ pub async fn start(
         // However the control task ended, nothing else may outlive it (a
         // companion that heartbeats without a control loop would lie).
         let _ = stop_all.send(true);
-        let _ = fcu_task.await;
-        let _ = gcs_task.await;
+        let _ = router_task.await;
+        let _ = param_task.await;
         drop(servo.tx);
         let _ = tokio::task::spawn_blocking(move || servo.handle.join()).await;
         match r {
@@ -269,17 +279,6 @@ pub async fn start(
         }
     });
     Ok((handle, joined))
-}
-
-pub fn companion_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
 }
 
 /// Run until SIGINT or SIGTERM.

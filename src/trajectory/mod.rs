@@ -5,6 +5,7 @@
 
 pub mod file;
 pub mod helix;
+pub mod live_target;
 pub mod quintic;
 
 pub use file::{load_trajectory, TrajectoryError, TrajectoryFile};

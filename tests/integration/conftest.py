@@ -71,13 +71,20 @@ class Rig:
         self.sitl = Proc(args + list(extra), self.tmp / "sitl.log")
         wait_for(lambda: self.servo.exists(), 20, "the SITL's pty link")
 
-    def start_daemon(self):
+    def daemon_args(self, gcs=None, extra=()):
+        gcs = gcs or [f"udpout:127.0.0.1:{self.gcs_port}"]
         args = [str(BIN / "aeromanip"), "run", "--fcu", f"udpin:127.0.0.1:{self.fcu_port}",
-                "--gcs", f"udpout:127.0.0.1:{self.gcs_port}", "--servo-port", str(self.servo),
-                "--log-dir", str(self.tmp / "daemon")]
+                "--servo-port", str(self.servo), "--log-dir", str(self.tmp / "daemon"),
+                "--state-dir", str(self.tmp / "state")]
+        for g in gcs:
+            args += ["--gcs", g]
         if self.lockstep:
             args += ["--tick-on-telemetry", "--telemetry-hz", "1000"]
-        self.daemon = Proc(args, self.tmp / "daemon.log")
+        return args + list(extra)
+
+    def start_daemon(self, gcs=None, extra=(), log="daemon.log"):
+        self.daemon = Proc(self.daemon_args(gcs, extra), self.tmp / log)
+        return self.daemon
 
     def connect_gcs(self):
         self.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.gcs_port}", source_system=255, source_component=190)
@@ -101,19 +108,23 @@ def wait_for(pred, timeout, what):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
-def recv(conn, types, timeout, cond=lambda m: True, what=None):
-    """The first message of `types` satisfying `cond` within `timeout`."""
+def recv(conn, types, timeout, cond=lambda m: True, what=None, tick=None):
+    """The first message of `types` satisfying `cond` within `timeout`;
+    `tick` (e.g. a peer's heartbeat) is called between reads."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        m = conn.recv_match(type=types, blocking=True, timeout=max(0.01, end - time.monotonic()))
+        if tick is not None:
+            tick()
+        wait = max(0.01, end - time.monotonic())
+        m = conn.recv_match(type=types, blocking=True, timeout=min(wait, 0.2) if tick else wait)
         if m is not None and cond(m):
             return m
     raise AssertionError(f"timed out after {timeout} s waiting for {what or types}")
 
 
-def command(conn, cmd, params=(0,) * 7, target_component=191, target_system=1, timeout=10.0):
-    """Send COMMAND_LONG and return its COMMAND_ACK (and STATUSTEXTs seen)."""
-    conn.mav.command_long_send(target_system, target_component, cmd, 0, *params)
+def command(conn, cmd, params=(0,) * 7, target_component=191, target_system=1, timeout=10.0, confirmation=0):
+    """Send COMMAND_LONG and return its first COMMAND_ACK (and STATUSTEXTs seen)."""
+    conn.mav.command_long_send(target_system, target_component, cmd, confirmation, *params)
     texts = []
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -125,6 +136,24 @@ def command(conn, cmd, params=(0,) * 7, target_component=191, target_system=1, t
         elif m.command == cmd:
             return m, texts
     raise AssertionError(f"no COMMAND_ACK for {cmd}")
+
+
+def gcs_peer(port, system, component=190, **kw):
+    """A ground station that writes to the daemon's udpin endpoint and says hello."""
+    c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=system, source_component=component, **kw)
+    c.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    return c
+
+
+def heartbeats(conn, every=0.5):
+    """Keep a peer alive while waiting: call often, sends at most every `every` s."""
+    now = time.monotonic()
+    if now - getattr(conn, "_last_hb", 0) > every:
+        conn._last_hb = now
+        conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+
+M = mavutil.mavlink
 
 
 @pytest.fixture

@@ -64,8 +64,13 @@ def test_full_flight_tracks_the_helix_and_lands(rig_factory, tmp_path):
     rig.start_daemon()
     gcs = rig.connect_gcs()
     recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
-    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_ACCEPTED, 30, "takeoff accepted (links up)")
-    recv(gcs, "STATUSTEXT", 120, lambda m: "-> HOVERING" in m.text, "hovering at the start")
+    # A take-off is long: IN_PROGRESS with progress, then the final result.
+    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way (links up)")
+    acks = []
+    final = recv(gcs, "COMMAND_ACK", 120, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and (acks.append(m) or m.result != M.MAV_RESULT_IN_PROGRESS), "the take-off's final result")
+    assert final.result == M.MAV_RESULT_ACCEPTED
+    progress = [a.progress for a in acks if a.result == M.MAV_RESULT_IN_PROGRESS]
+    assert progress and progress == sorted(progress) and max(progress) > 0, progress
     ack, _ = command(gcs, M.MAV_CMD_MISSION_START)
     assert ack.result == M.MAV_RESULT_ACCEPTED
     # Taking off again while flying makes no sense.
@@ -73,8 +78,9 @@ def test_full_flight_tracks_the_helix_and_lands(rig_factory, tmp_path):
     assert ack.result == M.MAV_RESULT_DENIED
     recv(gcs, "STATUSTEXT", 300, lambda m: "trajectory complete" in m.text, "the end of the trajectory")
     ack, _ = command(gcs, M.MAV_CMD_NAV_LAND)
-    assert ack.result == M.MAV_RESULT_ACCEPTED
-    recv(gcs, "STATUSTEXT", 120, lambda m: "-> IDLE" in m.text, "landed and disarmed")
+    assert ack.result == M.MAV_RESULT_IN_PROGRESS
+    final = recv(gcs, "COMMAND_ACK", 120, lambda m: m.command == M.MAV_CMD_NAV_LAND and m.result != M.MAV_RESULT_IN_PROGRESS, "landed and disarmed")
+    assert final.result == M.MAV_RESULT_ACCEPTED
     assert rig.daemon.stop() == 0
     rig.sitl.stop()
     out = tmp_path / "score"
@@ -99,8 +105,8 @@ def test_sigkill_mid_flight_makes_the_fcu_leave_offboard_and_hold(rig_factory):
     rig.start_daemon()
     gcs = rig.connect_gcs()
     recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
-    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_ACCEPTED, 30, "takeoff accepted")
-    recv(gcs, "STATUSTEXT", 60, lambda m: "-> HOVERING" in m.text, "hovering")
+    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way")
+    recv(gcs, "COMMAND_ACK", 60, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and m.result == M.MAV_RESULT_ACCEPTED, "hovering")
     rig.daemon.p.send_signal(signal.SIGKILL)
     rig.daemon.p.wait(5)
     killed = time.monotonic()

@@ -6,6 +6,11 @@ pub use mavlink::dialects::common::MavMessage;
 pub use mavlink::MavHeader;
 use mavlink::MavlinkVersion;
 
+pub mod frame;
+pub mod retry;
+pub mod routing;
+pub mod signing;
+
 /// Our component id on the vehicle (MAV_COMP_ID_ONBOARD_COMPUTER).
 pub const COMPANION_COMPONENT: u8 = 191;
 /// The autopilot's component id (MAV_COMP_ID_AUTOPILOT1).

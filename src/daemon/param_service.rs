@@ -1,0 +1,228 @@
+//! The parameter service of component 191: PARAM_REQUEST_LIST (paced),
+//! PARAM_REQUEST_READ (by name or index) and PARAM_SET, over the table in
+//! [`aeromanip::params`]. An accepted set is written to the parameter file
+//! (temporary file, fsync, rename, fsync of the directory) before it is
+//! answered or applied, so an answered value survives any crash; the
+//! control task picks the new configuration up at its next tick.
+
+use super::control::Snapshot;
+use aeromanip::config::Config;
+use aeromanip::mav::{status_text, MavMessage};
+use aeromanip::params::{parse_file, render_file, FlightPhase, ParamTable, ParamType, Refusal};
+use aeromanip::supervisor::State;
+use anyhow::{Context, Result};
+use mavlink::dialects::common::*;
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use tokio::sync::{mpsc, watch};
+
+/// Gap between PARAM_VALUEs of a list, so a radio link keeps up.
+const LIST_PACING: Duration = Duration::from_millis(2);
+
+/// Replace `path` with `bytes` so that a crash at any moment leaves either
+/// the old file or the new one, never a mix.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&dir)?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "file".into());
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)?;
+    std::fs::File::open(&dir)?.sync_all()
+}
+
+/// Apply a parameter file to a configuration at start. A missing file is
+/// no change; a damaged one is an error naming the file and line.
+pub fn load(cfg: &mut Config, table: &ParamTable, path: &Path) -> Result<BTreeMap<String, f32>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(BTreeMap::new()),
+        Err(e) => return Err(e).with_context(|| format!("{}: cannot read", path.display())),
+    };
+    let values = parse_file(&text, table).map_err(|e| {
+        anyhow::anyhow!(
+            "{}:{}: parameter file refused: {} (fix or remove it; nothing was changed)",
+            path.display(),
+            e.line,
+            e.why
+        )
+    })?;
+    for (k, v) in &values {
+        table
+            .set(cfg, k, *v, None, FlightPhase::Ground)
+            .map_err(|e| anyhow::anyhow!("{}: parameter file refused: {e}", path.display()))?;
+    }
+    Ok(values)
+}
+
+fn mav_type(t: ParamType) -> MavParamType {
+    match t {
+        ParamType::Real32 => MavParamType::MAV_PARAM_TYPE_REAL32,
+        ParamType::Int32 => MavParamType::MAV_PARAM_TYPE_INT32,
+    }
+}
+
+fn our_type(t: MavParamType) -> Result<ParamType, String> {
+    match t {
+        MavParamType::MAV_PARAM_TYPE_REAL32 => Ok(ParamType::Real32),
+        MavParamType::MAV_PARAM_TYPE_INT32 => Ok(ParamType::Int32),
+        other => Err(format!("{other:?}")),
+    }
+}
+
+pub struct ParamService {
+    pub table: ParamTable,
+    pub cfg: Config,
+    pub values: BTreeMap<String, f32>,
+    pub path: PathBuf,
+    pub state: watch::Receiver<Snapshot>,
+    pub to_gcs: mpsc::Sender<MavMessage>,
+    pub publish: watch::Sender<Config>,
+}
+
+impl ParamService {
+    fn value_msg(&self, i: usize) -> MavMessage {
+        let d = &self.table.defs()[i];
+        MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: self.table.value(i, &self.cfg),
+            param_count: self.table.len() as u16,
+            param_index: i as u16,
+            param_id: d.id.as_str().into(),
+            param_type: mav_type(d.ty),
+        })
+    }
+
+    async fn say(&self, sev: MavSeverity, text: &str) {
+        let _ = self.to_gcs.send(status_text(sev, text)).await;
+    }
+
+    pub async fn run(
+        mut self,
+        mut rx: mpsc::Receiver<(MavMessage, (u8, u8))>,
+        mut stop: watch::Receiver<bool>,
+    ) {
+        tracing::info!(parameters = self.table.len(), file = %self.path.display(), changed = self.values.len(), "parameters ready");
+        loop {
+            let (msg, from) = tokio::select! {
+                Some(m) = rx.recv() => m,
+                _ = stop.changed() => break,
+                else => break,
+            };
+            match msg {
+                MavMessage::PARAM_REQUEST_LIST(_) => {
+                    tracing::info!(from = ?from, count = self.table.len(), "parameter list requested");
+                    for i in 0..self.table.len() {
+                        let _ = self.to_gcs.send(self.value_msg(i)).await;
+                        tokio::time::sleep(LIST_PACING).await;
+                    }
+                }
+                MavMessage::PARAM_REQUEST_READ(r) => {
+                    let id = r.param_id.to_str().unwrap_or("").to_string();
+                    let i = if r.param_index >= 0 {
+                        Some(r.param_index as usize).filter(|i| *i < self.table.len())
+                    } else {
+                        self.table.find(&id)
+                    };
+                    match i {
+                        Some(i) => {
+                            let _ = self.to_gcs.send(self.value_msg(i)).await;
+                        }
+                        None => {
+                            // The protocol has no error reply; say why instead.
+                            let what = if r.param_index >= 0 {
+                                format!("index {}", r.param_index)
+                            } else {
+                                id
+                            };
+                            self.say(
+                                MavSeverity::MAV_SEVERITY_INFO,
+                                &format!("no parameter {what}"),
+                            )
+                            .await;
+                        }
+                    }
+                }
+                MavMessage::PARAM_SET(s) => self.set(&s, from).await,
+                _ => {}
+            }
+        }
+    }
+
+    async fn set(&mut self, s: &PARAM_SET_DATA, from: (u8, u8)) {
+        let id = s.param_id.to_str().unwrap_or("").to_string();
+        let Some(i) = self.table.find(&id) else {
+            if s.target_component == aeromanip::mav::COMPANION_COMPONENT {
+                self.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("no parameter {id}"),
+                )
+                .await;
+            }
+            return;
+        };
+        let phase = match self.state.borrow().state {
+            State::Idle => FlightPhase::Ground,
+            State::Tracking | State::Holding => FlightPhase::Tracking,
+            _ => FlightPhase::Airborne,
+        };
+        let mut trial = self.cfg.clone();
+        let result = match our_type(s.param_type) {
+            Err(got) => Err(Refusal::WrongType {
+                id: id.clone(),
+                expected: self.table.defs()[i].ty.name(),
+                got,
+            }),
+            Ok(t) => self
+                .table
+                .set(&mut trial, &id, s.param_value, Some(t), phase),
+        };
+        match result {
+            Err(why) => {
+                tracing::warn!(from = ?from, %why, "PARAM_SET refused");
+                self.say(MavSeverity::MAV_SEVERITY_WARNING, &why.to_string())
+                    .await;
+            }
+            Ok(_) => {
+                let mut values = self.values.clone();
+                values.insert(id.clone(), self.table.value(i, &trial));
+                let text = render_file(&values);
+                let path = self.path.clone();
+                let written =
+                    tokio::task::spawn_blocking(move || write_atomically(&path, text.as_bytes()))
+                        .await
+                        .unwrap_or_else(|e| Err(std::io::Error::other(e.to_string())));
+                match written {
+                    Ok(()) => {
+                        let old = self.table.value(i, &self.cfg);
+                        self.values = values;
+                        self.cfg = trial;
+                        let _ = self.publish.send(self.cfg.clone());
+                        tracing::info!(from = ?from, param = %id, old, new = self.table.value(i, &self.cfg), "parameter set");
+                    }
+                    Err(e) => {
+                        tracing::error!(file = %self.path.display(), error = %e, "parameter file not written: set refused");
+                        self.say(
+                            MavSeverity::MAV_SEVERITY_ERROR,
+                            &format!("{id}: not saved ({e}), unchanged"),
+                        )
+                        .await;
+                    }
+                }
+            }
+        }
+        // Always answered, with the value now in force.
+        let _ = self.to_gcs.send(self.value_msg(i)).await;
+    }
+}

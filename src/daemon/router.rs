@@ -1,0 +1,568 @@
+//! The router task: every link's bytes come here, become checked frames
+//! (signatures, allow-list), are logged to the link's .tlog, feed the FCU
+//! view, reach the companion's own services when addressed to it, and are
+//! forwarded between links as mavlink-router does (see
+//! [`aeromanip::mav::routing`]). The companion's own messages leave here
+//! too, signed per link.
+
+use super::control::Snapshot;
+use super::link::{Inbound, Kind, Opened, SERIAL_PEER};
+use super::tlog::Tlog;
+use super::{CommandRequest, Shared, TargetUpdate};
+use aeromanip::mav::frame::{encode_frame, FrameSplitter, RawFrame};
+use aeromanip::mav::routing::RouteTable;
+use aeromanip::mav::signing::{timestamp_from_unix_us, Policy, SigningClock, SigningKey, Verifier};
+use aeromanip::mav::{MavHeader, MavMessage, COMPANION_COMPONENT};
+use mavlink::dialects::common::*;
+use mavlink::Message;
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use tokio::sync::{mpsc, watch};
+
+/// One peer on one link.
+pub type Port = (usize, SocketAddr);
+
+/// A udpin peer silent this long is forgotten.
+const PEER_TIMEOUT: Duration = Duration::from_secs(10);
+/// The signing clock is saved this often; a restart adds as much.
+const CLOCK_SAVE_EVERY: Duration = Duration::from_secs(10);
+/// FCU streams that run at control rate and are thinned toward ground stations.
+const HIGH_RATE: [u32; 8] = [30, 31, 32, 83, 105, 116, 245, 331];
+
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct LinkStats {
+    pub rx: u64,
+    pub tx: u64,
+    /// Frames that decoded to no message of the dialect.
+    pub parse_errors: u64,
+    /// Addressed to a system no link has seen.
+    pub unroutable: u64,
+    /// Thinned toward ground stations, or a full queue to a companion service.
+    pub dropped: u64,
+}
+
+pub struct Link {
+    pub name: String,
+    pub opened: Opened,
+    pub is_fcu: bool,
+    peers: Vec<(SocketAddr, Instant)>,
+    splitter: FrameSplitter,
+    verifier: Verifier,
+    link_id: u8,
+    tlog: Option<Tlog>,
+    pub stats: LinkStats,
+}
+
+impl Link {
+    pub fn new(
+        name: &str,
+        opened: Opened,
+        is_fcu: bool,
+        link_id: u8,
+        verifier: Verifier,
+        tlog: Option<Tlog>,
+    ) -> Self {
+        Link {
+            name: name.into(),
+            opened,
+            is_fcu,
+            peers: Vec::new(),
+            splitter: FrameSplitter::default(),
+            verifier,
+            link_id,
+            tlog,
+            stats: LinkStats::default(),
+        }
+    }
+
+    fn ports(&self, i: usize) -> Vec<Port> {
+        match self.opened.kind {
+            Kind::UdpIn => self.peers.iter().map(|(a, _)| (i, *a)).collect(),
+            Kind::UdpOut => self.opened.fixed.map(|a| (i, a)).into_iter().collect(),
+            Kind::Serial => vec![(i, SERIAL_PEER)],
+        }
+    }
+
+    /// The port a datagram from `peer` arrived on.
+    fn port_of(&self, i: usize, peer: SocketAddr) -> Port {
+        match (self.opened.kind, self.opened.fixed) {
+            (Kind::UdpOut, Some(f)) => (i, f),
+            (Kind::Serial, _) => (i, SERIAL_PEER),
+            _ => (i, peer),
+        }
+    }
+
+    /// Frames dropped for CRC, truncation or garbage.
+    pub fn bad_frames(&self) -> u64 {
+        let e = &self.splitter.errors;
+        e.bad_crc + e.truncated + self.stats.parse_errors
+    }
+}
+
+/// Where the companion's own outgoing messages are queued.
+pub struct Channels {
+    pub commands: mpsc::Sender<CommandRequest>,
+    pub targets: mpsc::Sender<TargetUpdate>,
+    pub params: mpsc::Sender<(MavMessage, (u8, u8))>,
+}
+
+pub struct Router {
+    pub links: Vec<Link>,
+    table: RouteTable<Port>,
+    shared: Arc<Shared>,
+    own_sys: Arc<std::sync::Mutex<u8>>,
+    forward: bool,
+    stream_period: Option<Duration>,
+    last_forward: HashMap<u32, Instant>,
+    out: Channels,
+    key: Option<SigningKey>,
+    clock: SigningClock,
+    clock_file: Option<PathBuf>,
+    seq: u8,
+    state: watch::Receiver<Snapshot>,
+    started: Instant,
+}
+
+fn unix_us() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
+}
+
+/// The saved signing clock, if any; a damaged file refuses the start.
+pub fn load_clock(path: &std::path::Path) -> anyhow::Result<u64> {
+    match std::fs::read_to_string(path) {
+        Ok(t) => t.trim().parse::<u64>().map_err(|_| {
+            anyhow::anyhow!(
+                "{}: signing timestamp file is damaged ({:?} is not a number); remove it to start from the clock",
+                path.display(),
+                t.trim()
+            )
+        }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(0),
+        Err(e) => Err(anyhow::anyhow!("{}: {e}", path.display())),
+    }
+}
+
+impl Router {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        links: Vec<Link>,
+        shared: Arc<Shared>,
+        own_sys: Arc<std::sync::Mutex<u8>>,
+        forward: bool,
+        stream_hz: f64,
+        out: Channels,
+        key: Option<SigningKey>,
+        clock_file: Option<PathBuf>,
+        saved_clock: u64,
+        state: watch::Receiver<Snapshot>,
+    ) -> Self {
+        Router {
+            links,
+            table: RouteTable::default(),
+            shared,
+            own_sys,
+            forward,
+            stream_period: (stream_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / stream_hz)),
+            last_forward: HashMap::new(),
+            out,
+            key,
+            // Cover whatever was sent between the last save and the end of that run.
+            clock: SigningClock::resume(saved_clock, CLOCK_SAVE_EVERY.as_micros() as u64 / 10 + 1),
+            clock_file,
+            seq: 0,
+            state,
+            started: Instant::now(),
+        }
+    }
+
+    fn own(&self) -> u8 {
+        *self.own_sys.lock().unwrap()
+    }
+
+    fn gcs_ports(&self) -> Vec<Port> {
+        let mut v = Vec::new();
+        for (i, l) in self.links.iter().enumerate() {
+            if !l.is_fcu {
+                v.extend(l.ports(i));
+            }
+        }
+        v
+    }
+
+    fn all_ports(&self) -> Vec<Port> {
+        let mut v = Vec::new();
+        for (i, l) in self.links.iter().enumerate() {
+            v.extend(l.ports(i));
+        }
+        v
+    }
+
+    pub async fn run(
+        mut self,
+        mut inbound: mpsc::Receiver<Inbound>,
+        mut to_fcu: mpsc::Receiver<MavMessage>,
+        mut to_gcs: mpsc::Receiver<MavMessage>,
+        mut stop: watch::Receiver<bool>,
+    ) {
+        let mut second = tokio::time::interval(Duration::from_secs(1));
+        let mut last_save = Instant::now();
+        self.save_clock();
+        loop {
+            tokio::select! {
+                Some(m) = inbound.recv() => self.on_inbound(m).await,
+                Some(m) = to_fcu.recv() => {
+                    let f = self.own_frame(&m);
+                    let ports: Vec<Port> = self.links.iter().enumerate().filter(|(_, l)| l.is_fcu).flat_map(|(i, l)| l.ports(i)).collect();
+                    self.send(&ports, &f).await;
+                }
+                Some(m) = to_gcs.recv() => self.send_own_to_gcs(&m).await,
+                _ = second.tick() => {
+                    self.heartbeat().await;
+                    self.link_stats().await;
+                    self.expire_peers();
+                    for l in &mut self.links {
+                        if let Some(t) = &mut l.tlog {
+                            let _ = t.flush();
+                        }
+                    }
+                    if last_save.elapsed() >= CLOCK_SAVE_EVERY {
+                        last_save = Instant::now();
+                        self.save_clock();
+                    }
+                }
+                _ = stop.changed() => break,
+            }
+        }
+        self.save_clock();
+        for l in &mut self.links {
+            if let Some(t) = &mut l.tlog {
+                let _ = t.flush();
+            }
+            let c = l.verifier.counts;
+            tracing::info!(
+                link = %l.name,
+                rx = l.stats.rx,
+                tx = l.stats.tx,
+                bad = l.bad_frames(),
+                signature_rejected = c.rejected(),
+                not_allowed = c.not_allowed,
+                unroutable = l.stats.unroutable,
+                dropped = l.stats.dropped,
+                "link closed"
+            );
+        }
+    }
+
+    fn save_clock(&self) {
+        let (Some(path), Some(_)) = (&self.clock_file, &self.key) else {
+            return;
+        };
+        // Never behind the wall clock: the next run starts at least here.
+        let v = self.clock.last().max(timestamp_from_unix_us(unix_us()));
+        if let Err(e) = super::param_service::write_atomically(path, format!("{v}\n").as_bytes()) {
+            tracing::warn!(file = %path.display(), error = %e, "cannot save the signing timestamp");
+        }
+    }
+
+    async fn on_inbound(&mut self, m: Inbound) {
+        let now = Instant::now();
+        let li = m.link;
+        let frames = {
+            let l = &mut self.links[li];
+            if l.opened.kind == Kind::UdpIn {
+                match l.peers.iter_mut().find(|(a, _)| *a == m.peer) {
+                    Some(p) => p.1 = now,
+                    None => {
+                        tracing::info!(link = %l.name, peer = %m.peer, "new peer");
+                        l.peers.push((m.peer, now));
+                    }
+                }
+            }
+            if m.stream {
+                l.splitter.push_stream(&m.bytes)
+            } else {
+                l.splitter.push_datagram(&m.bytes)
+            }
+        };
+        if frames.is_empty() {
+            return;
+        }
+        let us = unix_us();
+        let sign_now = timestamp_from_unix_us(us);
+        let port = self.links[li].port_of(li, m.peer);
+        for f in frames {
+            let l = &mut self.links[li];
+            if let Err(why) = l.verifier.check(&f, sign_now) {
+                let c = l.verifier.counts;
+                // The first of each kind is worth a line; the counts tell the rest.
+                if c.rejected() + c.not_allowed <= 3 {
+                    tracing::warn!(link = %l.name, system = f.system_id(), component = f.component_id(), msg = f.message_id(), ?why, "frame dropped");
+                }
+                continue;
+            }
+            let f = f.stripped();
+            l.stats.rx += 1;
+            if let Some(t) = &mut l.tlog {
+                let _ = t.write(us, &f.bytes);
+            }
+            let msg = match f.decode() {
+                Ok(m) => m,
+                Err(_) => {
+                    l.stats.parse_errors += 1;
+                    continue;
+                }
+            };
+            let is_fcu = l.is_fcu;
+            let (sys, comp) = (f.system_id(), f.component_id());
+            if is_fcu {
+                let sample = {
+                    let mut v = self.shared.view.lock().unwrap();
+                    let first = v.system_id.is_none();
+                    let s = v.update(&f.header(), &msg, now);
+                    if first && v.system_id.is_some() {
+                        tracing::info!(system = sys, "FCU heartbeat: vehicle system id learnt");
+                        *self.own_sys.lock().unwrap() = sys;
+                    }
+                    s
+                };
+                if sample {
+                    self.shared.sample.notify_one();
+                }
+            }
+            let own = self.own();
+            if !(sys == own && comp == COMPANION_COMPONENT) {
+                self.table.learn(sys, comp, port);
+            }
+            let target = match (msg.target_system_id(), msg.target_component_id()) {
+                (Some(s), c) => Some((s, c.unwrap_or(0))),
+                (None, _) => None,
+            };
+            let only_ours = target == Some((own, COMPANION_COMPONENT));
+            if !is_fcu {
+                self.serve(&msg, target, (sys, comp), li).await;
+            }
+            if !self.forward || only_ours || matches!(msg, MavMessage::SETUP_SIGNING(_)) {
+                continue;
+            }
+            if is_fcu && target.is_none_or(|(s, _)| s == 0) && self.thinned(f.message_id(), now) {
+                self.links[li].stats.dropped += 1;
+                continue;
+            }
+            let dests = self
+                .table
+                .destinations(Some(port), target, &self.all_ports());
+            if dests.is_empty() && target.is_some_and(|(s, _)| s != 0) {
+                self.links[li].stats.unroutable += 1;
+                continue;
+            }
+            self.send(&dests, &f).await;
+        }
+    }
+
+    fn thinned(&mut self, id: u32, now: Instant) -> bool {
+        let Some(p) = self.stream_period else {
+            return false;
+        };
+        if !HIGH_RATE.contains(&id) {
+            return false;
+        }
+        match self.last_forward.get(&id) {
+            Some(t) if now.duration_since(*t) < p => true,
+            _ => {
+                self.last_forward.insert(id, now);
+                false
+            }
+        }
+    }
+
+    /// Hand what is addressed to the companion to its services.
+    async fn serve(
+        &mut self,
+        msg: &MavMessage,
+        target: Option<(u8, u8)>,
+        from: (u8, u8),
+        li: usize,
+    ) {
+        let own = self.own();
+        let to_us = |t: Option<(u8, u8)>, all_ok: bool| match t {
+            Some((s, c)) => {
+                (s == own || s == 0) && (c == COMPANION_COMPONENT || (all_ok && c == 0))
+            }
+            None => false,
+        };
+        let full = match msg {
+            MavMessage::COMMAND_LONG(c) if to_us(target, false) => self
+                .out
+                .commands
+                .try_send(CommandRequest {
+                    cmd: c.clone(),
+                    from,
+                    reply: None,
+                })
+                .is_err(),
+            MavMessage::COMMAND_INT(c) if to_us(target, false) => {
+                let long = COMMAND_LONG_DATA {
+                    param1: c.param1,
+                    param2: c.param2,
+                    param3: c.param3,
+                    param4: c.param4,
+                    param5: c.x as f32,
+                    param6: c.y as f32,
+                    param7: c.z,
+                    command: c.command,
+                    target_system: c.target_system,
+                    target_component: c.target_component,
+                    confirmation: 0,
+                };
+                self.out
+                    .commands
+                    .try_send(CommandRequest {
+                        cmd: long,
+                        from,
+                        reply: None,
+                    })
+                    .is_err()
+            }
+            MavMessage::PARAM_REQUEST_LIST(_)
+            | MavMessage::PARAM_REQUEST_READ(_)
+            | MavMessage::PARAM_SET(_)
+                if to_us(target, true) =>
+            {
+                self.out.params.try_send((msg.clone(), from)).is_err()
+            }
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) | MavMessage::SET_ATTITUDE_TARGET(_)
+                if to_us(target, false) =>
+            {
+                self.out
+                    .targets
+                    .try_send(TargetUpdate {
+                        msg: msg.clone(),
+                        from,
+                    })
+                    .is_err()
+            }
+            _ => false,
+        };
+        if full {
+            self.links[li].stats.dropped += 1;
+        }
+    }
+
+    fn own_frame(&mut self, m: &MavMessage) -> RawFrame {
+        let h = MavHeader {
+            system_id: u32::from(self.own()),
+            component_id: COMPANION_COMPONENT,
+            sequence: self.seq,
+        };
+        self.seq = self.seq.wrapping_add(1);
+        encode_frame(h, m)
+    }
+
+    /// The companion's own messages: to the addressed ground station, else to all.
+    async fn send_own_to_gcs(&mut self, m: &MavMessage) {
+        let f = self.own_frame(m);
+        let gcs = self.gcs_ports();
+        let ports = match (m.target_system_id(), m.target_component_id()) {
+            (Some(s), c) if s != 0 => {
+                self.table
+                    .destinations(None, Some((s, c.unwrap_or(0))), &gcs)
+            }
+            _ => gcs,
+        };
+        self.send(&ports, &f).await;
+    }
+
+    /// Send one (unsigned) frame to ports: logged once per link, signed per link.
+    async fn send(&mut self, ports: &[Port], f: &RawFrame) {
+        let us = unix_us();
+        let mut done: Vec<usize> = Vec::new();
+        for &(li, _) in ports {
+            if done.contains(&li) {
+                continue;
+            }
+            done.push(li);
+            let signed = match (&self.key, self.links[li].verifier.policy()) {
+                (Some(k), p) if p != Policy::Off => {
+                    let ts = self.clock.next(timestamp_from_unix_us(us));
+                    k.sign(f, self.links[li].link_id, ts)
+                }
+                _ => f.clone(),
+            };
+            let l = &mut self.links[li];
+            if let Some(t) = &mut l.tlog {
+                let _ = t.write(us, &f.bytes);
+            }
+            for &(lj, addr) in ports.iter().filter(|p| p.0 == li) {
+                debug_assert_eq!(lj, li);
+                if l.opened.tx.send(&signed.bytes, addr).await {
+                    l.stats.tx += 1;
+                }
+            }
+        }
+    }
+
+    async fn heartbeat(&mut self) {
+        let s = *self.state.borrow();
+        let status = if s.state.streams() {
+            MavState::MAV_STATE_ACTIVE
+        } else {
+            MavState::MAV_STATE_STANDBY
+        };
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: super::telemetry::state_number(s.state) as u32,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: status,
+            mavlink_version: 3,
+        });
+        self.send_own_to_gcs(&hb).await;
+    }
+
+    /// Per-link counters as NAMED_VALUE_INT `L<i>RX`, `L<i>TX`, `L<i>BAD`,
+    /// `L<i>SIG`, `L<i>DROP`, once a second.
+    async fn link_stats(&mut self) {
+        let ms = self.started.elapsed().as_millis() as u32;
+        let mut vals = Vec::new();
+        for (i, l) in self.links.iter().enumerate() {
+            let c = l.verifier.counts;
+            vals.push((format!("L{i}RX"), l.stats.rx));
+            vals.push((format!("L{i}TX"), l.stats.tx));
+            vals.push((format!("L{i}BAD"), l.bad_frames()));
+            vals.push((format!("L{i}SIG"), c.rejected()));
+            vals.push((
+                format!("L{i}DROP"),
+                l.stats.unroutable + l.stats.dropped + c.not_allowed,
+            ));
+        }
+        for (name, v) in vals {
+            let m = MavMessage::NAMED_VALUE_INT(NAMED_VALUE_INT_DATA {
+                time_boot_ms: ms,
+                value: v.min(i32::MAX as u64) as i32,
+                name: name.as_str().into(),
+            });
+            self.send_own_to_gcs(&m).await;
+        }
+    }
+
+    fn expire_peers(&mut self) {
+        let now = Instant::now();
+        for (i, l) in self.links.iter_mut().enumerate() {
+            let before = l.peers.clone();
+            l.peers
+                .retain(|(_, t)| now.duration_since(*t) < PEER_TIMEOUT);
+            for (a, _) in before {
+                if !l.peers.iter().any(|(b, _)| *b == a) {
+                    tracing::info!(link = %l.name, peer = %a, "peer silent: forgotten");
+                    self.table.forget_port((i, a));
+                }
+            }
+        }
+    }
+}

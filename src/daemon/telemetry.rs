@@ -1,0 +1,232 @@
+//! The companion's telemetry to ground stations, as common messages a
+//! pymavlink or MAVExplorer user can plot (the mapping is in
+//! docs/mavlink.md). Poses and the reference go out in NED like every
+//! other MAVLink position; the internal vectors (DEBUG_VECT) stay in the
+//! paper's frame (world NWU), as their names say.
+
+use aeromanip::config::Config;
+use aeromanip::control::Measurement;
+use aeromanip::frames;
+use aeromanip::kinematics::{ee_motion, fk, Q8};
+use aeromanip::mav::MavMessage;
+use aeromanip::rotation::{matrix_to_euler_zyx, matrix_to_quaternion, so3_log};
+use aeromanip::supervisor::State;
+use aeromanip::trajectory::EeReference;
+use mavlink::dialects::common::*;
+use nalgebra::Vector3;
+
+/// One tick's worth of what the telemetry reports.
+#[derive(Debug, Clone, Copy)]
+pub struct Sample {
+    pub time_boot_ms: u32,
+    pub m: Measurement,
+    pub reference: Option<EeReference>,
+    pub dob: Option<[f64; 8]>,
+    pub joints_cmd: [f64; 2],
+    pub joints_est: [f64; 2],
+    pub gripper_closed: bool,
+    pub state: State,
+    pub loop_rate_hz: f64,
+    pub tick_mean_ms: f64,
+    pub tick_max_ms: f64,
+    pub overruns: u64,
+    pub ik_fallbacks: u64,
+}
+
+/// The state's number in NAMED_VALUE_INT "STATE" and the heartbeat's custom_mode.
+pub fn state_number(s: State) -> i32 {
+    match s {
+        State::Idle => 0,
+        State::TakingOff => 1,
+        State::Hovering => 2,
+        State::Tracking => 3,
+        State::Holding => 4,
+        State::Landing => 5,
+        State::Failsafe => 6,
+    }
+}
+
+fn vect(name: &str, ms: u32, v: [f64; 3]) -> MavMessage {
+    MavMessage::DEBUG_VECT(DEBUG_VECT_DATA {
+        time_usec: u64::from(ms) * 1000,
+        x: v[0] as f32,
+        y: v[1] as f32,
+        z: v[2] as f32,
+        name: name.into(),
+    })
+}
+
+fn named_int(name: &str, ms: u32, v: i64) -> MavMessage {
+    MavMessage::NAMED_VALUE_INT(NAMED_VALUE_INT_DATA {
+        time_boot_ms: ms,
+        value: v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32,
+        name: name.into(),
+    })
+}
+
+/// The end-effector pose measured now (FK of the measurement), world NWU.
+pub fn ee_pose(cfg: &Config, m: &Measurement) -> (Vector3<f64>, nalgebra::Matrix3<f64>) {
+    let pose = fk(&cfg.arm_geometry(), &m.q);
+    (pose.p, pose.r)
+}
+
+pub fn odometry(cfg: &Config, s: &Sample) -> MavMessage {
+    let g = cfg.arm_geometry();
+    let (p, r) = ee_pose(cfg, &s.m);
+    let (twist, _) = ee_motion(&g, &s.m.q, &s.m.qd, &Q8::zeros());
+    let v = frames::world_nwu_to_ned(&Vector3::new(twist[0], twist[1], twist[2]));
+    // Angular velocity in the end-effector frame, FRD like a body rate.
+    let w_ee = r.transpose() * Vector3::new(twist[3], twist[4], twist[5]);
+    let w = frames::body_flu_to_frd(&w_ee);
+    let pn = frames::world_nwu_to_ned(&p);
+    let q = frames::quaternion_nwu_flu_to_ned_frd(matrix_to_quaternion(&r));
+    let mut cov = [0f32; 21];
+    cov[0] = f32::NAN; // unknown
+    MavMessage::ODOMETRY(ODOMETRY_DATA {
+        time_usec: u64::from(s.time_boot_ms) * 1000,
+        x: pn.x as f32,
+        y: pn.y as f32,
+        z: pn.z as f32,
+        q: q.map(|x| x as f32),
+        vx: v.x as f32,
+        vy: v.y as f32,
+        vz: v.z as f32,
+        rollspeed: w.x as f32,
+        pitchspeed: w.y as f32,
+        yawspeed: w.z as f32,
+        pose_covariance: cov,
+        velocity_covariance: cov,
+        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        child_frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+        reset_counter: 0,
+        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_NAIVE,
+        quality: 100,
+    })
+}
+
+pub fn reference_target(s: &Sample, r: &EeReference) -> MavMessage {
+    let p = frames::world_nwu_to_ned(&r.p);
+    let v = frames::world_nwu_to_ned(&r.v);
+    let a = frames::world_nwu_to_ned(&r.a);
+    let e = frames::euler_nwu_flu_to_ned_frd(matrix_to_euler_zyx(&r.r));
+    MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
+        time_boot_ms: s.time_boot_ms,
+        x: p.x as f32,
+        y: p.y as f32,
+        z: p.z as f32,
+        vx: v.x as f32,
+        vy: v.y as f32,
+        vz: v.z as f32,
+        afx: a.x as f32,
+        afy: a.y as f32,
+        afz: a.z as f32,
+        yaw: e[0] as f32,
+        yaw_rate: 0.0,
+        type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+    })
+}
+
+/// Every telemetry message of one report.
+pub fn report(cfg: &Config, s: &Sample) -> Vec<MavMessage> {
+    let ms = s.time_boot_ms;
+    let (p, r) = ee_pose(cfg, &s.m);
+    let mut out = vec![
+        odometry(cfg, s),
+        vect("EE_ATT", ms, matrix_to_euler_zyx(&r)),
+        vect(
+            "JOINT_CMD",
+            ms,
+            [
+                s.joints_cmd[0],
+                s.joints_cmd[1],
+                f64::from(u8::from(s.gripper_closed)),
+            ],
+        ),
+        vect("JOINT_EST", ms, [s.joints_est[0], s.joints_est[1], 0.0]),
+        vect("LOOP", ms, [s.loop_rate_hz, s.tick_mean_ms, s.tick_max_ms]),
+        named_int("STATE", ms, i64::from(state_number(s.state))),
+        named_int("OVERRUNS", ms, s.overruns as i64),
+        named_int("IK_FALLBK", ms, s.ik_fallbacks as i64),
+    ];
+    if let Some(rf) = &s.reference {
+        let e = rf.p - p;
+        let ae = so3_log(&(rf.r * r.transpose()));
+        out.push(reference_target(s, rf));
+        out.push(vect("EE_REF_ATT", ms, matrix_to_euler_zyx(&rf.r)));
+        out.push(vect("EE_ERR", ms, [e.x, e.y, e.z]));
+        out.push(vect("EE_AERR", ms, [ae.x, ae.y, ae.z]));
+    }
+    if let Some(d) = s.dob {
+        out.push(vect("DOB_F", ms, [d[0], d[1], d[2]]));
+        out.push(vect("DOB_M", ms, [d[3], d[4], d[5]]));
+        out.push(vect("DOB_J", ms, [d[6], d[7], 0.0]));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_report_puts_the_end_effector_in_ned_and_the_error_in_nwu() {
+        let cfg = Config::embedded();
+        let q = Q8::from([1.0, 2.0, 3.0, 0.3, 0.0, 0.0, 0.2, 0.3]);
+        let m = Measurement {
+            q,
+            qd: Q8::zeros(),
+            accel: Vector3::zeros(),
+        };
+        let (p, r) = ee_pose(&cfg, &m);
+        let reference = EeReference {
+            p: p + Vector3::new(0.1, 0.0, 0.0),
+            v: Vector3::zeros(),
+            a: Vector3::zeros(),
+            r,
+            w: Vector3::zeros(),
+            wd: Vector3::zeros(),
+        };
+        let s = Sample {
+            time_boot_ms: 1234,
+            m,
+            reference: Some(reference),
+            dob: Some([0.0; 8]),
+            joints_cmd: [0.2, 0.3],
+            joints_est: [0.2, 0.3],
+            gripper_closed: true,
+            state: State::Tracking,
+            loop_rate_hz: 250.0,
+            tick_mean_ms: 0.1,
+            tick_max_ms: 0.3,
+            overruns: 0,
+            ik_fallbacks: 0,
+        };
+        let msgs = report(&cfg, &s);
+        let odo = msgs.iter().find_map(|m| match m {
+            MavMessage::ODOMETRY(o) => Some(o.clone()),
+            _ => None,
+        });
+        let o = odo.unwrap();
+        // NWU → NED: north stays, west becomes −east, up becomes −down.
+        assert!((f64::from(o.x) - p.x).abs() < 1e-5);
+        assert!((f64::from(o.y) + p.y).abs() < 1e-5);
+        assert!((f64::from(o.z) + p.z).abs() < 1e-5);
+        let err = msgs.iter().find_map(|m| match m {
+            MavMessage::DEBUG_VECT(d) if d.name.to_str().unwrap() == "EE_ERR" => Some(d.clone()),
+            _ => None,
+        });
+        let e = err.unwrap();
+        assert!((e.x - 0.1).abs() < 1e-6 && e.y.abs() < 1e-6 && e.z.abs() < 1e-6);
+        let state = msgs.iter().find_map(|m| match m {
+            MavMessage::NAMED_VALUE_INT(n) if n.name.to_str().unwrap() == "STATE" => Some(n.value),
+            _ => None,
+        });
+        assert_eq!(state, Some(3));
+        for m in &msgs {
+            if let MavMessage::DEBUG_VECT(d) = m {
+                assert!(d.name.to_str().unwrap().len() <= 10);
+            }
+        }
+    }
+}

@@ -1,0 +1,320 @@
+//! MAVLink frames as bytes: the layer under messages. A link's bytes are
+//! split into whole frames (CRC-checked, garbage skipped and counted) that
+//! the router can forward untouched, log as .tlog records, check signatures
+//! on, and only then decode. rust-mavlink's reader hides bad frames and
+//! signatures; this layer counts them.
+
+use mavlink::{MavlinkVersion, Message};
+
+pub use super::{MavHeader, MavMessage};
+
+pub const STX_V1: u8 = 0xFE;
+pub const STX_V2: u8 = 0xFD;
+/// incompat_flags bit: the frame carries a 13-byte signature.
+pub const IFLAG_SIGNED: u8 = 0x01;
+pub const SIGNATURE_LEN: usize = 13;
+const V2_HEADER: usize = 10;
+const V1_HEADER: usize = 6;
+
+/// CRC-16/MCRF4XX (MAVLink's "X.25").
+pub fn crc_accumulate(crc: u16, bytes: &[u8]) -> u16 {
+    let mut crc = crc;
+    for &b in bytes {
+        let mut tmp = b ^ (crc & 0xff) as u8;
+        tmp ^= tmp << 4;
+        let t = u16::from(tmp);
+        crc = (crc >> 8) ^ (t << 8) ^ (t << 3) ^ (t >> 4);
+    }
+    crc
+}
+
+/// One whole, CRC-valid frame.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RawFrame {
+    pub bytes: Vec<u8>,
+}
+
+impl RawFrame {
+    pub fn version(&self) -> MavlinkVersion {
+        if self.bytes[0] == STX_V2 {
+            MavlinkVersion::V2
+        } else {
+            MavlinkVersion::V1
+        }
+    }
+    fn is_v2(&self) -> bool {
+        self.bytes[0] == STX_V2
+    }
+    fn header_len(&self) -> usize {
+        if self.is_v2() {
+            V2_HEADER
+        } else {
+            V1_HEADER
+        }
+    }
+    pub fn payload_len(&self) -> usize {
+        usize::from(self.bytes[1])
+    }
+    pub fn sequence(&self) -> u8 {
+        self.bytes[if self.is_v2() { 4 } else { 2 }]
+    }
+    pub fn system_id(&self) -> u8 {
+        self.bytes[if self.is_v2() { 5 } else { 3 }]
+    }
+    pub fn component_id(&self) -> u8 {
+        self.bytes[if self.is_v2() { 6 } else { 4 }]
+    }
+    pub fn message_id(&self) -> u32 {
+        if self.is_v2() {
+            u32::from_le_bytes([self.bytes[7], self.bytes[8], self.bytes[9], 0])
+        } else {
+            u32::from(self.bytes[5])
+        }
+    }
+    pub fn payload(&self) -> &[u8] {
+        let h = self.header_len();
+        &self.bytes[h..h + self.payload_len()]
+    }
+    pub fn is_signed(&self) -> bool {
+        self.is_v2() && self.bytes[2] & IFLAG_SIGNED != 0
+    }
+    /// The frame without its signature block (header through CRC).
+    pub fn unsigned_part(&self) -> &[u8] {
+        &self.bytes[..self.header_len() + self.payload_len() + 2]
+    }
+    /// (link id, timestamp in 10 µs units since 2015, 6-byte signature).
+    pub fn signature(&self) -> Option<(u8, u64, [u8; 6])> {
+        if !self.is_signed() {
+            return None;
+        }
+        let s = &self.bytes[self.unsigned_part().len()..];
+        let mut ts = [0u8; 8];
+        ts[..6].copy_from_slice(&s[1..7]);
+        let mut sig = [0u8; 6];
+        sig.copy_from_slice(&s[7..13]);
+        Some((s[0], u64::from_le_bytes(ts), sig))
+    }
+    pub fn header(&self) -> MavHeader {
+        MavHeader {
+            system_id: self.system_id().into(),
+            component_id: self.component_id(),
+            sequence: self.sequence(),
+        }
+    }
+    pub fn decode(&self) -> Result<MavMessage, mavlink::error::ParserError> {
+        MavMessage::parse(self.version(), self.message_id(), self.payload())
+    }
+
+    /// The same frame with the signature removed (flag cleared, CRC redone).
+    pub fn stripped(&self) -> RawFrame {
+        if !self.is_signed() {
+            return self.clone();
+        }
+        let mut b = self.unsigned_part().to_vec();
+        b[2] &= !IFLAG_SIGNED;
+        restamp_crc(&mut b);
+        RawFrame { bytes: b }
+    }
+
+    /// The same frame with another sequence number (CRC redone, signature dropped).
+    pub fn with_sequence(&self, seq: u8) -> RawFrame {
+        let mut f = self.stripped();
+        let i = if f.is_v2() { 4 } else { 2 };
+        f.bytes[i] = seq;
+        restamp_crc(&mut f.bytes);
+        f
+    }
+}
+
+fn frame_crc(bytes_after_stx: &[u8], msgid: u32) -> u16 {
+    let crc = crc_accumulate(0xffff, bytes_after_stx);
+    crc_accumulate(crc, &[MavMessage::extra_crc(msgid)])
+}
+
+/// Recompute the CRC of an unsigned frame in place.
+pub(crate) fn restamp_crc(b: &mut [u8]) {
+    let f = RawFrame { bytes: b.to_vec() };
+    let end = f.header_len() + f.payload_len();
+    let crc = frame_crc(&b[1..end], f.message_id());
+    b[end..end + 2].copy_from_slice(&crc.to_le_bytes());
+}
+
+/// One MAVLink 2 frame for a message.
+pub fn encode_frame(header: MavHeader, msg: &MavMessage) -> RawFrame {
+    RawFrame {
+        bytes: super::encode(header, msg),
+    }
+}
+
+/// What the splitter could not use, by kind.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct FrameErrors {
+    /// Frames whose CRC failed (or whose message id this dialect lacks).
+    pub bad_crc: u64,
+    /// Bytes skipped while looking for a frame start.
+    pub garbage_bytes: u64,
+    /// Frames cut off at the end of a datagram.
+    pub truncated: u64,
+}
+
+/// Splits a byte stream (serial) or datagrams (UDP) into frames.
+#[derive(Debug, Default)]
+pub struct FrameSplitter {
+    buf: Vec<u8>,
+    pub frames: u64,
+    pub errors: FrameErrors,
+}
+
+impl FrameSplitter {
+    /// Bytes of a stream: frames may span calls.
+    pub fn push_stream(&mut self, bytes: &[u8]) -> Vec<RawFrame> {
+        self.buf.extend_from_slice(bytes);
+        self.drain()
+    }
+
+    /// One datagram: frames never span datagrams, so a partial tail is dropped.
+    pub fn push_datagram(&mut self, bytes: &[u8]) -> Vec<RawFrame> {
+        self.buf.clear();
+        self.buf.extend_from_slice(bytes);
+        let out = self.drain();
+        if !self.buf.is_empty() {
+            self.errors.truncated += 1;
+            self.buf.clear();
+        }
+        out
+    }
+
+    fn drain(&mut self) -> Vec<RawFrame> {
+        let mut out = Vec::new();
+        let mut i = 0;
+        let b = &self.buf;
+        loop {
+            // Find a start byte.
+            let start = match b[i..].iter().position(|&c| c == STX_V1 || c == STX_V2) {
+                Some(k) => i + k,
+                None => {
+                    self.errors.garbage_bytes += (b.len() - i) as u64;
+                    i = b.len();
+                    break;
+                }
+            };
+            self.errors.garbage_bytes += (start - i) as u64;
+            i = start;
+            if b.len() < i + 2 {
+                break;
+            }
+            let len = usize::from(b[i + 1]);
+            let (hdr, signed) = if b[i] == STX_V2 {
+                if b.len() < i + 3 {
+                    break;
+                }
+                (V2_HEADER, b[i + 2] & IFLAG_SIGNED != 0)
+            } else {
+                (V1_HEADER, false)
+            };
+            let total = hdr + len + 2 + if signed { SIGNATURE_LEN } else { 0 };
+            if b.len() < i + total {
+                break;
+            }
+            let f = &b[i..i + total];
+            let msgid = if f[0] == STX_V2 {
+                u32::from_le_bytes([f[7], f[8], f[9], 0])
+            } else {
+                u32::from(f[5])
+            };
+            let crc = frame_crc(&f[1..hdr + len], msgid);
+            if crc.to_le_bytes() == [f[hdr + len], f[hdr + len + 1]] {
+                out.push(RawFrame { bytes: f.to_vec() });
+                self.frames += 1;
+                i += total;
+            } else {
+                // Not a frame after all: resynchronise one byte later.
+                self.errors.bad_crc += 1;
+                self.errors.garbage_bytes += 1;
+                i += 1;
+            }
+        }
+        self.buf.drain(..i);
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::*;
+
+    fn hb() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 5,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            system_status: MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        })
+    }
+    fn h(seq: u8) -> MavHeader {
+        MavHeader {
+            system_id: 7,
+            component_id: 191,
+            sequence: seq,
+        }
+    }
+
+    #[test]
+    fn crc_matches_the_reference_check_value() {
+        // CRC-16/MCRF4XX of "123456789" is 0x6F91.
+        assert_eq!(crc_accumulate(0xffff, b"123456789"), 0x6f91);
+    }
+
+    #[test]
+    fn a_stream_split_anywhere_gives_the_same_frames_and_counts_garbage() {
+        let mut bytes = b"xx".to_vec();
+        let a = encode_frame(h(1), &hb());
+        let b = encode_frame(
+            h(2),
+            &super::super::status_text(MavSeverity::MAV_SEVERITY_INFO, "hi"),
+        );
+        bytes.extend(&a.bytes);
+        bytes.extend(b"\xfd\x03junk");
+        bytes.extend(&b.bytes);
+        for cut in 0..bytes.len() {
+            let mut s = FrameSplitter::default();
+            let mut got = s.push_stream(&bytes[..cut]);
+            got.extend(s.push_stream(&bytes[cut..]));
+            assert_eq!(got, vec![a.clone(), b.clone()], "cut at {cut}");
+            assert!(s.errors.garbage_bytes >= 2 + 6, "cut at {cut}");
+        }
+        let m = a.decode().unwrap();
+        assert_eq!(m, hb());
+        assert_eq!((a.system_id(), a.component_id(), a.sequence()), (7, 191, 1));
+        assert_eq!(a.message_id(), 0);
+    }
+
+    #[test]
+    fn a_corrupt_frame_is_counted_and_the_next_one_still_found() {
+        let mut bad = encode_frame(h(1), &hb()).bytes;
+        bad[12] ^= 0x55;
+        let good = encode_frame(h(2), &hb());
+        let mut s = FrameSplitter::default();
+        let mut d = bad.clone();
+        d.extend(&good.bytes);
+        assert_eq!(s.push_datagram(&d), vec![good.clone()]);
+        assert_eq!(s.errors.bad_crc, 1);
+        // A datagram cut short is dropped whole and counted.
+        assert!(s.push_datagram(&good.bytes[..10]).is_empty());
+        assert_eq!(s.errors.truncated, 1);
+        assert_eq!(s.push_datagram(&good.bytes), vec![good]);
+    }
+
+    #[test]
+    fn a_new_sequence_number_keeps_the_frame_valid() {
+        let f = encode_frame(h(1), &hb()).with_sequence(200);
+        let mut s = FrameSplitter::default();
+        let got = s.push_datagram(&f.bytes);
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0].sequence(), 200);
+        assert_eq!(got[0].decode().unwrap(), hb());
+    }
+}

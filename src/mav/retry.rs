@@ -1,0 +1,93 @@
+//! Command retries: a ground station that hears no COMMAND_ACK sends the
+//! same command again with `confirmation` incremented. The retry must get
+//! the first result again, not run the command a second time.
+
+use std::collections::HashMap;
+
+/// What identifies "the same command": sender, command id, parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct CommandKey {
+    pub from: (u8, u8),
+    pub command: u32,
+    pub params: [u32; 7],
+}
+
+impl CommandKey {
+    pub fn new(from: (u8, u8), command: u32, params: [f32; 7]) -> Self {
+        CommandKey {
+            from,
+            command,
+            params: params.map(f32::to_bits),
+        }
+    }
+}
+
+/// Remembers each sender's recent commands and their results.
+#[derive(Debug, Clone)]
+pub struct RetryFilter<R> {
+    window: f64,
+    seen: HashMap<CommandKey, (f64, u8, R)>,
+}
+
+impl<R: Clone> RetryFilter<R> {
+    /// Retries later than `window` seconds after the original run again.
+    pub fn new(window: f64) -> Self {
+        RetryFilter {
+            window,
+            seen: HashMap::new(),
+        }
+    }
+
+    /// The earlier result if this is a retry of a command already handled.
+    pub fn retry_of(&mut self, key: &CommandKey, confirmation: u8, now: f64) -> Option<R> {
+        self.seen.retain(|_, (t, _, _)| now - *t <= self.window);
+        match self.seen.get_mut(key) {
+            Some((t, c, r)) if confirmation > *c => {
+                *t = now;
+                *c = confirmation;
+                Some(r.clone())
+            }
+            _ => None,
+        }
+    }
+
+    /// Record a command that was executed, with its (latest) result.
+    pub fn record(&mut self, key: CommandKey, confirmation: u8, now: f64, result: R) {
+        self.seen.insert(key, (now, confirmation, result));
+    }
+
+    /// Update the result of a command still in progress.
+    pub fn update(&mut self, key: &CommandKey, result: R) {
+        if let Some(e) = self.seen.get_mut(key) {
+            e.2 = result;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_retry_gets_the_first_result_and_a_new_command_runs() {
+        let mut f = RetryFilter::new(5.0);
+        let k = CommandKey::new((255, 190), 22, [0.0; 7]);
+        assert_eq!(f.retry_of(&k, 0, 0.0), None);
+        f.record(k, 0, 0.0, "accepted");
+        assert_eq!(f.retry_of(&k, 1, 0.5), Some("accepted"));
+        assert_eq!(f.retry_of(&k, 2, 1.0), Some("accepted"));
+        // confirmation 0 again is a new command, as are other params or senders.
+        assert_eq!(f.retry_of(&k, 0, 1.2), None);
+        let other = CommandKey::new((255, 190), 22, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(f.retry_of(&other, 1, 1.2), None);
+        assert_eq!(
+            f.retry_of(&CommandKey::new((254, 190), 22, [0.0; 7]), 1, 1.2),
+            None
+        );
+        // Too late to be a retry.
+        assert_eq!(f.retry_of(&k, 3, 10.0), None);
+        f.record(k, 0, 20.0, "in progress");
+        f.update(&k, "accepted");
+        assert_eq!(f.retry_of(&k, 1, 20.1), Some("accepted"));
+    }
+}

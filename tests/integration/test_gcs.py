@@ -1,0 +1,345 @@
+"""The ground-station side: parameters, routing between many peers,
+commands, streamed targets, signing and flight logs. Real processes,
+pymavlink as every ground station."""
+
+import io
+import math
+import signal
+import subprocess
+import time
+
+from conftest import BIN, REPO, command, free_port, gcs_peer, heartbeats, mavutil, recv, wait_for
+from pymavlink.dialects.v20 import common as mavlink2
+
+M = mavutil.mavlink
+
+
+def params_of(conn, timeout=10):
+    """Every PARAM_VALUE of the companion after one PARAM_REQUEST_LIST."""
+    conn.mav.param_request_list_send(1, 191)
+    got = {}
+    count = None
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and (count is None or len(got) < count):
+        m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+        if m is not None and m.get_srcComponent() == 191:
+            count = m.param_count
+            got[m.param_index] = m
+    assert count is not None and len(got) == count, (count, len(got))
+    return got
+
+
+def read_param(conn, name=None, index=-1, timeout=5):
+    conn.mav.param_request_read_send(1, 191, (name or "").encode(), index)
+    return recv(conn, "PARAM_VALUE", timeout,
+                lambda m: m.get_srcComponent() == 191 and (m.param_id == name if name else m.param_index == index),
+                f"PARAM_VALUE {name or index}")
+
+
+def set_param(conn, name, value, ptype=M.MAV_PARAM_TYPE_REAL32, timeout=5):
+    """PARAM_SET; returns the PARAM_VALUE answer and the STATUSTEXTs seen meanwhile."""
+    conn.mav.param_set_send(1, 191, name.encode(), value, ptype)
+    texts = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = conn.recv_match(type=["PARAM_VALUE", "STATUSTEXT"], blocking=True, timeout=0.5)
+        if m is None:
+            continue
+        if m.get_type() == "STATUSTEXT":
+            texts.append(m.text)
+        elif m.param_id == name and m.get_srcComponent() == 191:
+            return m, texts
+    raise AssertionError(f"no PARAM_VALUE answer to setting {name}")
+
+
+def test_parameters_list_read_set_refuse_and_survive_restarts_and_sigkill(rig_factory):
+    rig = rig_factory()
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    values = params_of(gcs)
+    ids = {m.param_id: m for m in values.values()}
+    assert len(ids) == len(values) > 50
+    assert all(len(i) <= 16 for i in ids)
+    assert ids["TRAJ_INDEX"].param_type == M.MAV_PARAM_TYPE_INT32
+    assert ids["ZETA_KP_X"].param_type == M.MAV_PARAM_TYPE_REAL32
+    # By name and by index.
+    kp = read_param(gcs, "ZETA_KP_X")
+    assert kp.param_value == ids["ZETA_KP_X"].param_value
+    by_index = read_param(gcs, index=kp.param_index)
+    assert by_index.param_id == "ZETA_KP_X"
+    # Set and read back.
+    new = kp.param_value + 1.5
+    ans, _ = set_param(gcs, "ZETA_KP_X", new)
+    assert math.isclose(ans.param_value, new, rel_tol=1e-6)
+    assert math.isclose(read_param(gcs, "ZETA_KP_X").param_value, new, rel_tol=1e-6)
+    # Refused: out of range, wrong type. The answer carries the value in force.
+    ans, texts = set_param(gcs, "ZETA_KP_X", -3.0)
+    assert math.isclose(ans.param_value, new, rel_tol=1e-6)
+    if not any("outside" in t for t in texts):
+        recv(gcs, "STATUSTEXT", 3, lambda m: "outside" in m.text, "the reason")
+    ans, _ = set_param(gcs, "TRAJ_INDEX", 0, ptype=M.MAV_PARAM_TYPE_REAL32)
+    assert ans.param_type == M.MAV_PARAM_TYPE_INT32 and ans.param_value == 0
+    # A clean restart keeps the value.
+    assert rig.daemon.stop() == 0
+    rig.start_daemon(log="daemon2.log")
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    assert math.isclose(read_param(gcs, "ZETA_KP_X").param_value, new, rel_tol=1e-6)
+    # SIGKILL right after an answered set: nothing lost, file intact.
+    ans, _ = set_param(gcs, "FS_LINK_TO", 0.75)
+    assert math.isclose(ans.param_value, 0.75)
+    rig.daemon.p.send_signal(signal.SIGKILL)
+    rig.daemon.p.wait(5)
+    rig.start_daemon(log="daemon3.log")
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    assert math.isclose(read_param(gcs, "FS_LINK_TO").param_value, 0.75)
+    assert math.isclose(read_param(gcs, "ZETA_KP_X").param_value, new, rel_tol=1e-6)
+    rig.daemon.stop()
+    # A damaged file refuses the start, naming the file and line.
+    pfile = rig.tmp / "state" / "aeromanip.params"
+    text = pfile.read_text()
+    pfile.write_text(text.replace("0.75", "0.95"))
+    r = subprocess.run(rig.daemon_args(), capture_output=True, text=True, cwd=REPO, timeout=20)
+    assert r.returncode != 0
+    assert str(pfile) in r.stderr and "checksum" in r.stderr, r.stderr
+
+
+def test_routing_serves_every_peer_and_addresses_only_the_target(rig_factory):
+    rig = rig_factory()
+    rig.start_sitl()
+    port_in = free_port()
+    rig.start_daemon(gcs=[f"udpin:127.0.0.1:{port_in}", f"udpout:127.0.0.1:{rig.gcs_port}"])
+    listener = rig.connect_gcs()  # on the udpout endpoint, never writes
+    recv(listener, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191, "the daemon up")
+    a = gcs_peer(port_in, 255)
+    b = gcs_peer(port_in, 254)
+    alive = lambda: (heartbeats(a), heartbeats(b))
+    try:
+        for peer in (a, b, listener):
+            # Everyone sees the FCU through the daemon, and the companion's telemetry.
+            recv(peer, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 1, "the FCU's heartbeat", tick=alive)
+            recv(peer, "ODOMETRY", 10, lambda m: m.get_srcComponent() == 191, "the end-effector odometry", tick=alive)
+        # A's heartbeat reaches B and the listener, never A itself.
+        recv(b, "HEARTBEAT", 5, lambda m: m.get_srcSystem() == 255, "peer A's heartbeat at B", tick=alive)
+        recv(listener, "HEARTBEAT", 5, lambda m: m.get_srcSystem() == 255, "peer A's heartbeat at the listener", tick=alive)
+        end = time.monotonic() + 2
+        while time.monotonic() < end:
+            alive()
+            m = a.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            assert m is None or m.get_srcSystem() != 255, "a peer's own message came back"
+        # A command for the FCU from A: the FCU answers, only A hears it.
+        a.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+        ack = recv(a, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_COMPONENT_ARM_DISARM, tick=alive)
+        assert ack.result == M.MAV_RESULT_ACCEPTED and ack.get_srcComponent() == 1 and ack.target_system == 255
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            heartbeats(b)
+            m = b.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+            assert m is None or m.command != M.MAV_CMD_COMPONENT_ARM_DISARM, "B got A's answer"
+        # The companion's own answers go to who asked.
+        b.mav.command_long_send(1, 191, M.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+        v = recv(b, "AUTOPILOT_VERSION", 5, lambda m: m.get_srcComponent() == 191, tick=alive)
+        assert v.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        assert v.capabilities & M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+        # Link statistics: frames in and out on the FCU link (L0).
+        rx = recv(listener, "NAMED_VALUE_INT", 5, lambda m: m.name == "L0RX" and m.value > 0, "L0RX")
+        assert rx.value > 0
+    finally:
+        a.close()
+        b.close()
+    rig.daemon.stop()
+    # With forwarding off the companion serves only itself.
+    rig.start_daemon(extra=("--no-forward",), log="daemon-noforward.log")
+    recv(listener, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191, "the companion")
+    end = time.monotonic() + 3
+    while time.monotonic() < end:
+        m = listener.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3)
+        assert m is None or m.get_srcComponent() == 191, "an FCU message was forwarded"
+
+
+def test_commands_set_servo_select_trajectory_request_message_and_retries(rig_factory):
+    rig = rig_factory()
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 1)
+    # Manual joint pulse on the ground: channel 0 (joint 1) to 1600 µs.
+    ack, _ = command(gcs, M.MAV_CMD_DO_SET_SERVO, (0, 1600, 0, 0, 0, 0, 0))
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    angle = (1600 - 500.0) / 636.62
+    est = recv(gcs, "DEBUG_VECT", 10, lambda m: m.name == "JOINT_EST" and abs(m.x - angle) < 1e-3, "joint 1 at the pulse")
+    assert abs(est.x - angle) < 1e-3
+    ack, texts = command(gcs, M.MAV_CMD_DO_SET_SERVO, (0, 3000, 0, 0, 0, 0, 0))
+    assert ack.result == M.MAV_RESULT_DENIED
+    ack, _ = command(gcs, M.MAV_CMD_DO_SET_SERVO, (9, 1500, 0, 0, 0, 0, 0))
+    assert ack.result == M.MAV_RESULT_DENIED
+    ack, _ = command(gcs, M.MAV_CMD_DO_SET_SERVO, (2, 1500, 0, 0, 0, 0, 0))
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    # USER_1: list, then a retry of the list is answered but not run again.
+    gcs.mav.command_long_send(1, 191, M.MAV_CMD_USER_1, 0, -1, 0, 0, 0, 0, 0, 0)
+    gcs.mav.command_long_send(1, 191, M.MAV_CMD_USER_1, 1, -1, 0, 0, 0, 0, 0, 0)
+    acks, listed = [], []
+    end = time.monotonic() + 3
+    while time.monotonic() < end:
+        m = gcs.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.3)
+        if m is None:
+            continue
+        if m.get_type() == "COMMAND_ACK" and m.command == M.MAV_CMD_USER_1:
+            acks.append(m.result)
+        elif m.get_type() == "STATUSTEXT" and "traj 0:" in m.text:
+            listed.append(m.text)
+    assert acks == [M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_ACCEPTED], acks
+    assert len(listed) == 1, listed
+    # Select trajectory 1: it is the TRAJ_INDEX parameter.
+    ack, _ = command(gcs, M.MAV_CMD_USER_1, (1, 0, 0, 0, 0, 0, 0))
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    wait_for(lambda: read_param(gcs, "TRAJ_INDEX").param_value == 1, 5, "TRAJ_INDEX = 1")
+    ack, _ = command(gcs, M.MAV_CMD_USER_1, (7, 0, 0, 0, 0, 0, 0))
+    assert ack.result == M.MAV_RESULT_DENIED
+    # REQUEST_MESSAGE: AUTOPILOT_VERSION and the companion's odometry; unknown ones denied.
+    ack, _ = command(gcs, M.MAV_CMD_REQUEST_MESSAGE, (148, 0, 0, 0, 0, 0, 0))
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    recv(gcs, "AUTOPILOT_VERSION", 5, lambda m: m.get_srcComponent() == 191)
+    ack, _ = command(gcs, M.MAV_CMD_REQUEST_MESSAGE, (331, 0, 0, 0, 0, 0, 0))
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    ack, _ = command(gcs, M.MAV_CMD_REQUEST_MESSAGE, (42, 0, 0, 0, 0, 0, 0))
+    assert ack.result == M.MAV_RESULT_DENIED
+    assert "not run again" in rig.daemon.text()
+
+
+def _ee_ned(gcs):
+    o = recv(gcs, "ODOMETRY", 5, lambda m: m.get_srcComponent() == 191)
+    return o.x, o.y, o.z
+
+
+def test_streamed_targets_move_the_end_effector_and_unreachable_ones_are_refused(rig_factory):
+    rig = rig_factory(lockstep=True)
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way")
+    recv(gcs, "COMMAND_ACK", 120, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and m.result == M.MAV_RESULT_ACCEPTED, "hovering")
+    x0, y0, z0 = _ee_ned(gcs)
+    goal = (x0 + 0.3, y0 - 0.2, z0 - 0.15)  # north, west, up
+    mask = 0b0000_1111_1111_1000  # position only
+    end = time.monotonic() + 60
+    reached = None
+    speeds = []
+    while time.monotonic() < end:
+        gcs.mav.set_position_target_local_ned_send(0, 1, 191, M.MAV_FRAME_LOCAL_NED, mask, *goal, 0, 0, 0, 0, 0, 0, 0, 0)
+        ref = recv(gcs, "POSITION_TARGET_LOCAL_NED", 5, lambda m: m.get_srcComponent() == 191)
+        speeds.append(math.sqrt(ref.vx ** 2 + ref.vy ** 2 + ref.vz ** 2))
+        x, y, z = _ee_ned(gcs)
+        if math.dist((x, y, z), goal) < 0.03:
+            reached = (x, y, z)
+            break
+    assert reached is not None, f"end-effector did not reach {goal}"
+    # The path was smooth: the reference never moved faster than TGT_SPEED (0.3 m/s).
+    assert speeds and max(speeds) <= 0.3 * 1.01 and max(speeds) > 0.05, max(speeds or [0])
+    recv(gcs, "POSITION_TARGET_LOCAL_NED", 20, lambda m: m.get_srcComponent() == 191 and math.dist((m.x, m.y, m.z), goal) < 1e-3, "the reference at the goal")
+    # Stream stops: the last target is held.
+    recv(gcs, "STATUSTEXT", 20, lambda m: "target stream stopped" in m.text, "the hold")
+    for _ in range(20):
+        assert math.dist(_ee_ned(gcs), goal) < 0.05
+    # Underground: refused, and the vehicle stays.
+    gcs.mav.set_position_target_local_ned_send(0, 1, 191, M.MAV_FRAME_LOCAL_NED, mask, x0, y0, 2.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    recv(gcs, "STATUSTEXT", 10, lambda m: "target refused" in m.text, "the refusal")
+    assert math.dist(_ee_ned(gcs), goal) < 0.05
+    # Away from the trajectory's start, MISSION_START would jump: denied. The arm is the σ loop's.
+    ack, texts = command(gcs, M.MAV_CMD_MISSION_START)
+    assert ack.result == M.MAV_RESULT_DENIED
+    ack, _ = command(gcs, M.MAV_CMD_DO_SET_SERVO, (0, 1600, 0, 0, 0, 0, 0))
+    assert ack.result == M.MAV_RESULT_DENIED
+    ack, _ = command(gcs, M.MAV_CMD_NAV_LAND)
+    assert ack.result == M.MAV_RESULT_IN_PROGRESS
+
+
+def _signed_frame(key, system, link_id, timestamp, build):
+    """Bytes of one frame signed with `key` (pymavlink's own signing)."""
+    buf = io.BytesIO()
+    mav = mavlink2.MAVLink(buf, srcSystem=system, srcComponent=190)
+    mav.signing.secret_key = key
+    mav.signing.link_id = link_id
+    mav.signing.timestamp = timestamp
+    mav.signing.sign_outgoing = True
+    build(mav)
+    return buf.getvalue()
+
+
+def test_signing_accepts_signed_drops_unsigned_wrong_and_replayed(rig_factory, tmp_path):
+    key = bytes(range(1, 33))
+    kfile = tmp_path / "signing.key"
+    kfile.write_text(key.hex() + "\n")
+    rig = rig_factory()
+    rig.start_sitl()
+    port = free_port()
+    rig.start_daemon(gcs=[f"udpin:127.0.0.1:{port}"], extra=("--signing-key-file", str(kfile), "--signing", "require"))
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190)
+    gcs.setup_signing(key, sign_outgoing=True, link_id=1)
+    try:
+        # The daemon signs what it sends: pymavlink (which now drops unsigned frames) hears it.
+        hb = recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191, "a signed companion heartbeat", tick=lambda: heartbeats(gcs))
+        assert hb.get_signed()
+        ack, _ = command(gcs, M.MAV_CMD_REQUEST_MESSAGE, (148, 0, 0, 0, 0, 0, 0))
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        # Raw frames from the ground station's own socket (so answers come back to it).
+        send_raw = lambda b: gcs.port.sendto(b, gcs.destination_addr)
+        ask = lambda mav: mav.command_long_send(1, 191, M.MAV_CMD_USER_1, 0, -1, 0, 0, 0, 0, 0, 0)
+        # Unsigned and wrongly signed commands: ignored (no ACK).
+        unsigned = io.BytesIO()
+        mavlink2.MAVLink(unsigned, srcSystem=255, srcComponent=190).command_long_send(1, 191, M.MAV_CMD_USER_1, 0, -1, 0, 0, 0, 0, 0, 0)
+        send_raw(unsigned.getvalue())
+        ts = int((time.time() - 1420070400) * 1e5)
+        send_raw(_signed_frame(bytes(32), 255, 2, ts, ask))
+        end = time.monotonic() + 2
+        while time.monotonic() < end:
+            m = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+            assert m is None or m.command != M.MAV_CMD_USER_1, "an unsigned or badly signed command was run"
+        # A correctly signed frame is run once; the same bytes again are a replay.
+        good = _signed_frame(key, 255, 3, ts + 100, ask)
+        send_raw(good)
+        recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_USER_1, "the signed command's ACK")
+        send_raw(good)
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            m = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+            assert m is None or m.command != M.MAV_CMD_USER_1, "a replayed frame was run"
+        sig = recv(gcs, "NAMED_VALUE_INT", 5, lambda m: m.name == "L1SIG" and m.value >= 3, "3 rejections counted on the GCS link")
+        assert sig.value >= 3
+    finally:
+        gcs.close()
+    before_stop = int((time.time() - 1420070400) * 1e5)
+    assert rig.daemon.stop() == 0
+    saved = int((rig.tmp / "state" / "signing.timestamp").read_text())
+    assert saved >= before_stop
+
+
+def test_the_demo_tlogs_read_back_with_the_setpoints_and_telemetry(tmp_path):
+    out = tmp_path / "demo"
+    gcs_port = free_port()
+    r = subprocess.run([str(BIN / "aeromanip"), "demo", "--out", str(out), "--gcs", f"udpout:127.0.0.1:{gcs_port}"],
+                       capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    fcu_logs = sorted(out.glob("fcu-*.tlog"))
+    gcs_logs = sorted(out.glob("gcs0-*.tlog"))
+    assert fcu_logs and gcs_logs
+    seen = {}
+    for f in fcu_logs:
+        log = mavutil.mavlink_connection(str(f))
+        while True:
+            m = log.recv_match()
+            if m is None:
+                break
+            seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
+    assert seen.get("SET_ATTITUDE_TARGET", 0) > 10_000, seen
+    assert seen.get("HIGHRES_IMU", 0) > 10_000 and seen.get("ATTITUDE", 0) > 10_000
+    log = mavutil.mavlink_connection(str(gcs_logs[0]))
+    odo = log.recv_match(type="ODOMETRY")
+    assert odo is not None and odo.get_srcComponent() == 191
+    # And the stock tool reads it.
+    dump = subprocess.run([str(REPO / ".venv" / "bin" / "mavlogdump.py"), "--types", "SET_ATTITUDE_TARGET", str(fcu_logs[0])],
+                          capture_output=True, text=True, timeout=300)
+    assert dump.returncode == 0 and "SET_ATTITUDE_TARGET" in dump.stdout[:5000]
