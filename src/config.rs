@@ -883,6 +883,61 @@ mod tests {
     }
 
     #[test]
+    fn ground_station_links_take_an_address_a_list_or_tables() {
+        let c = with(
+            r#"gcs = ["udpout:127.0.0.1:14550"]"#,
+            r#"gcs = ["udpin:0.0.0.0:14560", { address = "udpout:10.0.0.2:14550", signing = "accept_unsigned" }]"#,
+        )
+        .unwrap();
+        assert_eq!(c.daemon.gcs.len(), 2);
+        assert_eq!(c.daemon.gcs[0], GcsLink::new("udpin:0.0.0.0:14560"));
+        assert_eq!(
+            c.daemon.gcs[1].signing,
+            Some(crate::mav::signing::Policy::AcceptUnsigned)
+        );
+        let one = with(
+            r#"gcs = ["udpout:127.0.0.1:14550"]"#,
+            r#"gcs = "udpbcast:255.255.255.255:14550""#,
+        )
+        .unwrap();
+        assert_eq!(
+            one.daemon.gcs,
+            vec![GcsLink::new("udpbcast:255.255.255.255:14550")]
+        );
+        let bad = with(
+            r#"gcs = ["udpout:127.0.0.1:14550"]"#,
+            r#"gcs = ["tcp:1.2.3.4:5"]"#,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            bad.contains("daemon.gcs[0]") && bad.contains("tcp:1.2.3.4:5"),
+            "{bad}"
+        );
+        let both = with(
+            "# passphrase = \"…\"",
+            "passphrase = \"x\"\nkey_file = \"k\"",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(both.contains("not both"), "{both}");
+        let unknown = with("fcu = \"off\"", "fcu = \"sometimes\"")
+            .unwrap_err()
+            .to_string();
+        assert!(unknown.contains("sometimes"), "{unknown}");
+        let index = with(
+            "target_speed = 0.3",
+            "trajectory_index = 5\ntarget_speed = 0.3",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            index.contains("daemon.trajectory_index") && index.contains("only 2"),
+            "{index}"
+        );
+    }
+
+    #[test]
     fn embedded_config_loads_with_table_i_values() {
         let c = Config::embedded();
         assert_eq!(c.vehicle.mass, 1.0);

@@ -541,6 +541,32 @@ impl ParamTable {
     }
 }
 
+/// The parameter list as a Markdown table, defaults from `c` (what
+/// `aeromanip params` prints and docs/mavlink.md holds).
+pub fn markdown_table(t: &ParamTable, c: &Config) -> String {
+    let mut s = String::from(
+        "| index | id | type | unit | range | default | settable | meaning |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for (i, d) in t.defs().iter().enumerate() {
+        let when = match d.settable {
+            Settable::Always => "always",
+            Settable::OnGround => "on the ground",
+            Settable::NotTracking => "not while tracking",
+        };
+        s.push_str(&format!(
+            "| {i} | `{}` | {} | {} | {} … {} | {} | {when} | {} |\n",
+            d.id,
+            d.ty.name(),
+            d.unit,
+            d.min,
+            d.max,
+            t.value(i, c),
+            d.what
+        ));
+    }
+    s
+}
+
 /// Relations between parameters that a single range cannot express.
 fn inconsistency(c: &Config) -> Option<String> {
     let l = &c.limits;
@@ -652,6 +678,25 @@ mod tests {
 
     fn cfg() -> Config {
         Config::embedded()
+    }
+
+    #[test]
+    fn docs_mavlink_md_holds_the_current_parameter_table() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut c = cfg();
+        let g = crate::config::GainsFile::from_file(&root.join("config").join(&c.daemon.gains))
+            .unwrap();
+        c.control = g.control;
+        let t = ParamTable::new(1 + c.daemon.trajectories.len());
+        let doc = std::fs::read_to_string(root.join("docs/mavlink.md")).unwrap();
+        let want = format!(
+            "<!-- params:begin -->\n{}<!-- params:end -->",
+            markdown_table(&t, &c)
+        );
+        assert!(
+            doc.contains(&want),
+            "docs/mavlink.md is out of date: paste `aeromanip params` between the params markers"
+        );
     }
 
     #[test]

@@ -136,6 +136,17 @@ pub fn run(mut cfg: Config, config_path: &Option<PathBuf>, a: &RunArgs) -> Resul
     Ok(ExitCode::SUCCESS)
 }
 
+/// `aeromanip params`: the table docs/mavlink.md holds.
+pub fn params(mut cfg: Config, config_path: &Option<PathBuf>) -> Result<ExitCode> {
+    let dir = config_dir(config_path);
+    let gains = aeromanip::config::GainsFile::from_file(&daemon::resolve(&dir, &cfg.daemon.gains))
+        .context("daemon.gains")?;
+    cfg.control = gains.control;
+    let t = aeromanip::params::ParamTable::new(1 + cfg.daemon.trajectories.len());
+    print!("{}", aeromanip::params::markdown_table(&t, &cfg));
+    Ok(ExitCode::SUCCESS)
+}
+
 #[derive(Debug, clap::Args)]
 pub struct DemoArgs {
     /// Run directory (default runs/demo-<unix time>).

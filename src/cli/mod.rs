@@ -56,6 +56,8 @@ pub enum Command {
     Run(daemon::RunArgs),
     /// One command: the SITL, the daemon against it, a whole flight, metrics.
     Demo(daemon::DemoArgs),
+    /// The companion's MAVLink parameters with this configuration's defaults (Markdown).
+    Params,
 }
 
 #[derive(Debug, clap::Args)]
@@ -105,5 +107,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::DryRun { run } => track::ik_track(&cfg, &run, None),
         Command::Run(a) => daemon::run(cfg, &cli.config, &a),
         Command::Demo(a) => daemon::demo(cfg, &cli.config, &a),
+        Command::Params => daemon::params(cfg, &cli.config),
     }
 }

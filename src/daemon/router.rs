@@ -32,6 +32,23 @@ const CLOCK_SAVE_EVERY: Duration = Duration::from_secs(10);
 /// FCU streams that run at control rate and are thinned toward ground stations.
 const HIGH_RATE: [u32; 8] = [30, 31, 32, 83, 105, 116, 245, 331];
 
+/// Streams the control loop asks of the FCU (ATTITUDE, LOCAL_POSITION_NED,
+/// HIGHRES_IMU, EXTENDED_SYS_STATE).
+const CONTROL_STREAMS: [u32; 4] = [30, 32, 105, 245];
+
+/// The message id if `m` is a ground station's SET_MESSAGE_INTERVAL for one
+/// of the control streams.
+fn slows_our_streams(m: &MavMessage) -> Option<u32> {
+    let (command, p1) = match m {
+        MavMessage::COMMAND_LONG(c) => (c.command, c.param1),
+        MavMessage::COMMAND_INT(c) => (c.command, c.param1),
+        _ => return None,
+    };
+    let id = p1 as u32;
+    (command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && p1 >= 0.0 && CONTROL_STREAMS.contains(&id))
+        .then_some(id)
+}
+
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
 pub struct LinkStats {
     pub rx: u64,
@@ -350,6 +367,12 @@ impl Router {
             if !self.forward || only_ours || matches!(msg, MavMessage::SETUP_SIGNING(_)) {
                 continue;
             }
+            if !is_fcu {
+                if let Some(id) = slows_our_streams(&msg) {
+                    self.refuse_interval(id, (sys, comp)).await;
+                    continue;
+                }
+            }
             if is_fcu && target.is_none_or(|(s, _)| s == 0) && self.thinned(f.message_id(), now) {
                 self.links[li].stats.dropped += 1;
                 continue;
@@ -363,6 +386,26 @@ impl Router {
             }
             self.send(&dests, &f).await;
         }
+    }
+
+    /// A ground station asked the FCU to change a stream the control loop
+    /// runs on: answered here, not forwarded.
+    async fn refuse_interval(&mut self, id: u32, to: (u8, u8)) {
+        tracing::warn!(message = id, from = ?to, "SET_MESSAGE_INTERVAL for a control stream refused");
+        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            result: MavResult::MAV_RESULT_DENIED,
+            progress: 0,
+            result_param2: 0,
+            target_system: to.0,
+            target_component: to.1,
+        });
+        self.send_own_to_gcs(&ack).await;
+        let text = aeromanip::mav::status_text(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!("message {id}: the companion sets its rate"),
+        );
+        self.send_own_to_gcs(&text).await;
     }
 
     fn thinned(&mut self, id: u32, now: Instant) -> bool {

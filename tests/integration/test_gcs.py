@@ -137,6 +137,10 @@ def test_routing_serves_every_peer_and_addresses_only_the_target(rig_factory):
             heartbeats(b)
             m = b.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
             assert m is None or m.command != M.MAV_CMD_COMPONENT_ARM_DISARM, "B got A's answer"
+        # Slowing a stream the control loop runs on is refused by the companion, not forwarded.
+        a.mav.command_long_send(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 30, 1e6, 0, 0, 0, 0, 0)
+        ack = recv(a, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL, tick=alive)
+        assert ack.result == M.MAV_RESULT_DENIED and ack.get_srcComponent() == 191
         # The companion's own answers go to who asked.
         b.mav.command_long_send(1, 191, M.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
         v = recv(b, "AUTOPILOT_VERSION", 5, lambda m: m.get_srcComponent() == 191, tick=alive)
