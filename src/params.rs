@@ -496,7 +496,10 @@ impl ParamTable {
         let d = &self.defs[i];
         let v = f64::from(value);
         if let Some(t) = sent_type {
-            if t != d.ty {
+            // A whole number sent as REAL32 for an INT32 parameter is what
+            // C-cast encoding (and MAVProxy's `param set`) produce.
+            let c_cast = t == ParamType::Real32 && d.ty == ParamType::Int32;
+            if t != d.ty && !c_cast {
                 return Err(Refusal::WrongType {
                     id: id.into(),
                     expected: d.ty.name(),

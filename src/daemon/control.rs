@@ -44,6 +44,17 @@ pub struct Snapshot {
     pub overruns: u64,
     pub fcu_system: Option<u8>,
     pub servo_alive: bool,
+    /// The FCU's view: armed, and landed.
+    pub fcu_armed: bool,
+    pub fcu_landed: bool,
+}
+
+impl Snapshot {
+    /// On the ground for parameters and manual servo moves: the supervisor
+    /// idle and the FCU landed and disarmed (a pilot may fly without us).
+    pub fn on_ground(&self) -> bool {
+        self.state == State::Idle && self.fcu_landed && !self.fcu_armed
+    }
 }
 
 impl Default for Snapshot {
@@ -57,6 +68,8 @@ impl Default for Snapshot {
             overruns: 0,
             fcu_system: None,
             servo_alive: false,
+            fcu_armed: false,
+            fcu_landed: false,
         }
     }
 }
@@ -121,7 +134,7 @@ pub struct ControlTask {
     cfg_rx: watch::Receiver<Config>,
     /// A parameter change that waits for the ground.
     pending_cfg: Option<Config>,
-    params_tx: mpsc::Sender<(MavMessage, (u8, u8))>,
+    params_tx: mpsc::Sender<super::ParamRequest>,
     trajectories: Vec<Trajectory>,
     trajectory: Trajectory,
     retries: RetryFilter<MavResult>,
@@ -134,6 +147,8 @@ pub struct ControlTask {
     telemetry_dirty: bool,
     /// Messages a command asked for, sent after its ACK.
     after_ack: Vec<MavMessage>,
+    /// A USER_1 waiting for the parameter service.
+    param_done: Option<tokio::sync::oneshot::Receiver<bool>>,
     sup: Supervisor,
     phase: Phase,
     refgen: Option<ReferenceGenerator>,
@@ -163,7 +178,7 @@ impl ControlTask {
         servo_alive: Arc<AtomicBool>,
         state_tx: watch::Sender<Snapshot>,
         cfg_rx: watch::Receiver<Config>,
-        params_tx: mpsc::Sender<(MavMessage, (u8, u8))>,
+        params_tx: mpsc::Sender<super::ParamRequest>,
     ) -> Result<Self> {
         let d = &cfg.daemon;
         let gains =
@@ -213,6 +228,7 @@ impl ControlTask {
             tick_stats: TickStats::default(),
             telemetry_dirty: false,
             after_ack: Vec::new(),
+            param_done: None,
             sup: Supervisor::default(),
             phase: Phase::None,
             refgen: None,
@@ -523,7 +539,15 @@ impl ControlTask {
         ];
         let key = CommandKey::new(req.from, c.command as u32, params);
         let wall = self.started.elapsed().as_secs_f64();
-        if let Some(r) = self.retries.retry_of(&key, c.confirmation, wall) {
+        let confirmation = (!req.int).then_some(c.confirmation);
+        // REQUEST_MESSAGE is idempotent: a retry means the message was lost too.
+        let idempotent = c.command == MavCmd::MAV_CMD_REQUEST_MESSAGE;
+        let retry = if idempotent {
+            None
+        } else {
+            self.retries.retry_of(&key, confirmation, wall)
+        };
+        if let Some(r) = retry {
             tracing::info!(command = ?c.command, confirmation = c.confirmation, result = ?r, "retry of a command already handled: answered, not run again");
             self.ack(c.command, r, 0, req.from).await;
             if let Some(tx) = req.reply {
@@ -532,7 +556,7 @@ impl ControlTask {
             return;
         }
         let result = self.execute(&c, t, st, req.from).await;
-        self.retries.record(key, c.confirmation, wall, result);
+        self.retries.record(key, confirmation, wall, result);
         self.ack(c.command, result, 0, req.from).await;
         for m in std::mem::take(&mut self.after_ack) {
             self.to_gcs(m).await;
@@ -568,6 +592,12 @@ impl ControlTask {
         let Some(op) = &self.long_op else { return };
         let state = self.sup.state();
         let outcome = match op.command {
+            MavCmd::MAV_CMD_USER_1 => match self.param_done.as_mut().map(|r| r.try_recv()) {
+                Some(Ok(true)) => Some(MavResult::MAV_RESULT_ACCEPTED),
+                Some(Ok(false)) => Some(MavResult::MAV_RESULT_DENIED),
+                Some(Err(tokio::sync::oneshot::error::TryRecvError::Empty)) => None,
+                _ => Some(MavResult::MAV_RESULT_FAILED),
+            },
             MavCmd::MAV_CMD_NAV_TAKEOFF => match state {
                 State::TakingOff => None,
                 State::Hovering | State::Tracking | State::Holding => {
@@ -753,8 +783,8 @@ impl ControlTask {
                 )
                 .await;
         }
-        if state != State::Idle {
-            // In the air the σ loop owns the joints.
+        if !(state == State::Idle && self.fcu_on_ground()) {
+            // In the air the σ loop (or a pilot) owns the joints.
             return self
                 .refuse(
                     cmd,
@@ -819,16 +849,30 @@ impl ControlTask {
             param_id: "TRAJ_INDEX".into(),
             param_type: MavParamType::MAV_PARAM_TYPE_INT32,
         });
-        if self.params_tx.send((set, from)).await.is_err() {
-            return MavResult::MAV_RESULT_FAILED;
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let req = super::ParamRequest {
+            msg: set,
+            from,
+            done: Some(tx),
+        };
+        if self.params_tx.try_send(req).is_err() {
+            return self
+                .refuse(
+                    c.command,
+                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                    "parameter service busy",
+                )
+                .await;
         }
+        // Answered once the choice is saved (the parameter service says).
+        self.param_done = Some(rx);
         let i = c.param1 as usize;
         self.say(
             MavSeverity::MAV_SEVERITY_INFO,
-            &format!("trajectory {i}: {}", self.trajectories[i].name),
+            &format!("selecting trajectory {i}: {}", self.trajectories[i].name),
         )
         .await;
-        MavResult::MAV_RESULT_ACCEPTED
+        MavResult::MAV_RESULT_IN_PROGRESS
     }
 
     /// MAV_CMD_REQUEST_MESSAGE for the companion's own messages.
@@ -869,9 +913,10 @@ impl ControlTask {
     /// A streamed end-effector target (NED at the boundary, NWU inside).
     async fn on_target(&mut self, u: TargetUpdate, t: f64) {
         let state = self.sup.state();
-        let base = match (&self.phase, self.last_ee) {
-            (Phase::Live { path }, Some(ee)) => Some((path.target_p, path.target_r, ee)),
-            (Phase::Hold { at }, Some(ee)) => Some((at.p, at.r, ee)),
+        // The new path starts from the reference now, not the last tick's.
+        let base = match &self.phase {
+            Phase::Live { path } => Some((path.target_p, path.target_r, path.sample(t))),
+            Phase::Hold { at } => Some((at.p, at.r, *at)),
             _ => None,
         };
         let Some((mut p, mut r, from)) = base.filter(|_| state == State::Hovering) else {
@@ -989,6 +1034,12 @@ impl ControlTask {
                 None
             }
         }
+    }
+
+    /// Landed and disarmed, as the FCU says.
+    fn fcu_on_ground(&self) -> bool {
+        let v = self.shared.view.lock().unwrap();
+        v.landed && !v.armed
     }
 
     /// A new parameter set from the parameter service.
@@ -1112,7 +1163,7 @@ impl ControlTask {
                 let new = self.cfg_rx.borrow_and_update().clone();
                 self.apply_config(new);
             }
-            if self.sup.state() == State::Idle {
+            if self.sup.state() == State::Idle && self.fcu_on_ground() {
                 self.apply_on_ground();
                 if self.cfg.daemon.rate_hz != rate {
                     rate = self.cfg.daemon.rate_hz;
@@ -1194,6 +1245,8 @@ impl ControlTask {
                 snap.state = state;
                 snap.fcu_system = sys;
                 snap.servo_alive = st.servo_link;
+                snap.fcu_armed = st.armed;
+                snap.fcu_landed = st.landed;
                 let _ = self.state_tx.send(snap);
                 continue;
             }
@@ -1280,6 +1333,8 @@ impl ControlTask {
                 overruns,
                 fcu_system: sys,
                 servo_alive: st.servo_link,
+                fcu_armed: st.armed,
+                fcu_landed: st.landed,
             });
         }
         // Shutdown: setpoints simply stop (never re-sent), the arm holds.

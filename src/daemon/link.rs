@@ -14,6 +14,9 @@ use std::sync::Arc;
 use tokio::net::UdpSocket;
 use tokio::sync::{mpsc, watch};
 
+/// Frames waiting for a serial line (about 0.3 s at 921600 baud).
+const SERIAL_QUEUE: usize = 512;
+
 /// The address a serial link's bytes appear to come from.
 pub const SERIAL_PEER: SocketAddr =
     SocketAddr::new(std::net::IpAddr::V4(std::net::Ipv4Addr::UNSPECIFIED), 0);
@@ -39,14 +42,16 @@ pub enum Kind {
 #[derive(Clone)]
 pub enum LinkTx {
     Udp(Arc<UdpSocket>),
-    Serial(std::sync::mpsc::Sender<Vec<u8>>),
+    /// Bounded: a slow radio drops frames (counted) instead of queueing
+    /// stale setpoints without end.
+    Serial(std::sync::mpsc::SyncSender<Vec<u8>>),
 }
 
 impl LinkTx {
     pub async fn send(&self, bytes: &[u8], to: SocketAddr) -> bool {
         match self {
             LinkTx::Udp(s) => s.send_to(bytes, to).await.is_ok(),
-            LinkTx::Serial(tx) => tx.send(bytes.to_vec()).is_ok(),
+            LinkTx::Serial(tx) => tx.try_send(bytes.to_vec()).is_ok(),
         }
     }
 }
@@ -149,7 +154,7 @@ fn open_serial(
     let mut writer = port
         .try_clone()
         .with_context(|| format!("{addr}: cannot share the port"))?;
-    let (byte_tx, byte_rx) = std::sync::mpsc::channel::<Vec<u8>>();
+    let (byte_tx, byte_rx) = std::sync::mpsc::sync_channel::<Vec<u8>>(SERIAL_QUEUE);
     std::thread::spawn(move || {
         use std::io::Read;
         let mut buf = [0u8; 4096];
@@ -182,8 +187,14 @@ fn open_serial(
     std::thread::spawn(move || {
         use std::io::Write;
         while let Ok(b) = byte_rx.recv() {
-            if writer.write_all(&b).is_err() {
-                break;
+            match writer.write_all(&b) {
+                Ok(()) => {}
+                // A write timeout loses this frame, not the link.
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                Err(e) => {
+                    tracing::warn!(error = %e, "serial MAVLink link: write failed");
+                    break;
+                }
             }
         }
     });

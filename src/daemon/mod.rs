@@ -42,6 +42,8 @@ pub struct CommandRequest {
     pub from: (u8, u8),
     /// Internal callers get the final result here too.
     pub reply: Option<oneshot::Sender<MavResult>>,
+    /// It came as COMMAND_INT (which has no `confirmation`).
+    pub int: bool,
 }
 
 /// A streamed end-effector target (SET_POSITION_TARGET_LOCAL_NED or
@@ -50,6 +52,15 @@ pub struct CommandRequest {
 pub struct TargetUpdate {
     pub msg: MavMessage,
     pub from: (u8, u8),
+}
+
+/// A parameter-protocol message for the parameter service.
+#[derive(Debug)]
+pub struct ParamRequest {
+    pub msg: MavMessage,
+    pub from: (u8, u8),
+    /// Told whether a PARAM_SET was accepted (and saved).
+    pub done: Option<oneshot::Sender<bool>>,
 }
 
 /// Things the running daemon exposes to an embedding (the demo).
@@ -84,6 +95,7 @@ impl Handle {
                 cmd,
                 from: (255, 0),
                 reply: Some(tx),
+                int: false,
             })
             .await
             .is_err()

@@ -110,12 +110,12 @@ impl ParamService {
 
     pub async fn run(
         mut self,
-        mut rx: mpsc::Receiver<(MavMessage, (u8, u8))>,
+        mut rx: mpsc::Receiver<super::ParamRequest>,
         mut stop: watch::Receiver<bool>,
     ) {
         tracing::info!(parameters = self.table.len(), file = %self.path.display(), changed = self.values.len(), "parameters ready");
         loop {
-            let (msg, from) = tokio::select! {
+            let super::ParamRequest { msg, from, done } = tokio::select! {
                 Some(m) = rx.recv() => m,
                 _ = stop.changed() => break,
                 else => break,
@@ -154,13 +154,19 @@ impl ParamService {
                         }
                     }
                 }
-                MavMessage::PARAM_SET(s) => self.set(&s, from).await,
+                MavMessage::PARAM_SET(s) => {
+                    let ok = self.set(&s, from).await;
+                    if let Some(d) = done {
+                        let _ = d.send(ok);
+                    }
+                }
                 _ => {}
             }
         }
     }
 
-    async fn set(&mut self, s: &PARAM_SET_DATA, from: (u8, u8)) {
+    /// Whether the set was accepted and saved.
+    async fn set(&mut self, s: &PARAM_SET_DATA, from: (u8, u8)) -> bool {
         let id = s.param_id.to_str().unwrap_or("").to_string();
         let Some(i) = self.table.find(&id) else {
             if s.target_component == aeromanip::mav::COMPANION_COMPONENT {
@@ -170,10 +176,13 @@ impl ParamService {
                 )
                 .await;
             }
-            return;
+            return false;
         };
-        let phase = match self.state.borrow().state {
-            State::Idle => FlightPhase::Ground,
+        let mut ok = false;
+        let snap = *self.state.borrow();
+        let phase = match snap.state {
+            State::Idle if snap.on_ground() => FlightPhase::Ground,
+            State::Idle => FlightPhase::Airborne,
             State::Tracking | State::Holding => FlightPhase::Tracking,
             _ => FlightPhase::Airborne,
         };
@@ -209,6 +218,7 @@ impl ParamService {
                         self.values = values;
                         self.cfg = trial;
                         let _ = self.publish.send(self.cfg.clone());
+                        ok = true;
                         tracing::info!(from = ?from, param = %id, old, new = self.table.value(i, &self.cfg), "parameter set");
                     }
                     Err(e) => {
@@ -224,5 +234,6 @@ impl ParamService {
         }
         // Always answered, with the value now in force.
         let _ = self.to_gcs.send(self.value_msg(i)).await;
+        ok
     }
 }

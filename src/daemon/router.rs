@@ -25,6 +25,8 @@ use tokio::sync::{mpsc, watch};
 /// One peer on one link.
 pub type Port = (usize, SocketAddr);
 
+/// A udpin endpoint serves at most this many peers.
+const MAX_PEERS: usize = 32;
 /// A udpin peer silent this long is forgotten.
 const PEER_TIMEOUT: Duration = Duration::from_secs(10);
 /// The signing clock is saved this often; a restart adds as much.
@@ -57,8 +59,12 @@ pub struct LinkStats {
     pub parse_errors: u64,
     /// Addressed to a system no link has seen.
     pub unroutable: u64,
-    /// Thinned toward ground stations, or a full queue to a companion service.
+    /// A full queue to a companion service.
     pub dropped: u64,
+    /// FCU stream frames not forwarded to ground stations (rate limit).
+    pub thinned: u64,
+    /// The vehicle's own frames arriving on a ground-station link.
+    pub looped: u64,
 }
 
 pub struct Link {
@@ -115,7 +121,7 @@ impl Link {
     /// Frames dropped for CRC, truncation or garbage.
     pub fn bad_frames(&self) -> u64 {
         let e = &self.splitter.errors;
-        e.bad_crc + e.truncated + self.stats.parse_errors
+        e.bad_crc + e.truncated + e.unknown_flags + self.stats.parse_errors
     }
 }
 
@@ -123,7 +129,7 @@ impl Link {
 pub struct Channels {
     pub commands: mpsc::Sender<CommandRequest>,
     pub targets: mpsc::Sender<TargetUpdate>,
-    pub params: mpsc::Sender<(MavMessage, (u8, u8))>,
+    pub params: mpsc::Sender<super::ParamRequest>,
 }
 
 pub struct Router {
@@ -190,7 +196,7 @@ impl Router {
             out,
             key,
             // Cover whatever was sent between the last save and the end of that run.
-            clock: SigningClock::resume(saved_clock, CLOCK_SAVE_EVERY.as_micros() as u64 / 10 + 1),
+            clock: SigningClock::resume(saved_clock, 2 * CLOCK_SAVE_EVERY.as_micros() as u64 / 10),
             clock_file,
             seq: 0,
             state,
@@ -229,7 +235,7 @@ impl Router {
     ) {
         let mut second = tokio::time::interval(Duration::from_secs(1));
         let mut last_save = Instant::now();
-        self.save_clock();
+        self.save_clock(true);
         loop {
             tokio::select! {
                 Some(m) = inbound.recv() => self.on_inbound(m).await,
@@ -250,13 +256,13 @@ impl Router {
                     }
                     if last_save.elapsed() >= CLOCK_SAVE_EVERY {
                         last_save = Instant::now();
-                        self.save_clock();
+                        self.save_clock(false);
                     }
                 }
                 _ = stop.changed() => break,
             }
         }
-        self.save_clock();
+        self.save_clock(true);
         for l in &mut self.links {
             if let Some(t) = &mut l.tlog {
                 let _ = t.flush();
@@ -271,19 +277,32 @@ impl Router {
                 not_allowed = c.not_allowed,
                 unroutable = l.stats.unroutable,
                 dropped = l.stats.dropped,
+                thinned = l.stats.thinned,
+                looped = l.stats.looped,
                 "link closed"
             );
         }
     }
 
-    fn save_clock(&self) {
+    fn save_clock(&self, blocking: bool) {
         let (Some(path), Some(_)) = (&self.clock_file, &self.key) else {
             return;
         };
         // Never behind the wall clock: the next run starts at least here.
         let v = self.clock.last().max(timestamp_from_unix_us(unix_us()));
-        if let Err(e) = super::param_service::write_atomically(path, format!("{v}\n").as_bytes()) {
-            tracing::warn!(file = %path.display(), error = %e, "cannot save the signing timestamp");
+        let path = path.clone();
+        let write = move || {
+            if let Err(e) =
+                super::param_service::write_atomically(&path, format!("{v}\n").as_bytes())
+            {
+                tracing::warn!(file = %path.display(), error = %e, "cannot save the signing timestamp");
+            }
+        };
+        if blocking {
+            write();
+        } else {
+            // fsync off the router: setpoints pass through here.
+            tokio::task::spawn_blocking(write);
         }
     }
 
@@ -292,15 +311,6 @@ impl Router {
         let li = m.link;
         let frames = {
             let l = &mut self.links[li];
-            if l.opened.kind == Kind::UdpIn {
-                match l.peers.iter_mut().find(|(a, _)| *a == m.peer) {
-                    Some(p) => p.1 = now,
-                    None => {
-                        tracing::info!(link = %l.name, peer = %m.peer, "new peer");
-                        l.peers.push((m.peer, now));
-                    }
-                }
-            }
             if m.stream {
                 l.splitter.push_stream(&m.bytes)
             } else {
@@ -313,9 +323,16 @@ impl Router {
         let us = unix_us();
         let sign_now = timestamp_from_unix_us(us);
         let port = self.links[li].port_of(li, m.peer);
+        let source = {
+            use std::hash::{Hash, Hasher};
+            let mut h = std::collections::hash_map::DefaultHasher::new();
+            m.peer.hash(&mut h);
+            h.finish()
+        };
+        let mut known_peer = false;
         for f in frames {
             let l = &mut self.links[li];
-            if let Err(why) = l.verifier.check(&f, sign_now) {
+            if let Err(why) = l.verifier.check(&f, source, sign_now) {
                 let c = l.verifier.counts;
                 // The first of each kind is worth a line; the counts tell the rest.
                 if c.rejected() + c.not_allowed <= 3 {
@@ -323,11 +340,28 @@ impl Router {
                 }
                 continue;
             }
-            let f = f.stripped();
-            l.stats.rx += 1;
-            if let Some(t) = &mut l.tlog {
-                let _ = t.write(us, &f.bytes);
+            let is_fcu = l.is_fcu;
+            let (sys, comp) = (f.system_id(), f.component_id());
+            let own = *self.own_sys.lock().unwrap();
+            if !is_fcu && sys == own && self.table_has_fcu_route(own) {
+                // Our own vehicle's frames coming back on a ground-station
+                // link: a loop (or a spoofer). Never forwarded, never learnt.
+                let l = &mut self.links[li];
+                l.stats.looped += 1;
+                if l.stats.looped == 1 {
+                    tracing::warn!(link = %l.name, system = sys, component = comp, "vehicle frames arrive on a ground-station link (a loop?): dropped");
+                }
+                continue;
             }
+            // Only a peer that passed the checks is served.
+            if !known_peer && !self.admit_peer(li, m.peer, now) {
+                return;
+            }
+            known_peer = true;
+            let verified = f.is_signed() && self.links[li].verifier.policy().signs();
+            let f = f.stripped();
+            let l = &mut self.links[li];
+            l.stats.rx += 1;
             let msg = match f.decode() {
                 Ok(m) => m,
                 Err(_) => {
@@ -335,8 +369,11 @@ impl Router {
                     continue;
                 }
             };
-            let is_fcu = l.is_fcu;
-            let (sys, comp) = (f.system_id(), f.component_id());
+            let setup_signing = matches!(msg, MavMessage::SETUP_SIGNING(_));
+            if let (Some(t), false) = (&mut l.tlog, setup_signing) {
+                // SETUP_SIGNING carries a secret key: never written down.
+                let _ = t.write(us, &f.bytes);
+            }
             if is_fcu {
                 let sample = {
                     let mut v = self.shared.view.lock().unwrap();
@@ -364,7 +401,7 @@ impl Router {
             if !is_fcu {
                 self.serve(&msg, target, (sys, comp), li).await;
             }
-            if !self.forward || only_ours || matches!(msg, MavMessage::SETUP_SIGNING(_)) {
+            if !self.forward || only_ours || setup_signing {
                 continue;
             }
             if !is_fcu {
@@ -374,18 +411,54 @@ impl Router {
                 }
             }
             if is_fcu && target.is_none_or(|(s, _)| s == 0) && self.thinned(f.message_id(), now) {
-                self.links[li].stats.dropped += 1;
+                self.links[li].stats.thinned += 1;
                 continue;
             }
-            let dests = self
+            let mut dests = self
                 .table
                 .destinations(Some(port), target, &self.all_ports());
             if dests.is_empty() && target.is_some_and(|(s, _)| s != 0) {
                 self.links[li].stats.unroutable += 1;
                 continue;
             }
+            // No laundering: a frame that was not verified-signed (or from
+            // the FCU) is not signed by us into a link that requires signing.
+            if !(is_fcu || verified) {
+                let before = dests.len();
+                dests.retain(|(lj, _)| self.links[*lj].verifier.policy() != Policy::Require);
+                self.links[li].stats.dropped += (before - dests.len()) as u64;
+            }
             self.send(&dests, &f).await;
         }
+    }
+
+    fn table_has_fcu_route(&self, own: u8) -> bool {
+        self.links
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| l.is_fcu)
+            .flat_map(|(i, l)| l.ports(i))
+            .any(|p| self.table.destinations(None, Some((own, 0)), &[p]) == vec![p])
+    }
+
+    /// Remember a udpin peer (after its first good frame); false when the
+    /// link already serves as many as it may.
+    fn admit_peer(&mut self, li: usize, peer: SocketAddr, now: Instant) -> bool {
+        let l = &mut self.links[li];
+        if l.opened.kind != Kind::UdpIn {
+            return true;
+        }
+        if let Some(p) = l.peers.iter_mut().find(|(a, _)| *a == peer) {
+            p.1 = now;
+            return true;
+        }
+        if l.peers.len() >= MAX_PEERS {
+            l.stats.dropped += 1;
+            return false;
+        }
+        tracing::info!(link = %l.name, peer = %peer, "new peer");
+        l.peers.push((peer, now));
+        true
     }
 
     /// A ground station asked the FCU to change a stream the control loop
@@ -447,6 +520,7 @@ impl Router {
                     cmd: c.clone(),
                     from,
                     reply: None,
+                    int: false,
                 })
                 .is_err(),
             MavMessage::COMMAND_INT(c) if to_us(target, false) => {
@@ -469,6 +543,7 @@ impl Router {
                         cmd: long,
                         from,
                         reply: None,
+                        int: true,
                     })
                     .is_err()
             }
@@ -477,7 +552,14 @@ impl Router {
             | MavMessage::PARAM_SET(_)
                 if to_us(target, true) =>
             {
-                self.out.params.try_send((msg.clone(), from)).is_err()
+                self.out
+                    .params
+                    .try_send(super::ParamRequest {
+                        msg: msg.clone(),
+                        from,
+                        done: None,
+                    })
+                    .is_err()
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) | MavMessage::SET_ATTITUDE_TARGET(_)
                 if to_us(target, false) =>
@@ -545,6 +627,8 @@ impl Router {
                 debug_assert_eq!(lj, li);
                 if l.opened.tx.send(&signed.bytes, addr).await {
                     l.stats.tx += 1;
+                } else {
+                    l.stats.dropped += 1;
                 }
             }
         }
@@ -581,7 +665,7 @@ impl Router {
             vals.push((format!("L{i}SIG"), c.rejected()));
             vals.push((
                 format!("L{i}DROP"),
-                l.stats.unroutable + l.stats.dropped + c.not_allowed,
+                l.stats.unroutable + l.stats.dropped + l.stats.looped + c.not_allowed,
             ));
         }
         for (name, v) in vals {

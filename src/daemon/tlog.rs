@@ -1,7 +1,8 @@
 //! Flight logs: every frame a link carries, both ways, as a .tlog (each
 //! record an 8-byte big-endian Unix time in µs, then the frame as sent,
 //! signature removed). pymavlink, MAVExplorer and QGC read them. A file is
-//! rotated to the next index when it reaches the size limit.
+//! rotated to the next index when it reaches the size limit; a new run
+//! starts after the files an earlier one left.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -22,13 +23,26 @@ impl Tlog {
         dir.join(format!("{stem}-{index:03}.tlog"))
     }
 
+    /// A new log after any left by earlier runs in `dir` (never overwritten).
     pub fn create(dir: &Path, stem: &str, max_bytes: u64) -> std::io::Result<Tlog> {
         std::fs::create_dir_all(dir)?;
-        let path = Self::path_of(dir, stem, 0);
+        let prefix = format!("{stem}-");
+        let mut index = 0;
+        for e in std::fs::read_dir(dir)? {
+            let name = e?.file_name().to_string_lossy().into_owned();
+            if let Some(n) = name
+                .strip_prefix(&prefix)
+                .and_then(|r| r.strip_suffix(".tlog"))
+                .and_then(|n| n.parse::<u32>().ok())
+            {
+                index = index.max(n + 1);
+            }
+        }
+        let path = Self::path_of(dir, stem, index);
         Ok(Tlog {
             dir: dir.to_path_buf(),
             stem: stem.to_string(),
-            index: 0,
+            index,
             out: BufWriter::with_capacity(64 * 1024, File::create(path)?),
             size: 0,
             max: max_bytes.max(1024),
@@ -100,5 +114,9 @@ mod tests {
             }
         }
         assert_eq!(total, n);
+        // A second run's log starts after the first run's files.
+        let t2 = Tlog::create(dir.path(), "gcs0", 1024).unwrap();
+        assert_eq!(t2.path(), Tlog::path_of(dir.path(), "gcs0", 3));
+        assert!(Tlog::path_of(dir.path(), "gcs0", 0).exists());
     }
 }

@@ -155,6 +155,9 @@ pub struct FrameErrors {
     pub garbage_bytes: u64,
     /// Frames cut off at the end of a datagram.
     pub truncated: u64,
+    /// Valid frames with incompat_flags this implementation does not know
+    /// (MAVLink 2 says: drop them).
+    pub unknown_flags: u64,
 }
 
 /// Splits a byte stream (serial) or datagrams (UDP) into frames.
@@ -224,8 +227,12 @@ impl FrameSplitter {
             };
             let crc = frame_crc(&f[1..hdr + len], msgid);
             if crc.to_le_bytes() == [f[hdr + len], f[hdr + len + 1]] {
-                out.push(RawFrame { bytes: f.to_vec() });
-                self.frames += 1;
+                if f[0] == STX_V2 && f[2] & !IFLAG_SIGNED != 0 {
+                    self.errors.unknown_flags += 1;
+                } else {
+                    out.push(RawFrame { bytes: f.to_vec() });
+                    self.frames += 1;
+                }
                 i += total;
             } else {
                 // Not a frame after all: resynchronise one byte later.
@@ -302,6 +309,12 @@ mod tests {
         d.extend(&good.bytes);
         assert_eq!(s.push_datagram(&d), vec![good.clone()]);
         assert_eq!(s.errors.bad_crc, 1);
+        // Unknown incompat flags: a valid frame, dropped and counted.
+        let mut odd = good.bytes.clone();
+        odd[2] = 0x02;
+        super::restamp_crc(&mut odd);
+        assert!(s.push_datagram(&odd).is_empty());
+        assert_eq!(s.errors.unknown_flags, 1);
         // A datagram cut short is dropped whole and counted.
         assert!(s.push_datagram(&good.bytes[..10]).is_empty());
         assert_eq!(s.errors.truncated, 1);

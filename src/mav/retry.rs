@@ -39,21 +39,29 @@ impl<R: Clone> RetryFilter<R> {
     }
 
     /// The earlier result if this is a retry of a command already handled.
-    pub fn retry_of(&mut self, key: &CommandKey, confirmation: u8, now: f64) -> Option<R> {
+    /// `confirmation` is None for COMMAND_INT, which has no such field:
+    /// the same command within the window is then taken as a retry.
+    /// A copy with an equal, non-zero confirmation (one frame that arrived
+    /// over two routes) is a retry too.
+    pub fn retry_of(&mut self, key: &CommandKey, confirmation: Option<u8>, now: f64) -> Option<R> {
         self.seen.retain(|_, (t, _, _)| now - *t <= self.window);
-        match self.seen.get_mut(key) {
-            Some((t, c, r)) if confirmation > *c => {
-                *t = now;
-                *c = confirmation;
-                Some(r.clone())
-            }
-            _ => None,
+        let (t, c, r) = self.seen.get_mut(key)?;
+        let again = match confirmation {
+            None => true,
+            Some(n) => n > *c || (n == *c && n > 0),
+        };
+        if !again {
+            return None;
         }
+        *t = now;
+        *c = confirmation.unwrap_or(*c);
+        Some(r.clone())
     }
 
     /// Record a command that was executed, with its (latest) result.
-    pub fn record(&mut self, key: CommandKey, confirmation: u8, now: f64, result: R) {
-        self.seen.insert(key, (now, confirmation, result));
+    pub fn record(&mut self, key: CommandKey, confirmation: Option<u8>, now: f64, result: R) {
+        self.seen
+            .insert(key, (now, confirmation.unwrap_or(0), result));
     }
 
     /// Update the result of a command still in progress.
@@ -72,22 +80,27 @@ mod tests {
     fn a_retry_gets_the_first_result_and_a_new_command_runs() {
         let mut f = RetryFilter::new(5.0);
         let k = CommandKey::new((255, 190), 22, [0.0; 7]);
-        assert_eq!(f.retry_of(&k, 0, 0.0), None);
-        f.record(k, 0, 0.0, "accepted");
-        assert_eq!(f.retry_of(&k, 1, 0.5), Some("accepted"));
-        assert_eq!(f.retry_of(&k, 2, 1.0), Some("accepted"));
+        assert_eq!(f.retry_of(&k, Some(0), 0.0), None);
+        f.record(k, Some(0), 0.0, "accepted");
+        assert_eq!(f.retry_of(&k, Some(1), 0.5), Some("accepted"));
+        assert_eq!(f.retry_of(&k, Some(2), 1.0), Some("accepted"));
+        // The same frame twice (two routes): a retry.
+        assert_eq!(f.retry_of(&k, Some(2), 1.1), Some("accepted"));
         // confirmation 0 again is a new command, as are other params or senders.
-        assert_eq!(f.retry_of(&k, 0, 1.2), None);
+        assert_eq!(f.retry_of(&k, Some(0), 1.2), None);
         let other = CommandKey::new((255, 190), 22, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
-        assert_eq!(f.retry_of(&other, 1, 1.2), None);
-        assert_eq!(
-            f.retry_of(&CommandKey::new((254, 190), 22, [0.0; 7]), 1, 1.2),
-            None
-        );
+        assert_eq!(f.retry_of(&other, Some(1), 1.2), None);
+        let sender = CommandKey::new((254, 190), 22, [0.0; 7]);
+        assert_eq!(f.retry_of(&sender, Some(1), 1.2), None);
         // Too late to be a retry.
-        assert_eq!(f.retry_of(&k, 3, 10.0), None);
-        f.record(k, 0, 20.0, "in progress");
+        assert_eq!(f.retry_of(&k, Some(3), 10.0), None);
+        f.record(k, Some(0), 20.0, "in progress");
         f.update(&k, "accepted");
-        assert_eq!(f.retry_of(&k, 1, 20.1), Some("accepted"));
+        assert_eq!(f.retry_of(&k, Some(1), 20.1), Some("accepted"));
+        // COMMAND_INT has no confirmation: the same command again is a retry.
+        let ki = CommandKey::new((255, 190), 300, [0.0; 7]);
+        f.record(ki, None, 30.0, "denied");
+        assert_eq!(f.retry_of(&ki, None, 30.5), Some("denied"));
+        assert_eq!(f.retry_of(&ki, None, 40.0), None);
     }
 }

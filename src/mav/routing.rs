@@ -9,7 +9,9 @@ use std::hash::Hash;
 
 #[derive(Debug, Clone)]
 pub struct RouteTable<P> {
-    seen: HashMap<(u8, u8), P>,
+    /// Every port each (system, component) was heard on, as mavlink-router
+    /// keeps it: two ground stations with the same ids both get their answers.
+    seen: HashMap<(u8, u8), Vec<P>>,
 }
 
 impl<P> Default for RouteTable<P> {
@@ -22,16 +24,25 @@ impl<P> Default for RouteTable<P> {
 
 impl<P: Copy + Eq + Hash> RouteTable<P> {
     pub fn learn(&mut self, system: u8, component: u8, port: P) {
-        self.seen.insert((system, component), port);
+        let v = self.seen.entry((system, component)).or_default();
+        if !v.contains(&port) {
+            v.push(port);
+        }
     }
 
     /// Forget every route through a port (a peer that went silent).
     pub fn forget_port(&mut self, port: P) {
-        self.seen.retain(|_, p| *p != port);
+        for v in self.seen.values_mut() {
+            v.retain(|p| *p != port);
+        }
+        self.seen.retain(|_, v| !v.is_empty());
     }
 
-    pub fn port_of(&self, system: u8, component: u8) -> Option<P> {
-        self.seen.get(&(system, component)).copied()
+    pub fn ports_of(&self, system: u8, component: u8) -> &[P] {
+        self.seen
+            .get(&(system, component))
+            .map(Vec::as_slice)
+            .unwrap_or(&[])
     }
 
     /// Where a message from `from` with `target` (system, component) goes,
@@ -45,21 +56,24 @@ impl<P: Copy + Eq + Hash> RouteTable<P> {
             None | Some((0, _)) => others.collect(),
             Some((sys, comp)) => {
                 let exact = if comp == 0 {
-                    None
+                    &[][..]
                 } else {
-                    self.port_of(sys, comp)
+                    self.ports_of(sys, comp)
                 };
-                let want: Vec<P> = match exact {
-                    Some(p) => vec![p],
-                    None => {
-                        let mut v: Vec<P> = Vec::new();
-                        for ((s, _), p) in &self.seen {
-                            if *s == sys && !v.contains(p) {
-                                v.push(*p);
+                let want: Vec<P> = if !exact.is_empty() {
+                    exact.to_vec()
+                } else {
+                    let mut v: Vec<P> = Vec::new();
+                    for ((s, _), ps) in &self.seen {
+                        if *s == sys {
+                            for p in ps {
+                                if !v.contains(p) {
+                                    v.push(*p);
+                                }
                             }
                         }
-                        v
                     }
+                    v
                 };
                 others.filter(|p| want.contains(p)).collect()
             }
@@ -105,5 +119,12 @@ mod tests {
         // A silent peer is forgotten.
         t.forget_port(1);
         assert!(t.destinations(Some(0), Some((255, 190)), &ports).is_empty());
+        // Two ground stations with the same ids: both get what is addressed to them.
+        t.learn(255, 190, 1);
+        t.learn(255, 190, 2);
+        assert_eq!(
+            t.destinations(Some(0), Some((255, 190)), &ports),
+            vec![1, 2]
+        );
     }
 }

@@ -79,8 +79,14 @@ def test_parameters_list_read_set_refuse_and_survive_restarts_and_sigkill(rig_fa
     assert math.isclose(ans.param_value, new, rel_tol=1e-6)
     if not any("outside" in t for t in texts):
         recv(gcs, "STATUSTEXT", 3, lambda m: "outside" in m.text, "the reason")
-    ans, _ = set_param(gcs, "TRAJ_INDEX", 0, ptype=M.MAV_PARAM_TYPE_REAL32)
-    assert ans.param_type == M.MAV_PARAM_TYPE_INT32 and ans.param_value == 0
+    # An INT32 for a REAL32 parameter: refused. (A whole REAL32 for an INT32
+    # one is taken, as MAVProxy sends it.)
+    ans, texts = set_param(gcs, "ZETA_KP_X", 9, ptype=M.MAV_PARAM_TYPE_INT32)
+    assert ans.param_type == M.MAV_PARAM_TYPE_REAL32 and math.isclose(ans.param_value, new, rel_tol=1e-6)
+    ans, _ = set_param(gcs, "FS_ACTION", 1, ptype=M.MAV_PARAM_TYPE_REAL32)
+    assert ans.param_type == M.MAV_PARAM_TYPE_INT32 and ans.param_value == 1
+    ans, _ = set_param(gcs, "FS_ACTION", 0.5, ptype=M.MAV_PARAM_TYPE_REAL32)
+    assert ans.param_value == 1
     # A clean restart keeps the value.
     assert rig.daemon.stop() == 0
     rig.start_daemon(log="daemon2.log")
@@ -103,6 +109,13 @@ def test_parameters_list_read_set_refuse_and_survive_restarts_and_sigkill(rig_fa
     r = subprocess.run(rig.daemon_args(), capture_output=True, text=True, cwd=REPO, timeout=20)
     assert r.returncode != 0
     assert str(pfile) in r.stderr and "checksum" in r.stderr, r.stderr
+
+
+def drain(conn):
+    """Empty a socket a test left unread, so its receive buffer (small
+    datagrams cost ~1 kB each in the kernel) has room for the answer."""
+    while conn.recv_match(blocking=False) is not None:
+        pass
 
 
 def test_routing_serves_every_peer_and_addresses_only_the_target(rig_factory):
@@ -129,6 +142,7 @@ def test_routing_serves_every_peer_and_addresses_only_the_target(rig_factory):
             m = a.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
             assert m is None or m.get_srcSystem() != 255, "a peer's own message came back"
         # A command for the FCU from A: the FCU answers, only A hears it.
+        drain(a)
         a.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
         ack = recv(a, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_COMPONENT_ARM_DISARM, tick=alive)
         assert ack.result == M.MAV_RESULT_ACCEPTED and ack.get_srcComponent() == 1 and ack.target_system == 255
@@ -138,14 +152,27 @@ def test_routing_serves_every_peer_and_addresses_only_the_target(rig_factory):
             m = b.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
             assert m is None or m.command != M.MAV_CMD_COMPONENT_ARM_DISARM, "B got A's answer"
         # Slowing a stream the control loop runs on is refused by the companion, not forwarded.
+        drain(a)
         a.mav.command_long_send(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 30, 1e6, 0, 0, 0, 0, 0)
         ack = recv(a, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL, tick=alive)
         assert ack.result == M.MAV_RESULT_DENIED and ack.get_srcComponent() == 191
         # The companion's own answers go to who asked.
+        drain(b)
         b.mav.command_long_send(1, 191, M.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
         v = recv(b, "AUTOPILOT_VERSION", 5, lambda m: m.get_srcComponent() == 191, tick=alive)
         assert v.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
         assert v.capabilities & M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+        # A ground station claiming to be the vehicle (or a loop bringing its
+        # frames back) is dropped, not forwarded: B never sees it.
+        spoof = gcs_peer(port_in, 1, component=1)
+        for _ in range(5):
+            spoof.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            alive()
+            m = b.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            assert m is None or m.type != M.MAV_TYPE_GCS or m.get_srcSystem() != 1, "a spoofed vehicle frame was forwarded"
+        spoof.close()
         # Link statistics: frames in and out on the FCU link (L0).
         rx = recv(listener, "NAMED_VALUE_INT", 5, lambda m: m.name == "L0RX" and m.value > 0, "L0RX")
         assert rx.value > 0
@@ -197,9 +224,13 @@ def test_commands_set_servo_select_trajectory_request_message_and_retries(rig_fa
     assert acks == [M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_ACCEPTED], acks
     assert len(listed) == 1, listed
     # Select trajectory 1: it is the TRAJ_INDEX parameter.
+    # Select trajectory 1: it is the TRAJ_INDEX parameter, answered once saved.
     ack, _ = command(gcs, M.MAV_CMD_USER_1, (1, 0, 0, 0, 0, 0, 0))
-    assert ack.result == M.MAV_RESULT_ACCEPTED
-    wait_for(lambda: read_param(gcs, "TRAJ_INDEX").param_value == 1, 5, "TRAJ_INDEX = 1")
+    assert ack.result == M.MAV_RESULT_IN_PROGRESS
+    final = recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_USER_1 and m.result != M.MAV_RESULT_IN_PROGRESS)
+    assert final.result == M.MAV_RESULT_ACCEPTED
+    assert read_param(gcs, "TRAJ_INDEX").param_value == 1
+    assert "TRAJ_INDEX 1" in (rig.tmp / "state" / "aeromanip.params").read_text()
     ack, _ = command(gcs, M.MAV_CMD_USER_1, (7, 0, 0, 0, 0, 0, 0))
     assert ack.result == M.MAV_RESULT_DENIED
     # REQUEST_MESSAGE: AUTOPILOT_VERSION and the companion's odometry; unknown ones denied.
