@@ -139,6 +139,7 @@ pub struct ControlTask {
     trajectory: Trajectory,
     retries: RetryFilter<MavResult>,
     long_op: Option<LongOp>,
+    /// When the last streamed target came (wall clock).
     last_target: Option<f64>,
     last_target_refused: Option<f64>,
     last_telemetry: f64,
@@ -977,7 +978,7 @@ impl ControlTask {
             if (path.target_p - p).norm() < 1e-4
                 && aeromanip::rotation::rotation_angle_between(&path.target_r, &r) < 1e-4
             {
-                self.last_target = Some(t);
+                self.last_target = Some(self.wall());
                 return;
             }
         }
@@ -1000,7 +1001,7 @@ impl ControlTask {
         if self.last_target.is_none() {
             tracing::info!(from = ?u.from, target = ?p, duration = path.duration(), "streamed target: path planned");
         }
-        self.last_target = Some(t);
+        self.last_target = Some(self.wall());
         self.phase = Phase::Live {
             path: Box::new(path),
         };
@@ -1034,6 +1035,11 @@ impl ControlTask {
                 None
             }
         }
+    }
+
+    /// Seconds since the start on our clock (ground stations stream in wall time).
+    fn wall(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
     }
 
     /// Landed and disarmed, as the FCU says.
@@ -1218,7 +1224,7 @@ impl ControlTask {
                 self.on_target(u, t).await;
             }
             if let (Phase::Live { .. }, Some(l)) = (&self.phase, self.last_target) {
-                if t - l > TARGET_STREAM_TIMEOUT {
+                if self.wall() - l > TARGET_STREAM_TIMEOUT {
                     self.last_target = None;
                     tracing::info!("target stream stopped: holding the last target");
                     self.say(

@@ -244,6 +244,22 @@ def test_commands_set_servo_select_trajectory_request_message_and_retries(rig_fa
     assert "not run again" in rig.daemon.text()
 
 
+def _euler(q):
+    """(roll, pitch, yaw) of a [w, x, y, z] quaternion, ZYX."""
+    w, x, y, z = q
+    return (math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+            math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
+            math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def _quat(roll, pitch, yaw):
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+
+
 def _ee_ned(gcs):
     o = recv(gcs, "ODOMETRY", 5, lambda m: m.get_srcComponent() == 191)
     return o.x, o.y, o.z
@@ -279,6 +295,21 @@ def test_streamed_targets_move_the_end_effector_and_unreachable_ones_are_refused
     recv(gcs, "STATUSTEXT", 20, lambda m: "target stream stopped" in m.text, "the hold")
     for _ in range(20):
         assert math.dist(_ee_ned(gcs), goal) < 0.05
+    # An orientation target: the end-effector turns 10° in yaw (NED/FRD quaternion in).
+    o = recv(gcs, "ODOMETRY", 5, lambda m: m.get_srcComponent() == 191)
+    roll, pitch, yaw = _euler(o.q)
+    want = _quat(roll, pitch, yaw + math.radians(10))
+    turned = None
+    end = time.monotonic() + 60
+    while time.monotonic() < end:
+        gcs.mav.set_attitude_target_send(0, 1, 191, 0b0000_0111, want, 0, 0, 0, 0.5)
+        o = recv(gcs, "ODOMETRY", 5, lambda m: m.get_srcComponent() == 191)
+        y = _euler(o.q)[2]
+        if abs(math.remainder(y - (yaw + math.radians(10)), 2 * math.pi)) < math.radians(1):
+            turned = y
+            break
+    assert turned is not None, "the end-effector did not turn to the streamed orientation"
+    assert math.dist(_ee_ned(gcs), goal) < 0.05, "the position target was kept"
     # Underground: refused, and the vehicle stays.
     gcs.mav.set_position_target_local_ned_send(0, 1, 191, M.MAV_FRAME_LOCAL_NED, mask, x0, y0, 2.0, 0, 0, 0, 0, 0, 0, 0, 0)
     recv(gcs, "STATUSTEXT", 10, lambda m: "target refused" in m.text, "the refusal")
