@@ -182,7 +182,8 @@ fn gcs_links<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<GcsLink>, D::
 pub struct SigningSettings {
     /// A file holding the 32-byte key as 64 hex digits (relative to this file's directory).
     pub key_file: Option<String>,
-    /// Or a passphrase; the key is its SHA-256, as MAVProxy and QGC derive it.
+    /// Or a passphrase; the key is its SHA-256, as MAVProxy (and QGC's
+    /// single-key builds) derive it.
     pub passphrase: Option<String>,
     /// Policy of the ground-station links.
     #[serde(default = "default_gcs_policy")]
