@@ -111,6 +111,9 @@ struct TickStats {
     ticks: u64,
     sum_s: f64,
     max_s: f64,
+    latency_n: u64,
+    latency_sum: f64,
+    latency_max: f64,
 }
 
 /// Streamed targets older than this no longer count as a stream.
@@ -1118,6 +1121,12 @@ impl ControlTask {
                 0.0
             },
             tick_max_ms: st.max_s * 1e3,
+            latency_mean_ms: if st.latency_n > 0 {
+                st.latency_sum / st.latency_n as f64 * 1e3
+            } else {
+                0.0
+            },
+            latency_max_ms: st.latency_max * 1e3,
             overruns: self.state_tx.borrow().overruns,
             ik_fallbacks: self.refgen.as_ref().map(|r| r.fallbacks).unwrap_or(0),
         }
@@ -1296,6 +1305,22 @@ impl ControlTask {
                     out = self.fly(t, dt, &m, sample_ms).await;
                     if let Some(o) = &out {
                         self.last_out = Some((o.ee, o.dob));
+                        // From the sample's arrival to its setpoint queued for the FCU.
+                        let arrived = self
+                            .shared
+                            .view
+                            .lock()
+                            .unwrap()
+                            .seen
+                            .get(&105)
+                            .map(|s| s.last);
+                        if let Some(a) = arrived {
+                            let l = a.elapsed().as_secs_f64();
+                            let ts = &mut self.tick_stats;
+                            ts.latency_n += 1;
+                            ts.latency_sum += l;
+                            ts.latency_max = ts.latency_max.max(l);
+                        }
                     }
                 }
             } else {

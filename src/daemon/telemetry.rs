@@ -29,6 +29,9 @@ pub struct Sample {
     pub loop_rate_hz: f64,
     pub tick_mean_ms: f64,
     pub tick_max_ms: f64,
+    /// HIGHRES_IMU arrival to its setpoint queued, ms.
+    pub latency_mean_ms: f64,
+    pub latency_max_ms: f64,
     pub overruns: u64,
     pub ik_fallbacks: u64,
 }
@@ -145,6 +148,7 @@ pub fn report(cfg: &Config, s: &Sample) -> Vec<MavMessage> {
         ),
         vect("JOINT_EST", ms, [s.joints_est[0], s.joints_est[1], 0.0]),
         vect("LOOP", ms, [s.loop_rate_hz, s.tick_mean_ms, s.tick_max_ms]),
+        vect("LATENCY", ms, [s.latency_mean_ms, s.latency_max_ms, 0.0]),
         named_int("STATE", ms, i64::from(state_number(s.state))),
         named_int("OVERRUNS", ms, s.overruns as i64),
         named_int("IK_FALLBK", ms, s.ik_fallbacks as i64),
@@ -199,6 +203,8 @@ mod tests {
             loop_rate_hz: 250.0,
             tick_mean_ms: 0.1,
             tick_max_ms: 0.3,
+            latency_mean_ms: 0.1,
+            latency_max_ms: 0.2,
             overruns: 0,
             ik_fallbacks: 0,
         };

@@ -409,3 +409,56 @@ def test_the_demo_tlogs_read_back_with_the_setpoints_and_telemetry(tmp_path):
     dump = subprocess.run([str(REPO / ".venv" / "bin" / "mavlogdump.py"), "--types", "SET_ATTITUDE_TARGET", str(fcu_logs[0])],
                           capture_output=True, text=True, timeout=300)
     assert dump.returncode == 0 and "SET_ATTITUDE_TARGET" in dump.stdout[:5000]
+
+
+def test_signing_policy_per_endpoint_passphrase_allow_list_and_no_laundering(rig_factory, tmp_path):
+    """From a config file: a passphrase key, a `require` endpoint, an
+    `accept_unsigned` one, and an allow-list."""
+    import hashlib
+    text = (REPO / "config" / "pelican.toml").read_text()
+    for rel in ("gains/rate_mode.toml", "trajectories/helix_fixed.toml", "trajectories/point_to_point.toml"):
+        text = text.replace(f'"{rel}"', f'"{REPO / "config" / rel}"')
+    strict, lax = free_port(), free_port()
+    text = text.replace('gcs = ["udpout:127.0.0.1:14550"]',
+                        f'gcs = ["udpin:127.0.0.1:{strict}", {{ address = "udpin:127.0.0.1:{lax}", signing = "accept_unsigned" }}]')
+    text = text.replace('# passphrase = "…"', 'passphrase = "correct-horse-battery"')
+    text = text.replace("allowed_systems = []", "allowed_systems = [255, 250]")
+    cfg = tmp_path / "vehicle.toml"
+    cfg.write_text(text)
+    rig = rig_factory()
+    rig.start_sitl()
+    args = rig.daemon_args(gcs=[])
+    # --gcs from daemon_args would replace the file's endpoints: drop them.
+    i = args.index("--gcs")
+    del args[i:i + 2]
+    from conftest import Proc
+    rig.daemon = Proc([args[0], "--config", str(cfg)] + args[1:], rig.tmp / "daemon.log")
+    key = hashlib.sha256(b"correct-horse-battery").digest()
+    s = mavutil.mavlink_connection(f"udpout:127.0.0.1:{strict}", source_system=255, source_component=190)
+    s.setup_signing(key, sign_outgoing=True, link_id=1)
+    u = mavutil.mavlink_connection(f"udpout:127.0.0.1:{lax}", source_system=250, source_component=190)
+    x = mavutil.mavlink_connection(f"udpout:127.0.0.1:{strict}", source_system=254, source_component=190)
+    x.setup_signing(key, sign_outgoing=True, link_id=2)
+    alive = lambda: (heartbeats(s), heartbeats(u), heartbeats(x))
+    try:
+        # The passphrase key (SHA-256, as pymavlink and MAVProxy derive it) works.
+        recv(s, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191 and m.get_signed(), "a signed heartbeat on the strict endpoint", tick=alive)
+        # The lax endpoint serves an unsigned peer.
+        recv(u, "HEARTBEAT", 10, lambda m: m.get_srcComponent() == 191, "the companion on the lax endpoint", tick=alive)
+        # System 254 is not on the allow-list: it is never admitted, so hears nothing.
+        end = time.monotonic() + 2
+        while time.monotonic() < end:
+            alive()
+            assert x.recv_match(blocking=True, timeout=0.2) is None, "a system off the allow-list was served"
+        # The unsigned peer's broadcasts reach the FCU (its link is off) but are
+        # not signed into the strict endpoint.
+        end = time.monotonic() + 2
+        while time.monotonic() < end:
+            alive()
+            m = s.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            assert m is None or m.get_srcSystem() != 250, "an unsigned frame was laundered into a require link"
+        drop = recv(s, "NAMED_VALUE_INT", 5, lambda m: m.name == "L1DROP" and m.value > 0, "allow-list drops counted", tick=alive)
+        assert drop.value > 0
+    finally:
+        for c in (s, u, x):
+            c.close()
