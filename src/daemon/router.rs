@@ -218,6 +218,16 @@ impl Router {
         v
     }
 
+    fn fcu_ports(&self) -> Vec<Port> {
+        let mut v = Vec::new();
+        for (i, l) in self.links.iter().enumerate() {
+            if l.is_fcu {
+                v.extend(l.ports(i));
+            }
+        }
+        v
+    }
+
     fn all_ports(&self) -> Vec<Port> {
         let mut v = Vec::new();
         for (i, l) in self.links.iter().enumerate() {
@@ -241,7 +251,7 @@ impl Router {
                 Some(m) = inbound.recv() => self.on_inbound(m).await,
                 Some(m) = to_fcu.recv() => {
                     let f = self.own_frame(&m);
-                    let ports: Vec<Port> = self.links.iter().enumerate().filter(|(_, l)| l.is_fcu).flat_map(|(i, l)| l.ports(i)).collect();
+                    let ports = self.fcu_ports();
                     self.send(&ports, &f).await;
                 }
                 Some(m) = to_gcs.recv() => self.send_own_to_gcs(&m).await,
@@ -343,7 +353,7 @@ impl Router {
             let is_fcu = l.is_fcu;
             let (sys, comp) = (f.system_id(), f.component_id());
             let own = *self.own_sys.lock().unwrap();
-            if !is_fcu && sys == own && self.table_has_fcu_route(own) {
+            if !is_fcu && sys == own && self.vehicle_on_fcu_link(own) {
                 // Our own vehicle's frames coming back on a ground-station
                 // link: a loop (or a spoofer). Never forwarded, never learnt.
                 let l = &mut self.links[li];
@@ -432,13 +442,12 @@ impl Router {
         }
     }
 
-    fn table_has_fcu_route(&self, own: u8) -> bool {
-        self.links
-            .iter()
-            .enumerate()
-            .filter(|(_, l)| l.is_fcu)
-            .flat_map(|(i, l)| l.ports(i))
-            .any(|p| self.table.destinations(None, Some((own, 0)), &[p]) == vec![p])
+    /// Whether the vehicle has been heard on the FCU link.
+    fn vehicle_on_fcu_link(&self, own: u8) -> bool {
+        !self
+            .table
+            .destinations(None, Some((own, 0)), &self.fcu_ports())
+            .is_empty()
     }
 
     /// Remember a udpin peer (after its first good frame); false when the
