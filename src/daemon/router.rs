@@ -146,6 +146,8 @@ pub struct Router {
     clock_file: Option<PathBuf>,
     seq: u8,
     state: watch::Receiver<Snapshot>,
+    /// Something other than the vehicle was heard on the FCU link.
+    gcs_behind_fcu: bool,
     started: Instant,
 }
 
@@ -200,6 +202,7 @@ impl Router {
             clock_file,
             seq: 0,
             state,
+            gcs_behind_fcu: false,
             started: Instant::now(),
         }
     }
@@ -408,9 +411,16 @@ impl Router {
                 (None, _) => None,
             };
             let only_ours = target == Some((own, COMPANION_COMPONENT));
-            if !is_fcu {
-                self.serve(&msg, target, (sys, comp), li).await;
+            if is_fcu && sys != own && !self.gcs_behind_fcu {
+                // PX4 forwarding a telemetry radio to its companion port.
+                self.gcs_behind_fcu = true;
+                tracing::info!(
+                    system = sys,
+                    component = comp,
+                    "a ground station is heard through the FCU link: serving it there too"
+                );
             }
+            self.serve(&msg, target, (sys, comp), li).await;
             if !self.forward || only_ours || setup_signing {
                 continue;
             }
@@ -598,10 +608,23 @@ impl Router {
         encode_frame(h, m)
     }
 
-    /// The companion's own messages: to the addressed ground station, else to all.
+    /// The companion's own messages: to the addressed ground station, else
+    /// to all of them. Telemetry never goes to the FCU; the protocol
+    /// messages do when a ground station talks to us through it.
     async fn send_own_to_gcs(&mut self, m: &MavMessage) {
         let f = self.own_frame(m);
-        let gcs = self.gcs_ports();
+        let mut gcs = self.gcs_ports();
+        let protocol = matches!(
+            m,
+            MavMessage::HEARTBEAT(_)
+                | MavMessage::COMMAND_ACK(_)
+                | MavMessage::PARAM_VALUE(_)
+                | MavMessage::STATUSTEXT(_)
+                | MavMessage::AUTOPILOT_VERSION(_)
+        );
+        if protocol && self.gcs_behind_fcu {
+            gcs.extend(self.fcu_ports());
+        }
         let ports = match (m.target_system_id(), m.target_component_id()) {
             (Some(s), c) if s != 0 => {
                 self.table

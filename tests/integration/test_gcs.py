@@ -462,3 +462,30 @@ def test_signing_policy_per_endpoint_passphrase_allow_list_and_no_laundering(rig
     finally:
         for c in (s, u, x):
             c.close()
+
+
+def test_a_ground_station_behind_the_fcu_is_served_there_without_telemetry(rig_factory):
+    """PX4 forwarding a telemetry radio to its companion port: the ground
+    station's frames reach the daemon on the FCU link."""
+    rig = rig_factory()
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191 and m.get_srcSystem() == 1, "the daemon up")
+    radio = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.fcu_port}", source_system=255, source_component=190)
+    try:
+        alive = lambda: heartbeats(radio)
+        radio.mav.param_request_read_send(1, 191, b"ZETA_KP_X", -1)
+        pv = recv(radio, "PARAM_VALUE", 5, lambda m: m.param_id == "ZETA_KP_X", "PARAM_VALUE through the FCU link", tick=alive)
+        assert pv.get_srcComponent() == 191
+        radio.mav.command_long_send(1, 191, M.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+        recv(radio, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_REQUEST_MESSAGE and m.result == M.MAV_RESULT_ACCEPTED, tick=alive)
+        recv(radio, "AUTOPILOT_VERSION", 5, lambda m: m.get_srcComponent() == 191, tick=alive)
+        # The companion's telemetry still never goes to the FCU (PX4 could fuse the ODOMETRY).
+        end = time.monotonic() + 2
+        while time.monotonic() < end:
+            alive()
+            m = radio.recv_match(type=["ODOMETRY", "DEBUG_VECT"], blocking=True, timeout=0.2)
+            assert m is None, f"telemetry reached the FCU link: {m}"
+    finally:
+        radio.close()
