@@ -54,7 +54,7 @@ fn frames(c: &mut Criterion) {
         b.iter(|| {
             i = (i + 1) % signed.len();
             // Past the first lap every frame is a replay: still the full check.
-            let _ = v.check(black_box(&signed[i]), 0, 2_000_000);
+            let _ = v.check(black_box(&signed[i]), 2_000_000);
         })
     });
     let mut t = RouteTable::default();

@@ -153,6 +153,7 @@ pub struct ControlTask {
     after_ack: Vec<MavMessage>,
     /// A USER_1 waiting for the parameter service.
     param_done: Option<tokio::sync::oneshot::Receiver<bool>>,
+    param_op: Option<LongOp>,
     sup: Supervisor,
     phase: Phase,
     refgen: Option<ReferenceGenerator>,
@@ -233,6 +234,7 @@ impl ControlTask {
             telemetry_dirty: false,
             after_ack: Vec::new(),
             param_done: None,
+            param_op: None,
             sup: Supervisor::default(),
             phase: Phase::None,
             refgen: None,
@@ -560,12 +562,27 @@ impl ControlTask {
             return;
         }
         let result = self.execute(&c, t, st, req.from).await;
-        self.retries.record(key, confirmation, wall, result);
+        // Busy or failed: a retry should run it again.
+        if !matches!(
+            result,
+            MavResult::MAV_RESULT_TEMPORARILY_REJECTED | MavResult::MAV_RESULT_FAILED
+        ) {
+            self.retries.record(key, confirmation, wall, result);
+        }
         self.ack(c.command, result, 0, req.from).await;
         for m in std::mem::take(&mut self.after_ack) {
             self.to_gcs(m).await;
         }
-        if result == MavResult::MAV_RESULT_IN_PROGRESS {
+        if result == MavResult::MAV_RESULT_IN_PROGRESS && c.command == MavCmd::MAV_CMD_USER_1 {
+            // Its own slot: a selection never cancels a take-off or a landing.
+            self.param_op = Some(LongOp {
+                command: c.command,
+                key,
+                from: req.from,
+                reply: req.reply,
+                last_report: wall,
+            });
+        } else if result == MavResult::MAV_RESULT_IN_PROGRESS {
             if let Some(old) = self.long_op.take() {
                 // A new long operation supersedes the running one.
                 self.finish(old, MavResult::MAV_RESULT_CANCELLED).await;
@@ -593,15 +610,23 @@ impl ControlTask {
 
     /// IN_PROGRESS reports once a second, then the final result.
     async fn progress_long_op(&mut self, t: f64) {
-        let Some(op) = &self.long_op else { return };
-        let state = self.sup.state();
-        let outcome = match op.command {
-            MavCmd::MAV_CMD_USER_1 => match self.param_done.as_mut().map(|r| r.try_recv()) {
+        if self.param_op.is_some() {
+            let outcome = match self.param_done.as_mut().map(|r| r.try_recv()) {
                 Some(Ok(true)) => Some(MavResult::MAV_RESULT_ACCEPTED),
                 Some(Ok(false)) => Some(MavResult::MAV_RESULT_DENIED),
                 Some(Err(tokio::sync::oneshot::error::TryRecvError::Empty)) => None,
                 _ => Some(MavResult::MAV_RESULT_FAILED),
-            },
+            };
+            if let Some(r) = outcome {
+                if let Some(op) = self.param_op.take() {
+                    self.param_done = None;
+                    self.finish(op, r).await;
+                }
+            }
+        }
+        let Some(op) = &self.long_op else { return };
+        let state = self.sup.state();
+        let outcome = match op.command {
             MavCmd::MAV_CMD_NAV_TAKEOFF => match state {
                 State::TakingOff => None,
                 State::Hovering | State::Tracking | State::Holding => {
@@ -842,6 +867,15 @@ impl ControlTask {
                     c.command,
                     MavResult::MAV_RESULT_DENIED,
                     "not while tracking",
+                )
+                .await;
+        }
+        if self.param_op.is_some() {
+            return self
+                .refuse(
+                    c.command,
+                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                    "a selection is being saved",
                 )
                 .await;
         }

@@ -200,9 +200,12 @@ pub async fn start(
         } else {
             None
         };
-        links.push(router::Link::new(
-            &name, opened, is_fcu, i as u8, verifier, tlog,
-        ));
+        let mut link = router::Link::new(&name, opened, is_fcu, i as u8, verifier, tlog);
+        if is_fcu {
+            // Ground stations behind the FCU get the ground-station rules.
+            link.set_remote(Verifier::new(key.clone(), d.signing.gcs, allowed.clone()));
+        }
+        links.push(link);
     }
     drop(inbound_tx);
 

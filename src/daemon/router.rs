@@ -74,6 +74,9 @@ pub struct Link {
     peers: Vec<(SocketAddr, Instant)>,
     splitter: FrameSplitter,
     verifier: Verifier,
+    /// The FCU link's check of ground stations behind the FCU (the
+    /// ground-station policy and allow-list).
+    remote: Option<Verifier>,
     link_id: u8,
     tlog: Option<Tlog>,
     pub stats: LinkStats,
@@ -95,10 +98,28 @@ impl Link {
             peers: Vec::new(),
             splitter: FrameSplitter::default(),
             verifier,
+            remote: None,
             link_id,
             tlog,
             stats: LinkStats::default(),
         }
+    }
+
+    /// Signature drops of the link, ground stations behind the FCU included.
+    fn signature_counts(&self) -> aeromanip::mav::signing::SignatureCounts {
+        let mut c = self.verifier.counts;
+        if let Some(r) = &self.remote {
+            c.unsigned += r.counts.unsigned;
+            c.bad_signature += r.counts.bad_signature;
+            c.replay += r.counts.replay;
+            c.stale += r.counts.stale;
+            c.not_allowed += r.counts.not_allowed;
+        }
+        c
+    }
+
+    pub fn set_remote(&mut self, v: Verifier) {
+        self.remote = Some(v);
     }
 
     fn ports(&self, i: usize) -> Vec<Port> {
@@ -146,8 +167,8 @@ pub struct Router {
     clock_file: Option<PathBuf>,
     seq: u8,
     state: watch::Receiver<Snapshot>,
-    /// Something other than the vehicle was heard on the FCU link.
-    gcs_behind_fcu: bool,
+    /// When a ground station's heartbeat last came through the FCU link.
+    gcs_behind_fcu: Option<Instant>,
     started: Instant,
 }
 
@@ -202,7 +223,7 @@ impl Router {
             clock_file,
             seq: 0,
             state,
-            gcs_behind_fcu: false,
+            gcs_behind_fcu: None,
             started: Instant::now(),
         }
     }
@@ -280,7 +301,7 @@ impl Router {
             if let Some(t) = &mut l.tlog {
                 let _ = t.flush();
             }
-            let c = l.verifier.counts;
+            let c = l.signature_counts();
             tracing::info!(
                 link = %l.name,
                 rx = l.stats.rx,
@@ -336,16 +357,10 @@ impl Router {
         let us = unix_us();
         let sign_now = timestamp_from_unix_us(us);
         let port = self.links[li].port_of(li, m.peer);
-        let source = {
-            use std::hash::{Hash, Hasher};
-            let mut h = std::collections::hash_map::DefaultHasher::new();
-            m.peer.hash(&mut h);
-            h.finish()
-        };
         let mut known_peer = false;
         for f in frames {
             let l = &mut self.links[li];
-            if let Err(why) = l.verifier.check(&f, source, sign_now) {
+            if let Err(why) = l.verifier.check(&f, sign_now) {
                 let c = l.verifier.counts;
                 // The first of each kind is worth a line; the counts tell the rest.
                 if c.rejected() + c.not_allowed <= 3 {
@@ -356,7 +371,25 @@ impl Router {
             let is_fcu = l.is_fcu;
             let (sys, comp) = (f.system_id(), f.component_id());
             let own = *self.own_sys.lock().unwrap();
-            if !is_fcu && sys == own && self.vehicle_on_fcu_link(own) {
+            let own_known = self.shared.view.lock().unwrap().system_id.is_some();
+            // Another system on the FCU link is a ground station behind the
+            // FCU (PX4 forwarding a radio): it is checked like one.
+            let remote = is_fcu && own_known && sys != own;
+            if remote {
+                let l = &mut self.links[li];
+                if let Some(v) = &mut l.remote {
+                    if let Err(why) = v.check(&f, sign_now) {
+                        if v.counts.rejected() + v.counts.not_allowed <= 3 {
+                            tracing::warn!(link = %l.name, system = sys, component = comp, msg = f.message_id(), ?why, "frame from behind the FCU dropped");
+                        }
+                        continue;
+                    }
+                }
+            }
+            if !is_fcu
+                && sys == own
+                && (comp == COMPANION_COMPONENT || self.heard_on_fcu_link(own, comp))
+            {
                 // Our own vehicle's frames coming back on a ground-station
                 // link: a loop (or a spoofer). Never forwarded, never learnt.
                 let l = &mut self.links[li];
@@ -371,8 +404,12 @@ impl Router {
                 return;
             }
             known_peer = true;
-            let verified = f.is_signed() && self.links[li].verifier.policy().signs();
-            let f = f.stripped();
+            let policy = match (&self.links[li].remote, remote) {
+                (Some(v), true) => v.policy(),
+                _ => self.links[li].verifier.policy(),
+            };
+            let verified = f.is_signed() && policy.signs();
+            let f = if f.is_signed() { f.stripped() } else { f };
             let l = &mut self.links[li];
             l.stats.rx += 1;
             let msg = match f.decode() {
@@ -387,7 +424,9 @@ impl Router {
                 // SETUP_SIGNING carries a secret key: never written down.
                 let _ = t.write(us, &f.bytes);
             }
-            if is_fcu {
+            // The vehicle's own frames only: a forwarded heartbeat of another
+            // system must not become "the FCU".
+            if is_fcu && !remote {
                 let sample = {
                     let mut v = self.shared.view.lock().unwrap();
                     let first = v.system_id.is_none();
@@ -403,7 +442,11 @@ impl Router {
                 }
             }
             let own = self.own();
-            if !(sys == own && comp == COMPANION_COMPONENT) {
+            if is_fcu && !remote && self.shared.view.lock().unwrap().system_id.is_some() {
+                // The vehicle lives on the FCU link only, whatever was
+                // heard elsewhere before its first heartbeat.
+                self.table.claim(sys, comp, port);
+            } else if !(sys == own && comp == COMPANION_COMPONENT) {
                 self.table.learn(sys, comp, port);
             }
             let target = match (msg.target_system_id(), msg.target_component_id()) {
@@ -411,16 +454,23 @@ impl Router {
                 (None, _) => None,
             };
             let only_ours = target == Some((own, COMPANION_COMPONENT));
-            if is_fcu && sys != own && !self.gcs_behind_fcu {
-                // PX4 forwarding a telemetry radio to its companion port.
-                self.gcs_behind_fcu = true;
-                tracing::info!(
-                    system = sys,
-                    component = comp,
-                    "a ground station is heard through the FCU link: serving it there too"
-                );
+            if let (true, MavMessage::HEARTBEAT(h)) = (remote, &msg) {
+                if h.mavtype == MavType::MAV_TYPE_GCS {
+                    // PX4 forwarding a telemetry radio to its companion port.
+                    if self.gcs_behind_fcu.is_none() {
+                        tracing::info!(
+                            system = sys,
+                            component = comp,
+                            "a ground station is heard through the FCU link: serving it there too"
+                        );
+                    }
+                    self.gcs_behind_fcu = Some(now);
+                }
             }
-            self.serve(&msg, target, (sys, comp), li).await;
+            // The vehicle's own messages are not requests to us.
+            if !is_fcu || remote {
+                self.serve(&msg, target, (sys, comp), li).await;
+            }
             if !self.forward || only_ours || setup_signing {
                 continue;
             }
@@ -443,7 +493,7 @@ impl Router {
             }
             // No laundering: a frame that was not verified-signed (or from
             // the FCU) is not signed by us into a link that requires signing.
-            if !(is_fcu || verified) {
+            if !((is_fcu && !remote) || verified) {
                 let before = dests.len();
                 dests.retain(|(lj, _)| self.links[*lj].verifier.policy() != Policy::Require);
                 self.links[li].stats.dropped += (before - dests.len()) as u64;
@@ -452,12 +502,13 @@ impl Router {
         }
     }
 
-    /// Whether the vehicle has been heard on the FCU link.
-    fn vehicle_on_fcu_link(&self, own: u8) -> bool {
-        !self
-            .table
-            .destinations(None, Some((own, 0)), &self.fcu_ports())
-            .is_empty()
+    /// Whether (sys, comp) has been heard on the FCU link.
+    fn heard_on_fcu_link(&self, sys: u8, comp: u8) -> bool {
+        let fcu = self.fcu_ports();
+        self.table
+            .ports_of(sys, comp)
+            .iter()
+            .any(|p| fcu.contains(p))
     }
 
     /// Remember a udpin peer (after its first good frame); false when the
@@ -622,7 +673,10 @@ impl Router {
                 | MavMessage::STATUSTEXT(_)
                 | MavMessage::AUTOPILOT_VERSION(_)
         );
-        if protocol && self.gcs_behind_fcu {
+        let behind = self
+            .gcs_behind_fcu
+            .is_some_and(|t| t.elapsed() < PEER_TIMEOUT);
+        if protocol && behind {
             gcs.extend(self.fcu_ports());
         }
         let ports = match (m.target_system_id(), m.target_component_id()) {
@@ -690,7 +744,7 @@ impl Router {
         let ms = self.started.elapsed().as_millis() as u32;
         let mut vals = Vec::new();
         for (i, l) in self.links.iter().enumerate() {
-            let c = l.verifier.counts;
+            let c = l.signature_counts();
             vals.push((format!("L{i}RX"), l.stats.rx));
             vals.push((format!("L{i}TX"), l.stats.tx));
             vals.push((format!("L{i}BAD"), l.bad_frames()));

@@ -22,11 +22,20 @@ impl CommandKey {
     }
 }
 
-/// Remembers each sender's recent commands and their results.
+/// Remembers each sender's last command of each kind and its result.
+/// Only the last one counts: A, B, A from one sender is three commands.
 #[derive(Debug, Clone)]
 pub struct RetryFilter<R> {
     window: f64,
-    seen: HashMap<CommandKey, (f64, u8, R)>,
+    last: HashMap<((u8, u8), u32), Entry<R>>,
+}
+
+#[derive(Debug, Clone)]
+struct Entry<R> {
+    params: [u32; 7],
+    time: f64,
+    confirmation: u8,
+    result: R,
 }
 
 impl<R: Clone> RetryFilter<R> {
@@ -34,40 +43,55 @@ impl<R: Clone> RetryFilter<R> {
     pub fn new(window: f64) -> Self {
         RetryFilter {
             window,
-            seen: HashMap::new(),
+            last: HashMap::new(),
         }
     }
 
-    /// The earlier result if this is a retry of a command already handled.
-    /// `confirmation` is None for COMMAND_INT, which has no such field:
-    /// the same command within the window is then taken as a retry.
-    /// A copy with an equal, non-zero confirmation (one frame that arrived
-    /// over two routes) is a retry too.
+    /// The earlier result if this is a retry of the sender's last command
+    /// of this kind. `confirmation` is None for COMMAND_INT, which has no
+    /// such field: the same command again within the window is then a
+    /// retry. A copy with an equal, non-zero confirmation (one frame that
+    /// arrived over two routes) is a retry too.
     pub fn retry_of(&mut self, key: &CommandKey, confirmation: Option<u8>, now: f64) -> Option<R> {
-        self.seen.retain(|_, (t, _, _)| now - *t <= self.window);
-        let (t, c, r) = self.seen.get_mut(key)?;
+        let window = self.window;
+        self.last.retain(|_, e| now - e.time <= window);
+        let e = self.last.get_mut(&(key.from, key.command))?;
+        if e.params != key.params {
+            return None;
+        }
         let again = match confirmation {
             None => true,
-            Some(n) => n > *c || (n == *c && n > 0),
+            Some(n) => n > e.confirmation || (n == e.confirmation && n > 0),
         };
         if !again {
             return None;
         }
-        *t = now;
-        *c = confirmation.unwrap_or(*c);
-        Some(r.clone())
+        e.time = now;
+        e.confirmation = confirmation.unwrap_or(e.confirmation);
+        Some(e.result.clone())
     }
 
-    /// Record a command that was executed, with its (latest) result.
+    /// Record a command that was executed, with its (latest) result. A
+    /// result that should be tried again (busy, failed) is not recorded by
+    /// the caller, so a retry runs it again.
     pub fn record(&mut self, key: CommandKey, confirmation: Option<u8>, now: f64, result: R) {
-        self.seen
-            .insert(key, (now, confirmation.unwrap_or(0), result));
+        self.last.insert(
+            (key.from, key.command),
+            Entry {
+                params: key.params,
+                time: now,
+                confirmation: confirmation.unwrap_or(0),
+                result,
+            },
+        );
     }
 
     /// Update the result of a command still in progress.
     pub fn update(&mut self, key: &CommandKey, result: R) {
-        if let Some(e) = self.seen.get_mut(key) {
-            e.2 = result;
+        if let Some(e) = self.last.get_mut(&(key.from, key.command)) {
+            if e.params == key.params {
+                e.result = result;
+            }
         }
     }
 }
@@ -102,5 +126,12 @@ mod tests {
         f.record(ki, None, 30.0, "denied");
         assert_eq!(f.retry_of(&ki, None, 30.5), Some("denied"));
         assert_eq!(f.retry_of(&ki, None, 40.0), None);
+        // A, B, A from one sender: the third is a new command, not a retry of the first.
+        let a = CommandKey::new((255, 190), 211, [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        let b = CommandKey::new((255, 190), 211, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        f.record(a, None, 50.0, "closed");
+        assert_eq!(f.retry_of(&b, None, 50.5), None);
+        f.record(b, None, 50.5, "opened");
+        assert_eq!(f.retry_of(&a, None, 51.0), None);
     }
 }

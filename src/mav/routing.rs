@@ -30,6 +30,12 @@ impl<P: Copy + Eq + Hash> RouteTable<P> {
         }
     }
 
+    /// (system, component) lives on this port only (the vehicle, once
+    /// heard on the FCU link: earlier claims from elsewhere are dropped).
+    pub fn claim(&mut self, system: u8, component: u8, port: P) {
+        self.seen.insert((system, component), vec![port]);
+    }
+
     /// Forget every route through a port (a peer that went silent).
     pub fn forget_port(&mut self, port: P) {
         for v in self.seen.values_mut() {
@@ -119,6 +125,10 @@ mod tests {
         // A silent peer is forgotten.
         t.forget_port(1);
         assert!(t.destinations(Some(0), Some((255, 190)), &ports).is_empty());
+        // A claim replaces every other port of that id.
+        t.learn(1, 1, 2);
+        t.claim(1, 1, 0);
+        assert_eq!(t.ports_of(1, 1), &[0]);
         // Two ground stations with the same ids: both get what is addressed to them.
         t.learn(255, 190, 1);
         t.learn(255, 190, 2);

@@ -147,9 +147,10 @@ pub struct Verifier {
     key: Option<SigningKey>,
     policy: Policy,
     allowed: Option<Vec<u8>>,
-    /// Last timestamp per (source, system, component, link id); the source
-    /// tells apart peers of one link that use the same ids.
-    streams: HashMap<(u64, u8, u8, u8), u64>,
+    /// Last timestamp per (system, component, link id), as the spec keys
+    /// streams: a frame replayed from another address is still a replay.
+    /// (Two ground stations with the same ids must use different link ids.)
+    streams: HashMap<(u8, u8, u8), u64>,
     pub counts: SignatureCounts,
 }
 
@@ -170,10 +171,9 @@ impl Verifier {
         self.policy
     }
 
-    /// Accept or reject one frame from `source` (the caller's name for the
-    /// peer it came from); `now` is our signing clock.
-    pub fn check(&mut self, f: &RawFrame, source: u64, now: u64) -> Result<(), Rejection> {
-        let r = self.judge(f, source, now);
+    /// Accept or reject one frame; `now` is our signing clock.
+    pub fn check(&mut self, f: &RawFrame, now: u64) -> Result<(), Rejection> {
+        let r = self.judge(f, now);
         let c = &mut self.counts;
         match r {
             Ok(()) if f.is_signed() && self.policy.signs() => c.accepted_signed += 1,
@@ -187,7 +187,7 @@ impl Verifier {
         r
     }
 
-    fn judge(&mut self, f: &RawFrame, source: u64, now: u64) -> Result<(), Rejection> {
+    fn judge(&mut self, f: &RawFrame, now: u64) -> Result<(), Rejection> {
         if let Some(a) = &self.allowed {
             if !a.contains(&f.system_id()) {
                 return Err(Rejection::NotAllowed);
@@ -207,7 +207,7 @@ impl Verifier {
         if !key.verifies(f) {
             return Err(Rejection::BadSignature);
         }
-        let stream = (source, f.system_id(), f.component_id(), link);
+        let stream = (f.system_id(), f.component_id(), link);
         match self.streams.get(&stream) {
             Some(&last) if ts <= last => return Err(Rejection::Replay),
             None if ts + NEW_STREAM_WINDOW < now => return Err(Rejection::Stale),
@@ -300,31 +300,34 @@ mod tests {
         let now = 10_000_000;
         let mut v = Verifier::new(Some(k.clone()), Policy::Require, Some(vec![255]));
         let s1 = k.sign(&frame(255), 0, now);
-        assert_eq!(v.check(&s1, 0, now), Ok(()));
-        assert_eq!(v.check(&s1, 0, now), Err(Rejection::Replay));
-        assert_eq!(v.check(&frame(255), 0, now), Err(Rejection::Unsigned));
+        assert_eq!(v.check(&s1, now), Ok(()));
+        assert_eq!(v.check(&s1, now), Err(Rejection::Replay));
+        assert_eq!(v.check(&frame(255), now), Err(Rejection::Unsigned));
         let wrong = SigningKey::from_passphrase("nope").sign(&frame(255), 0, now + 1);
-        assert_eq!(v.check(&wrong, 0, now), Err(Rejection::BadSignature));
+        assert_eq!(v.check(&wrong, now), Err(Rejection::BadSignature));
         let old = k.sign(&frame(255), 1, now - NEW_STREAM_WINDOW - 1);
-        assert_eq!(v.check(&old, 0, now), Err(Rejection::Stale));
+        assert_eq!(v.check(&old, now), Err(Rejection::Stale));
         assert_eq!(
-            v.check(&k.sign(&frame(42), 0, now + 5), 0, now),
+            v.check(&k.sign(&frame(42), 0, now + 5), now),
             Err(Rejection::NotAllowed)
         );
-        assert_eq!(v.check(&k.sign(&frame(255), 0, now + 2), 0, now), Ok(()));
-        // Another peer with the same ids has a stream of its own.
-        assert_eq!(v.check(&k.sign(&frame(255), 0, now + 1), 7, now), Ok(()));
-        assert_eq!(v.counts.rejected(), 4);
+        assert_eq!(v.check(&k.sign(&frame(255), 0, now + 2), now), Ok(()));
+        // An older frame of the same stream is a replay, whoever resends it.
+        assert_eq!(
+            v.check(&k.sign(&frame(255), 0, now + 1), now),
+            Err(Rejection::Replay)
+        );
+        assert_eq!(v.counts.rejected(), 5);
         assert_eq!(v.counts.not_allowed, 1);
-        assert_eq!(v.counts.accepted_signed, 3);
+        assert_eq!(v.counts.accepted_signed, 2);
 
         let mut lax = Verifier::new(Some(k.clone()), Policy::AcceptUnsigned, None);
-        assert_eq!(lax.check(&frame(1), 0, now), Ok(()));
-        assert_eq!(lax.check(&wrong, 0, now), Err(Rejection::BadSignature));
+        assert_eq!(lax.check(&frame(1), now), Ok(()));
+        assert_eq!(lax.check(&wrong, now), Err(Rejection::BadSignature));
         // Without a key nothing is checked.
         let mut off = Verifier::new(None, Policy::Require, None);
         assert_eq!(off.policy(), Policy::Off);
-        assert_eq!(off.check(&wrong, 0, now), Ok(()));
+        assert_eq!(off.check(&wrong, now), Ok(()));
     }
 
     #[test]

@@ -119,11 +119,13 @@ def test_sigkill_mid_flight_makes_the_fcu_leave_offboard_and_hold(rig_factory):
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, "still armed, holding"
         # COM_OF_LOSS_T is 1 s; heartbeats come at 1 Hz.
         assert left < 1.0 + 1.2, left
-        # Holding: two seconds later (60 samples at 30 Hz) it is where it was.
+        # Holding: two seconds later (60 samples at 30 Hz) it is still in
+        # the air near where it was. The emulated FCU's own altitude loop
+        # sags a little after the switch (its hover throttle is a guess).
         z0 = recv(fcu, "LOCAL_POSITION_NED", 5).z
         for _ in range(60):
             z1 = recv(fcu, "LOCAL_POSITION_NED", 5).z
-        assert z0 < -0.5 and abs(z1 - z0) < 0.3, (z0, z1)
+        assert z0 < -0.5 and z1 < -0.5 and abs(z1 - z0) < 0.4, (z0, z1)
     finally:
         fcu.close()
 

@@ -5,6 +5,7 @@ pymavlink as every ground station."""
 import io
 import math
 import signal
+import socket
 import subprocess
 import time
 
@@ -369,12 +370,16 @@ def test_signing_accepts_signed_drops_unsigned_wrong_and_replayed(rig_factory, t
         send_raw(good)
         recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_USER_1, "the signed command's ACK")
         send_raw(good)
+        # The same bytes from another address are still a replay.
+        other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        other.sendto(good, gcs.destination_addr)
+        other.close()
         end = time.monotonic() + 1.5
         while time.monotonic() < end:
             m = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
             assert m is None or m.command != M.MAV_CMD_USER_1, "a replayed frame was run"
-        sig = recv(gcs, "NAMED_VALUE_INT", 5, lambda m: m.name == "L1SIG" and m.value >= 3, "3 rejections counted on the GCS link")
-        assert sig.value >= 3
+        sig = recv(gcs, "NAMED_VALUE_INT", 5, lambda m: m.name == "L1SIG" and m.value >= 4, "4 rejections counted on the GCS link")
+        assert sig.value >= 4
     finally:
         gcs.close()
     before_stop = int((time.time() - 1420070400) * 1e5)
@@ -464,28 +469,44 @@ def test_signing_policy_per_endpoint_passphrase_allow_list_and_no_laundering(rig
             c.close()
 
 
-def test_a_ground_station_behind_the_fcu_is_served_there_without_telemetry(rig_factory):
+def test_a_ground_station_behind_the_fcu_is_served_there_by_the_ground_station_rules(rig_factory, tmp_path):
     """PX4 forwarding a telemetry radio to its companion port: the ground
-    station's frames reach the daemon on the FCU link."""
+    station's frames reach the daemon on the FCU link, and meet the same
+    signing rules as on a ground-station endpoint."""
+    key = bytes(range(7, 39))
+    kfile = tmp_path / "signing.key"
+    kfile.write_text(key.hex())
     rig = rig_factory()
     rig.start_sitl()
-    rig.start_daemon()
-    gcs = rig.connect_gcs()
-    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191 and m.get_srcSystem() == 1, "the daemon up")
-    radio = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.fcu_port}", source_system=255, source_component=190)
+    rig.start_daemon(gcs=[f"udpin:127.0.0.1:{free_port()}"], extra=("--signing-key-file", str(kfile), "--signing", "require"))
+    radio = mavutil.mavlink_connection(f"udpout:127.0.0.1:{rig.fcu_port}", source_system=245, source_component=190)
     try:
         alive = lambda: heartbeats(radio)
+        # Give the daemon time to learn the vehicle on the FCU link.
+        recv(radio, "HEARTBEAT", 20, lambda m: m.get_srcSystem() == 1 and m.get_srcComponent() == 1, "the FCU's heartbeat", tick=alive)
+        # Unsigned from behind the FCU: the ground-station policy (require) drops it.
+        end = time.monotonic() + 2
+        while time.monotonic() < end:
+            alive()
+            radio.mav.param_request_read_send(1, 191, b"ZETA_KP_X", -1)
+            m = radio.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.3)
+            assert m is None, "an unsigned request from behind the FCU was served"
+        assert "frame from behind the FCU dropped" in rig.daemon.text()
+        # Answers come back under the FCU link's own policy (off here): unsigned.
+        radio.setup_signing(key, sign_outgoing=True, link_id=3, allow_unsigned_callback=lambda mav, msg_id: True)
         radio.mav.param_request_read_send(1, 191, b"ZETA_KP_X", -1)
-        pv = recv(radio, "PARAM_VALUE", 5, lambda m: m.param_id == "ZETA_KP_X", "PARAM_VALUE through the FCU link", tick=alive)
+        pv = recv(radio, "PARAM_VALUE", 5, lambda m: m.param_id == "ZETA_KP_X", "PARAM_VALUE through the FCU link",
+                  tick=lambda: (alive(), radio.mav.param_request_read_send(1, 191, b"ZETA_KP_X", -1)))
         assert pv.get_srcComponent() == 191
         radio.mav.command_long_send(1, 191, M.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
-        recv(radio, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_REQUEST_MESSAGE and m.result == M.MAV_RESULT_ACCEPTED, tick=alive)
+        ack = recv(radio, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_REQUEST_MESSAGE, tick=alive)
+        assert ack.result == M.MAV_RESULT_ACCEPTED and ack.target_system == 245
         recv(radio, "AUTOPILOT_VERSION", 5, lambda m: m.get_srcComponent() == 191, tick=alive)
         # The companion's telemetry still never goes to the FCU (PX4 could fuse the ODOMETRY).
         end = time.monotonic() + 2
         while time.monotonic() < end:
             alive()
-            m = radio.recv_match(type=["ODOMETRY", "DEBUG_VECT"], blocking=True, timeout=0.2)
+            m = radio.recv_match(type=["ODOMETRY", "DEBUG_VECT", "NAMED_VALUE_INT"], blocking=True, timeout=0.2)
             assert m is None, f"telemetry reached the FCU link: {m}"
     finally:
         radio.close()
