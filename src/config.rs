@@ -124,6 +124,10 @@ pub struct DaemonSettings {
     /// A .tlog is rotated when it reaches this size, MB.
     #[serde(default = "default_tlog_max_mb")]
     pub tlog_max_mb: f64,
+    /// A link's .tlogs in the log directory are kept under this total, MB,
+    /// the oldest deleted first; 0 keeps everything.
+    #[serde(default = "default_tlog_keep_mb")]
+    pub tlog_keep_mb: f64,
     /// Where the parameter file and the signing timestamps live (relative
     /// to this file's directory).
     #[serde(default = "default_state_dir")]
@@ -231,6 +235,9 @@ fn default_target_accel() -> f64 {
 }
 fn default_tlog_max_mb() -> f64 {
     64.0
+}
+fn default_tlog_keep_mb() -> f64 {
+    2048.0
 }
 fn default_state_dir() -> String {
     ".".into()
@@ -608,6 +615,17 @@ impl Config {
             1.0,
         );
         v.in_range_open_low("daemon.tlog_max_mb", d.tlog_max_mb, 0.0, 1e6);
+        v.in_range("daemon.tlog_keep_mb", d.tlog_keep_mb, 0.0, 1e9);
+        if d.tlog_keep_mb != 0.0 && d.tlog_keep_mb < d.tlog_max_mb {
+            v.fail(
+                "daemon.tlog_keep_mb",
+                d.tlog_keep_mb,
+                format!(
+                    "must be 0 (keep all) or at least daemon.tlog_max_mb ({})",
+                    d.tlog_max_mb
+                ),
+            );
+        }
         if d.trajectory_index > d.trajectories.len() {
             v.fail(
                 "daemon.trajectory_index",
@@ -1023,6 +1041,18 @@ mod tests {
             err.contains("limits.theta1_deg[1] = 179: needs a pulse of"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn a_tlog_total_below_one_file_is_refused() {
+        let err = with("tlog_keep_mb = 2048.0", "tlog_keep_mb = 10.0")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("daemon.tlog_keep_mb = 10: must be 0 (keep all) or at least daemon.tlog_max_mb (64)"),
+            "{err}"
+        );
+        assert!(with("tlog_keep_mb = 2048.0", "tlog_keep_mb = 0.0").is_ok());
     }
 
     #[test]

@@ -171,6 +171,7 @@ pub async fn start(
     let (inbound_tx, inbound_rx) = mpsc::channel(4096);
     let tlog_dir = opts.log_dir.clone();
     let tlog_max = (d.tlog_max_mb * 1e6) as u64;
+    let tlog_keep = (d.tlog_keep_mb * 1e6) as u64;
     let allowed =
         (!d.signing.allowed_systems.is_empty()).then(|| d.signing.allowed_systems.clone());
     let mut links = Vec::new();
@@ -193,7 +194,7 @@ pub async fn start(
         tracing::info!(link = %name, address = %addr, transport = %opened.description, signing = ?verifier.policy(), "link open");
         let tlog = if d.tlog {
             Some(
-                tlog::Tlog::create(&tlog_dir, &name, tlog_max).with_context(|| {
+                tlog::Tlog::create(&tlog_dir, &name, tlog_max, tlog_keep).with_context(|| {
                     format!("{}: cannot create the {name} tlog", tlog_dir.display())
                 })?,
             )

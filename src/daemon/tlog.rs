@@ -2,7 +2,10 @@
 //! record an 8-byte big-endian Unix time in µs, then the frame as sent,
 //! signature removed). pymavlink, MAVExplorer and QGC read them. A file is
 //! rotated to the next index when it reaches the size limit; a new run
-//! starts after the files an earlier one left.
+//! starts after the files an earlier one left. A companion's storage is
+//! small and runs share one log directory, so a link's older files are
+//! deleted, oldest first, to keep its logs under a total (mavlink-router's
+//! MaxLogFiles idea, counted in bytes).
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -15,6 +18,9 @@ pub struct Tlog {
     out: BufWriter<File>,
     size: u64,
     max: u64,
+    /// Total bytes this link's files may take, the open one counted full;
+    /// 0 keeps everything.
+    keep: u64,
     pub records: u64,
 }
 
@@ -23,31 +29,73 @@ impl Tlog {
         dir.join(format!("{stem}-{index:03}.tlog"))
     }
 
-    /// A new log after any left by earlier runs in `dir` (never overwritten).
-    pub fn create(dir: &Path, stem: &str, max_bytes: u64) -> std::io::Result<Tlog> {
+    /// A new log after any left by earlier runs in `dir` (never
+    /// overwritten); older files of this link beyond `keep_bytes` in all
+    /// are deleted first.
+    pub fn create(
+        dir: &Path,
+        stem: &str,
+        max_bytes: u64,
+        keep_bytes: u64,
+    ) -> std::io::Result<Tlog> {
         std::fs::create_dir_all(dir)?;
-        let prefix = format!("{stem}-");
-        let mut index = 0;
-        for e in std::fs::read_dir(dir)? {
-            let name = e?.file_name().to_string_lossy().into_owned();
-            if let Some(n) = name
-                .strip_prefix(&prefix)
-                .and_then(|r| r.strip_suffix(".tlog"))
-                .and_then(|n| n.parse::<u32>().ok())
-            {
-                index = index.max(n + 1);
-            }
-        }
+        let index = Self::existing(dir, stem)?
+            .last()
+            .map_or(0, |&(n, _, _)| n + 1);
         let path = Self::path_of(dir, stem, index);
-        Ok(Tlog {
+        let t = Tlog {
             dir: dir.to_path_buf(),
             stem: stem.to_string(),
             index,
             out: BufWriter::with_capacity(64 * 1024, File::create(path)?),
             size: 0,
             max: max_bytes.max(1024),
+            keep: keep_bytes,
             records: 0,
-        })
+        };
+        t.prune()?;
+        Ok(t)
+    }
+
+    /// This link's files in `dir`: (index, path, bytes), by index.
+    fn existing(dir: &Path, stem: &str) -> std::io::Result<Vec<(u32, PathBuf, u64)>> {
+        let prefix = format!("{stem}-");
+        let mut found = Vec::new();
+        for e in std::fs::read_dir(dir)? {
+            let e = e?;
+            let name = e.file_name().to_string_lossy().into_owned();
+            if let Some(n) = name
+                .strip_prefix(&prefix)
+                .and_then(|r| r.strip_suffix(".tlog"))
+                .and_then(|n| n.parse::<u32>().ok())
+            {
+                found.push((n, e.path(), e.metadata()?.len()));
+            }
+        }
+        found.sort_unstable_by_key(|&(n, _, _)| n);
+        Ok(found)
+    }
+
+    /// Deletes this link's oldest closed files until they and the open one,
+    /// counted at its full size, fit in `keep`.
+    fn prune(&self) -> std::io::Result<()> {
+        if self.keep == 0 {
+            return Ok(());
+        }
+        let old: Vec<_> = Self::existing(&self.dir, &self.stem)?
+            .into_iter()
+            .filter(|&(n, _, _)| n < self.index)
+            .collect();
+        let mut total: u64 = self.max + old.iter().map(|&(_, _, b)| b).sum::<u64>();
+        for (_, path, bytes) in old {
+            if total <= self.keep {
+                break;
+            }
+            std::fs::remove_file(&path)?;
+            total -= bytes;
+            tracing::info!(file = %path.display(), bytes, keep = self.keep, "tlog deleted to keep the link's logs under the limit");
+        }
+        Ok(())
     }
 
     pub fn path(&self) -> PathBuf {
@@ -62,6 +110,7 @@ impl Tlog {
             self.out = BufWriter::with_capacity(64 * 1024, File::create(self.path())?);
             self.size = 0;
             tracing::info!(file = %self.path().display(), "tlog rotated");
+            self.prune()?;
         }
         self.out.write_all(&unix_us.to_be_bytes())?;
         self.out.write_all(frame)?;
@@ -94,7 +143,7 @@ mod tests {
             &status_text(MavSeverity::MAV_SEVERITY_INFO, "logged"),
         );
         let per = 8 + f.bytes.len() as u64;
-        let mut t = Tlog::create(dir.path(), "gcs0", 1024).unwrap();
+        let mut t = Tlog::create(dir.path(), "gcs0", 1024, 0).unwrap();
         let n = 2 * (1024 / per) + 3;
         for i in 0..n {
             t.write(1_700_000_000_000_000 + i, &f.bytes).unwrap();
@@ -115,8 +164,51 @@ mod tests {
         }
         assert_eq!(total, n);
         // A second run's log starts after the first run's files.
-        let t2 = Tlog::create(dir.path(), "gcs0", 1024).unwrap();
+        let t2 = Tlog::create(dir.path(), "gcs0", 1024, 0).unwrap();
         assert_eq!(t2.path(), Tlog::path_of(dir.path(), "gcs0", 3));
         assert!(Tlog::path_of(dir.path(), "gcs0", 0).exists());
+    }
+
+    fn frame() -> Vec<u8> {
+        let h = MavHeader {
+            system_id: 1,
+            component_id: 191,
+            sequence: 0,
+        };
+        encode_frame(h, &status_text(MavSeverity::MAV_SEVERITY_INFO, "kept")).bytes
+    }
+
+    fn indices(dir: &Path, stem: &str) -> Vec<u32> {
+        Tlog::existing(dir, stem)
+            .unwrap()
+            .into_iter()
+            .map(|(n, _, _)| n)
+            .collect()
+    }
+
+    #[test]
+    fn a_links_old_files_are_deleted_oldest_first_to_keep_the_total() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = frame();
+        // Room for three files of 1 kB: the open one and the two newest.
+        let mut t = Tlog::create(dir.path(), "fcu", 1024, 3 * 1024).unwrap();
+        let per = 8 + f.len() as u64;
+        for i in 0..(6 * (1024 / per)) {
+            t.write(i, &f).unwrap();
+        }
+        t.flush().unwrap();
+        assert_eq!(t.index, 5);
+        assert_eq!(indices(dir.path(), "fcu"), vec![3, 4, 5]);
+        // Another link's files in the same directory are not this link's.
+        std::fs::write(dir.path().join("gcs0-000.tlog"), vec![0u8; 4096]).unwrap();
+        // A new run: the open file counted full, two old ones fit.
+        let t2 = Tlog::create(dir.path(), "fcu", 1024, 3 * 1024).unwrap();
+        assert_eq!(t2.path(), Tlog::path_of(dir.path(), "fcu", 6));
+        assert_eq!(indices(dir.path(), "fcu"), vec![4, 5, 6]);
+        assert_eq!(indices(dir.path(), "gcs0"), vec![0]);
+        // Limit 0 keeps everything.
+        let t3 = Tlog::create(dir.path(), "fcu", 1024, 0).unwrap();
+        assert_eq!(t3.index, 7);
+        assert_eq!(indices(dir.path(), "fcu"), vec![4, 5, 6, 7]);
     }
 }

@@ -320,6 +320,14 @@ def test_streamed_targets_move_the_end_effector_and_unreachable_ones_are_refused
     assert ack.result == M.MAV_RESULT_DENIED
     ack, _ = command(gcs, M.MAV_CMD_DO_SET_SERVO, (0, 1600, 0, 0, 0, 0, 0))
     assert ack.result == M.MAV_RESULT_DENIED
+    # A nominal inertia is the observers' model: not changed in the air. The
+    # answer is the value in force, and the reason is told.
+    mn = read_param(gcs, "ZETA_MN_X").param_value
+    ans, texts = set_param(gcs, "ZETA_MN_X", mn * 1.5)
+    assert math.isclose(ans.param_value, mn, rel_tol=1e-6), (ans.param_value, mn)
+    if not any("ground" in t for t in texts):
+        recv(gcs, "STATUSTEXT", 3, lambda m: "ground" in m.text, "the in-flight refusal's reason")
+    assert math.isclose(read_param(gcs, "ZETA_MN_X").param_value, mn, rel_tol=1e-6)
     ack, _ = command(gcs, M.MAV_CMD_NAV_LAND)
     assert ack.result == M.MAV_RESULT_IN_PROGRESS
 
