@@ -5,6 +5,10 @@ ground station reading everything. Prints the daemon's CPU share and RSS.
 
     cargo build --release --workspace
     .venv/bin/python scripts/soak.py 600        # seconds (default 300)
+
+AEROMANIP_SOAK_WRAP puts a command in front of the daemon, e.g.
+AEROMANIP_SOAK_WRAP="heaptrack -o /tmp/daemon" to see where memory goes
+(the CPU figure is then the wrapper's, not the daemon's).
 """
 
 import os
@@ -41,7 +45,8 @@ def main():
         if time.monotonic() > end:
             sys.exit("the SITL did not start")
         time.sleep(0.1)
-    daemon = subprocess.Popen([os.path.join(BIN, "aeromanip"), "run", "--fcu", f"udpin:127.0.0.1:{fcu}",
+    wrap = os.environ.get("AEROMANIP_SOAK_WRAP", "").split()
+    daemon = subprocess.Popen(wrap + [os.path.join(BIN, "aeromanip"), "run", "--fcu", f"udpin:127.0.0.1:{fcu}",
                                "--gcs", f"udpout:127.0.0.1:{gcs}", "--servo-port", f"{d}/ssc32",
                                "--log-dir", f"{d}/daemon", "--state-dir", f"{d}/state"],
                               cwd=REPO, stdout=open(f"{d}/daemon.log", "w"), stderr=subprocess.STDOUT)

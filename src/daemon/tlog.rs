@@ -53,7 +53,7 @@ impl Tlog {
             keep: keep_bytes,
             records: 0,
         };
-        t.prune()?;
+        t.prune();
         Ok(t)
     }
 
@@ -77,25 +77,37 @@ impl Tlog {
     }
 
     /// Deletes this link's oldest closed files until they and the open one,
-    /// counted at its full size, fit in `keep`.
-    fn prune(&self) -> std::io::Result<()> {
+    /// counted at its full size, fit in `keep`. Best effort: a file that
+    /// cannot be listed or deleted is reported and recording goes on.
+    fn prune(&self) {
         if self.keep == 0 {
-            return Ok(());
+            return;
         }
-        let old: Vec<_> = Self::existing(&self.dir, &self.stem)?
-            .into_iter()
-            .filter(|&(n, _, _)| n < self.index)
-            .collect();
+        let old: Vec<_> = match Self::existing(&self.dir, &self.stem) {
+            Ok(found) => found
+                .into_iter()
+                .filter(|&(n, _, _)| n < self.index)
+                .collect(),
+            Err(e) => {
+                tracing::warn!(dir = %self.dir.display(), error = %e, "tlog directory not listed; old logs not deleted");
+                return;
+            }
+        };
         let mut total: u64 = self.max + old.iter().map(|&(_, _, b)| b).sum::<u64>();
         for (_, path, bytes) in old {
             if total <= self.keep {
                 break;
             }
-            std::fs::remove_file(&path)?;
-            total -= bytes;
-            tracing::info!(file = %path.display(), bytes, keep = self.keep, "tlog deleted to keep the link's logs under the limit");
+            match std::fs::remove_file(&path) {
+                Ok(()) => {
+                    total -= bytes;
+                    tracing::info!(file = %path.display(), bytes, keep = self.keep, "tlog deleted to keep the link's logs under the limit");
+                }
+                Err(e) => {
+                    tracing::warn!(file = %path.display(), error = %e, "old tlog not deleted")
+                }
+            }
         }
-        Ok(())
     }
 
     pub fn path(&self) -> PathBuf {
@@ -110,7 +122,7 @@ impl Tlog {
             self.out = BufWriter::with_capacity(64 * 1024, File::create(self.path())?);
             self.size = 0;
             tracing::info!(file = %self.path().display(), "tlog rotated");
-            self.prune()?;
+            self.prune();
         }
         self.out.write_all(&unix_us.to_be_bytes())?;
         self.out.write_all(frame)?;
