@@ -102,7 +102,9 @@ struct LongOp {
     key: CommandKey,
     from: (u8, u8),
     reply: Option<tokio::sync::oneshot::Sender<MavResult>>,
+    /// When progress was last reported: wall clock and control clock.
     last_report: f64,
+    last_report_t: f64,
 }
 
 /// Tick timing over the last telemetry period.
@@ -581,6 +583,7 @@ impl ControlTask {
                 from: req.from,
                 reply: req.reply,
                 last_report: wall,
+                last_report_t: t,
             });
         } else if result == MavResult::MAV_RESULT_IN_PROGRESS {
             if let Some(old) = self.long_op.take() {
@@ -593,6 +596,7 @@ impl ControlTask {
                 from: req.from,
                 reply: req.reply,
                 last_report: wall,
+                last_report_t: t,
             });
         } else if let Some(r) = req.reply {
             let _ = r.send(result);
@@ -646,7 +650,10 @@ impl ControlTask {
                 let op = self.long_op.take().unwrap();
                 self.finish(op, r).await;
             }
-            None if wall - op.last_report >= 1.0 => {
+            // Every second of wall time, so a ground station knows the
+            // command lives, and every second of flight, so a lockstep run
+            // reports as a real-time one does however fast it goes.
+            None if wall - op.last_report >= 1.0 || t - op.last_report_t >= 1.0 => {
                 let progress = match &self.phase {
                     Phase::Takeoff { path, t0: Some(t0) } => {
                         (100.0 * (t - t0) / path.duration()).clamp(0.0, 99.0) as u8
@@ -658,6 +665,7 @@ impl ControlTask {
                 let (command, from) = (op.command, op.from);
                 if let Some(op) = self.long_op.as_mut() {
                     op.last_report = wall;
+                    op.last_report_t = t;
                 }
                 self.ack(command, MavResult::MAV_RESULT_IN_PROGRESS, progress, from)
                     .await;
