@@ -535,8 +535,18 @@ impl Router {
     /// runs on: answered here, not forwarded.
     async fn refuse_interval(&mut self, id: u32, to: (u8, u8)) {
         tracing::warn!(message = id, from = ?to, "SET_MESSAGE_INTERVAL for a control stream refused");
+        self.refuse(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            to,
+            &format!("message {id}: the companion sets its rate"),
+        )
+        .await;
+    }
+
+    /// A command the router answers itself: DENIED, and why in a STATUSTEXT.
+    async fn refuse(&mut self, command: MavCmd, to: (u8, u8), why: &str) {
         let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            command,
             result: MavResult::MAV_RESULT_DENIED,
             progress: 0,
             result_param2: 0,
@@ -544,10 +554,7 @@ impl Router {
             target_component: to.1,
         });
         self.send_own_to_gcs(&ack).await;
-        let text = aeromanip::mav::status_text(
-            MavSeverity::MAV_SEVERITY_WARNING,
-            &format!("message {id}: the companion sets its rate"),
-        );
+        let text = aeromanip::mav::status_text(MavSeverity::MAV_SEVERITY_WARNING, why);
         self.send_own_to_gcs(&text).await;
     }
 
@@ -582,6 +589,24 @@ impl Router {
             }
             None => false,
         };
+        // The companion's telemetry never goes toward the FCU (PX4 could
+        // fuse its ODOMETRY as the vehicle's), so a ground station behind
+        // the FCU that asks for it is told no, not ACCEPTED and sent nothing.
+        let request = match msg {
+            MavMessage::COMMAND_LONG(c) => Some((c.command, c.param1)),
+            MavMessage::COMMAND_INT(c) => Some((c.command, c.param1)),
+            _ => None,
+        };
+        if let Some((MavCmd::MAV_CMD_REQUEST_MESSAGE, id)) = request {
+            let protocol = matches!(id as u32, 0 | 148) && id.fract() == 0.0;
+            if to_us(target, false) && self.links[li].is_fcu && !protocol {
+                tracing::warn!(message = id, from = ?from, "REQUEST_MESSAGE for telemetry from behind the FCU refused");
+                let why = format!("message {id}: telemetry goes to GCS links only");
+                self.refuse(MavCmd::MAV_CMD_REQUEST_MESSAGE, from, &why)
+                    .await;
+                return;
+            }
+        }
         let full = match msg {
             MavMessage::COMMAND_LONG(c) if to_us(target, false) => self
                 .out

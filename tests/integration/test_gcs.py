@@ -510,6 +510,11 @@ def test_a_ground_station_behind_the_fcu_is_served_there_by_the_ground_station_r
         ack = recv(radio, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_REQUEST_MESSAGE, tick=alive)
         assert ack.result == M.MAV_RESULT_ACCEPTED and ack.target_system == 245
         recv(radio, "AUTOPILOT_VERSION", 5, lambda m: m.get_srcComponent() == 191, tick=alive)
+        # Its telemetry is not sent this way, so asking for it is denied, with the reason.
+        radio.mav.command_long_send(1, 191, M.MAV_CMD_REQUEST_MESSAGE, 0, 331, 0, 0, 0, 0, 0, 0)
+        ack = recv(radio, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_REQUEST_MESSAGE, tick=alive)
+        assert ack.result == M.MAV_RESULT_DENIED and ack.target_system == 245
+        recv(radio, "STATUSTEXT", 5, lambda m: "message 331" in m.text, "the reason", tick=alive)
         # The companion's telemetry still never goes to the FCU (PX4 could fuse the ODOMETRY).
         end = time.monotonic() + 2
         while time.monotonic() < end:
