@@ -901,6 +901,14 @@ mod tests {
         Config::from_toml_str(&EMBEDDED_PELICAN.replacen(replace, by, 1), "test.toml")
     }
 
+    /// The error a changed embedded config is refused with.
+    fn refused(replace: &str, by: &str) -> String {
+        match with(replace, by) {
+            Ok(_) => panic!("{replace:?} → {by:?} was accepted"),
+            Err(e) => e.to_string(),
+        }
+    }
+
     #[test]
     fn ground_station_links_take_an_address_a_list_or_tables() {
         let c = with(
@@ -923,33 +931,25 @@ mod tests {
             one.daemon.gcs,
             vec![GcsLink::new("udpbcast:255.255.255.255:14550")]
         );
-        let bad = with(
+        let bad = refused(
             r#"gcs = ["udpout:127.0.0.1:14550"]"#,
             r#"gcs = ["tcp:1.2.3.4:5"]"#,
-        )
-        .unwrap_err()
-        .to_string();
+        );
         assert!(
             bad.contains("daemon.gcs[0]") && bad.contains("tcp:1.2.3.4:5"),
             "{bad}"
         );
-        let both = with(
+        let both = refused(
             "# passphrase = \"…\"",
             "passphrase = \"x\"\nkey_file = \"k\"",
-        )
-        .unwrap_err()
-        .to_string();
+        );
         assert!(both.contains("not both"), "{both}");
-        let unknown = with("fcu = \"off\"", "fcu = \"sometimes\"")
-            .unwrap_err()
-            .to_string();
+        let unknown = refused("fcu = \"off\"", "fcu = \"sometimes\"");
         assert!(unknown.contains("sometimes"), "{unknown}");
-        let index = with(
+        let index = refused(
             "target_speed = 0.3",
             "trajectory_index = 5\ntarget_speed = 0.3",
-        )
-        .unwrap_err()
-        .to_string();
+        );
         assert!(
             index.contains("daemon.trajectory_index") && index.contains("only 2"),
             "{index}"
@@ -968,7 +968,7 @@ mod tests {
 
     #[test]
     fn negative_mass_names_file_line_key_and_value() {
-        let err = with("mass = 1.0", "mass = -1.0").unwrap_err().to_string();
+        let err = refused("mass = 1.0", "mass = -1.0");
         let line = EMBEDDED_PELICAN
             .lines()
             .position(|l| l.starts_with("mass = 1.0"))
@@ -1001,42 +1001,34 @@ mod tests {
 
     #[test]
     fn unknown_and_missing_keys_are_refused() {
-        let err = with("mass = 1.0", "mass = 1.0\nmas = 2.0")
-            .unwrap_err()
-            .to_string();
+        let err = refused("mass = 1.0", "mass = 1.0\nmas = 2.0");
         assert!(err.contains("unknown field `mas`"), "{err}");
         assert!(err.contains("test.toml"), "{err}");
         let line = EMBEDDED_PELICAN
             .lines()
             .find(|l| l.starts_with("rotor_inertia"))
             .unwrap();
-        let err = with(&format!("{line}\n"), "").unwrap_err().to_string();
+        let err = refused(&format!("{line}\n"), "");
         assert!(err.contains("missing field `rotor_inertia`"), "{err}");
     }
 
     #[test]
     fn non_finite_and_impossible_inertia_are_refused() {
-        let err = with("gravity = 9.81", "gravity = nan")
-            .unwrap_err()
-            .to_string();
+        let err = refused("gravity = 9.81", "gravity = nan");
         assert!(
             err.contains("environment.gravity = NaN: must be a finite number"),
             "{err}"
         );
-        let err = with(
+        let err = refused(
             "inertia = [13.215e-3, 12.522e-3, 23.527e-3]",
             "inertia = [13.215e-3, 2.522e-3, 23.527e-3]",
-        )
-        .unwrap_err()
-        .to_string();
+        );
         assert!(err.contains("vehicle.inertia[2]"), "{err}");
     }
 
     #[test]
     fn joint_limit_outside_servo_travel_is_refused() {
-        let err = with("theta1_deg = [10.0, 170.0]", "theta1_deg = [10.0, 179.0]")
-            .unwrap_err()
-            .to_string();
+        let err = refused("theta1_deg = [10.0, 170.0]", "theta1_deg = [10.0, 179.0]");
         assert!(
             err.contains("limits.theta1_deg[1] = 179: needs a pulse of"),
             "{err}"
@@ -1045,9 +1037,7 @@ mod tests {
 
     #[test]
     fn a_tlog_total_below_one_file_is_refused() {
-        let err = with("tlog_keep_mb = 2048.0", "tlog_keep_mb = 10.0")
-            .unwrap_err()
-            .to_string();
+        let err = refused("tlog_keep_mb = 2048.0", "tlog_keep_mb = 10.0");
         assert!(
             err.contains("daemon.tlog_keep_mb = 10: must be 0 (keep all) or at least daemon.tlog_max_mb (64)"),
             "{err}"

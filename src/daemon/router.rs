@@ -14,7 +14,7 @@ use aeromanip::mav::routing::RouteTable;
 use aeromanip::mav::signing::{timestamp_from_unix_us, Policy, SigningClock, SigningKey, Verifier};
 use aeromanip::mav::{MavHeader, MavMessage, COMPANION_COMPONENT};
 use mavlink::dialects::common::*;
-use mavlink::Message;
+use mavlink::{Message, MessageData};
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -37,6 +37,16 @@ const HIGH_RATE: [u32; 8] = [30, 31, 32, 83, 105, 116, 245, 331];
 /// Streams the control loop asks of the FCU (ATTITUDE, LOCAL_POSITION_NED,
 /// HIGHRES_IMU, EXTENDED_SYS_STATE).
 const CONTROL_STREAMS: [u32; 4] = [30, 32, 105, 245];
+/// The companion's messages that also go toward the FCU while a ground
+/// station talks to us through it. Never its telemetry: PX4 could take the
+/// end-effector's ODOMETRY for the vehicle's.
+const TOWARD_FCU: [u32; 5] = [
+    HEARTBEAT_DATA::ID,
+    PARAM_VALUE_DATA::ID,
+    COMMAND_ACK_DATA::ID,
+    AUTOPILOT_VERSION_DATA::ID,
+    STATUSTEXT_DATA::ID,
+];
 
 /// The message id if `m` is a ground station's SET_MESSAGE_INTERVAL for one
 /// of the control streams.
@@ -589,17 +599,16 @@ impl Router {
             }
             None => false,
         };
-        // The companion's telemetry never goes toward the FCU (PX4 could
-        // fuse its ODOMETRY as the vehicle's), so a ground station behind
-        // the FCU that asks for it is told no, not ACCEPTED and sent nothing.
+        // A ground station behind the FCU asking for a message that never
+        // goes that way is told no, not ACCEPTED and sent nothing.
         let request = match msg {
             MavMessage::COMMAND_LONG(c) => Some((c.command, c.param1)),
             MavMessage::COMMAND_INT(c) => Some((c.command, c.param1)),
             _ => None,
         };
         if let Some((MavCmd::MAV_CMD_REQUEST_MESSAGE, id)) = request {
-            let protocol = matches!(id as u32, 0 | 148) && id.fract() == 0.0;
-            if to_us(target, false) && self.links[li].is_fcu && !protocol {
+            let sent_there = id.fract() == 0.0 && TOWARD_FCU.contains(&(id as u32));
+            if to_us(target, false) && self.links[li].is_fcu && !sent_there {
                 tracing::warn!(message = id, from = ?from, "REQUEST_MESSAGE for telemetry from behind the FCU refused");
                 let why = format!("message {id}: telemetry goes to GCS links only");
                 self.refuse(MavCmd::MAV_CMD_REQUEST_MESSAGE, from, &why)
@@ -690,14 +699,7 @@ impl Router {
     async fn send_own_to_gcs(&mut self, m: &MavMessage) {
         let f = self.own_frame(m);
         let mut gcs = self.gcs_ports();
-        let protocol = matches!(
-            m,
-            MavMessage::HEARTBEAT(_)
-                | MavMessage::COMMAND_ACK(_)
-                | MavMessage::PARAM_VALUE(_)
-                | MavMessage::STATUSTEXT(_)
-                | MavMessage::AUTOPILOT_VERSION(_)
-        );
+        let protocol = TOWARD_FCU.contains(&m.message_id());
         let behind = self
             .gcs_behind_fcu
             .is_some_and(|t| t.elapsed() < PEER_TIMEOUT);
