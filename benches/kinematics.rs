@@ -5,9 +5,8 @@
 use aeromanip::config::{Config, TrackerMethod};
 use aeromanip::kinematics::{fk, solve_ik, ArmGeometry, IkHint, Q8};
 use aeromanip::tracker::{Tracker, TrackerParams};
-use aeromanip::trajectory::load_trajectory;
+use aeromanip::trajectory::parse_trajectory;
 use criterion::{black_box, criterion_group, criterion_main, BatchSize, Criterion};
-use std::path::Path;
 
 fn kinematics(c: &mut Criterion) {
     let g = ArmGeometry::PELICAN;
@@ -31,8 +30,9 @@ fn kinematics(c: &mut Criterion) {
     });
 
     let cfg = Config::embedded();
-    let traj = load_trajectory(
-        &Path::new(env!("CARGO_MANIFEST_DIR")).join("config/trajectories/helix.toml"),
+    let traj = parse_trajectory(
+        include_str!("../config/trajectories/helix.toml"),
+        "helix.toml",
     )
     .unwrap();
     for (name, method) in [

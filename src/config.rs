@@ -7,7 +7,6 @@
 use crate::kinematics::ArmGeometry;
 use serde::Deserialize;
 use std::fmt;
-use std::path::Path;
 
 /// The configuration shipped with the binary (`config/pelican.toml`).
 pub const EMBEDDED_PELICAN: &str = include_str!("../config/pelican.toml");
@@ -403,15 +402,6 @@ impl Config {
         }
     }
 
-    /// Read and validate a file.
-    pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
-            file: path.display().to_string(),
-            message: e.to_string(),
-        })?;
-        Self::from_toml_str(&text, &path.display().to_string())
-    }
-
     /// The configuration compiled into the binary.
     pub fn embedded() -> Config {
         Self::from_toml_str(EMBEDDED_PELICAN, "<embedded config/pelican.toml>")
@@ -693,14 +683,6 @@ pub struct GainsFile {
 }
 
 impl GainsFile {
-    pub fn from_file(path: &Path) -> Result<GainsFile, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
-            file: path.display().to_string(),
-            message: e.to_string(),
-        })?;
-        Self::from_toml_str(&text, &path.display().to_string())
-    }
-
     pub fn from_toml_str(text: &str, origin: &str) -> Result<GainsFile, ConfigError> {
         let g: GainsFile = toml::from_str(text).map_err(|e| ConfigError::Parse {
             file: origin.to_string(),
@@ -738,8 +720,6 @@ pub struct Problem {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{file}: cannot read: {message}")]
-    Io { file: String, message: String },
     #[error("{file}: {message}")]
     Parse { file: String, message: String },
     #[error("{}", format_problems(file, problems))]
@@ -1063,14 +1043,15 @@ mod tests {
 
     #[test]
     fn shipped_gains_files_load_and_a_bad_one_names_its_line() {
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gains");
-        let t2 = GainsFile::from_file(&dir.join("table2.toml")).unwrap();
+        let t2 = GainsFile::from_toml_str(include_str!("../config/gains/table2.toml"), "table2")
+            .unwrap();
         // Table II in its own file is the vehicle file's [control], unchanged.
         assert_eq!(
             format!("{:?}", t2.control),
             format!("{:?}", Config::embedded().control)
         );
-        let fast = GainsFile::from_file(&dir.join("dob_1khz.toml")).unwrap();
+        let fast =
+            GainsFile::from_toml_str(include_str!("../config/gains/dob_1khz.toml"), "dob").unwrap();
         assert_eq!(fast.rate_hz, 1000.0);
         let text = "name = \"x\"\nrate_hz = 1000.0\n[control]\nmn_zeta = [1.0, 1.0, 1.0, 0.1, 0.1, 0.1]\nkp_zeta = [3.0, 3.0, 10.0, 3.0, 3.0, 3.0]\nkd_zeta = [1.5, 1.5, 5.0, 3.0, 3.0, -3.0]\nmn_sigma = [0.5, 0.5]\nkp_sigma = [10.0, 10.0]\nkd_sigma = [7.0, 7.0]\ndob_bandwidth = [10.0, 10.0, 10.0, 100.0, 100.0, 100.0, 100.0, 100.0]\n";
         let e = GainsFile::from_toml_str(text, "g.toml")

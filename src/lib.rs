@@ -9,6 +9,7 @@
 pub mod config;
 pub mod control;
 pub mod dry_run;
+pub mod flight;
 pub mod frames;
 pub mod kinematics;
 pub mod mav;

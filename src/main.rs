@@ -2,6 +2,7 @@
 
 mod cli;
 mod daemon;
+mod files;
 
 use clap::Parser;
 use std::process::ExitCode;

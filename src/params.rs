@@ -542,6 +542,30 @@ impl ParamTable {
         *c = trial;
         Ok(i)
     }
+
+    /// Whether a parameter may take effect in `phase` (the same rule that
+    /// accepts a set decides when an accepted set applies).
+    pub fn applies(d: &ParamDef, phase: FlightPhase) -> bool {
+        match d.settable {
+            Settable::Always => true,
+            Settable::NotTracking => phase != FlightPhase::Tracking,
+            Settable::OnGround => phase == FlightPhase::Ground,
+        }
+    }
+
+    /// Copy into `live` every parameter of `new` that may take effect in
+    /// `phase`; the rest waits. Returns the ids that changed.
+    pub fn apply(&self, live: &mut Config, new: &Config, phase: FlightPhase) -> Vec<&str> {
+        let mut changed = Vec::new();
+        for d in &self.defs {
+            let v = d.get(new);
+            if Self::applies(d, phase) && d.get(live) != v {
+                (d.set)(live, v);
+                changed.push(d.id.as_str());
+            }
+        }
+        changed
+    }
 }
 
 /// The parameter list as a Markdown table, defaults from `c` (what
@@ -687,8 +711,8 @@ mod tests {
     fn docs_mavlink_md_holds_the_current_parameter_table() {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
         let mut c = cfg();
-        let g = crate::config::GainsFile::from_file(&root.join("config").join(&c.daemon.gains))
-            .unwrap();
+        let text = std::fs::read_to_string(root.join("config").join(&c.daemon.gains)).unwrap();
+        let g = crate::config::GainsFile::from_toml_str(&text, &c.daemon.gains).unwrap();
         c.control = g.control;
         let t = ParamTable::new(1 + c.daemon.trajectories.len());
         let doc = std::fs::read_to_string(root.join("docs/mavlink.md")).unwrap();

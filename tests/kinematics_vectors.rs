@@ -1,19 +1,18 @@
-//! The shared forward-kinematics vectors (../shared/testdata), FK∘IK round
-//! trips over random poses and σb (proptest), near-singular band included.
+//! The forward-kinematics vectors (tests/data, vendored from the design
+//! notes' testdata), FK∘IK round trips over random poses and σb
+//! (proptest), near-singular band included.
 
 use aeromanip::kinematics::{fk, solve_ik, ArmGeometry, IkCase, IkHint, Q8};
 use aeromanip::rotation::{euler_zyx_to_matrix, matrix_to_euler_zyx, rotation_angle_between};
 use nalgebra::Matrix3;
 use proptest::prelude::*;
 use std::f64::consts::PI;
-use std::path::PathBuf;
 
 const G: ArmGeometry = ArmGeometry::PELICAN;
 const SING_TOL: f64 = 1e-9;
 
-fn vectors_path() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/testdata/kinematics_vectors.json")
-}
+/// In the repository, so a plain clone tests itself.
+const VECTORS: &str = include_str!("data/kinematics_vectors.json");
 
 #[derive(serde::Deserialize)]
 struct Case {
@@ -31,9 +30,7 @@ struct Vectors {
 
 #[test]
 fn shared_vectors_forward_and_inverse() {
-    let text = std::fs::read_to_string(vectors_path())
-        .expect("../shared/testdata/kinematics_vectors.json");
-    let v: Vectors = serde_json::from_str(&text).unwrap();
+    let v: Vectors = serde_json::from_str(VECTORS).unwrap();
     assert!(v.cases.len() >= 5);
     let mut paper_singular_labels = 0;
     for c in &v.cases {

@@ -5,12 +5,15 @@ use aeromanip::config::{Config, TrackerMethod};
 use aeromanip::dry_run::{run_tracker, FlightLimits};
 use aeromanip::kinematics::{arm_force_on_body, constraint_residuals, specific_thrust, Q8};
 use aeromanip::tracker::TrackerParams;
-use aeromanip::trajectory::{load_trajectory, Trajectory};
-use std::path::Path;
+use aeromanip::trajectory::{parse_trajectory, Trajectory};
 
 fn helix(speed: f64) -> Trajectory {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/trajectories/helix.toml");
-    load_trajectory(&p).unwrap().with_speed(speed)
+    parse_trajectory(
+        include_str!("../config/trajectories/helix.toml"),
+        "helix.toml",
+    )
+    .unwrap()
+    .with_speed(speed)
 }
 
 fn setup(method: TrackerMethod) -> (TrackerParams, FlightLimits) {

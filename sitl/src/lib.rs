@@ -1,8 +1,9 @@
 //! aeromanip-sitl: the simulated vehicle for aeromanip — the coupled
 //! quadrotor–arm plant, the offline closed-loop reproduction of the paper's
-//! section VII, and (later) the FCU and SSC-32 emulators.
+//! section VII, and the live SITL with its FCU and SSC-32 emulators.
 
 pub mod fcu;
+pub mod files;
 pub mod live;
 pub mod plant;
 pub mod plot;

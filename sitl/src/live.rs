@@ -102,7 +102,7 @@ impl SitlConfig {
             .with_context(|| format!("{}: not a valid SITL configuration", path.display()))?;
         c.fcu.gains.max_tilt = c.fcu.gains.max_tilt.to_radians();
         let vehicle = match &c.vehicle {
-            Some(v) => Config::from_file(&path.parent().unwrap_or(Path::new(".")).join(v))?,
+            Some(v) => crate::files::config(&path.parent().unwrap_or(Path::new(".")).join(v))?,
             None => Config::embedded(),
         };
         anyhow::ensure!(

@@ -111,7 +111,7 @@ fn runs_repeat_exactly_for_a_seed_and_differ_across_seeds() {
 }
 
 fn table2() -> GainsFile {
-    GainsFile::from_file(&repo("config/gains/table2.toml")).unwrap()
+    aeromanip_sitl::files::gains(&repo("config/gains/table2.toml")).unwrap()
 }
 
 #[test]

@@ -2,11 +2,12 @@
 //! SITL, one command).
 
 use crate::daemon::{self, Options};
+use crate::files::Source;
 use aeromanip::config::{Config, TickSource};
 use anyhow::{bail, Context, Result};
 use mavlink::dialects::common::{MavCmd, MavResult};
 use std::io::IsTerminal;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -113,22 +114,11 @@ fn apply(cfg: &mut Config, a: &RunArgs) -> Result<()> {
     Ok(())
 }
 
-fn config_dir(path: &Option<PathBuf>) -> PathBuf {
-    match path {
-        Some(p) => p
-            .parent()
-            .map(Path::to_path_buf)
-            .unwrap_or_else(|| PathBuf::from(".")),
-        // The embedded config names files under config/ of the working tree.
-        None => PathBuf::from("config"),
-    }
-}
-
 pub fn run(mut cfg: Config, config_path: &Option<PathBuf>, a: &RunArgs) -> Result<ExitCode> {
     apply(&mut cfg, a)?;
     init_tracing();
     let opts = Options {
-        config_dir: config_dir(config_path),
+        source: Source::of(config_path.as_deref()),
         log_dir: PathBuf::from(&cfg.daemon.log_dir),
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -141,10 +131,7 @@ pub fn run(mut cfg: Config, config_path: &Option<PathBuf>, a: &RunArgs) -> Resul
 
 /// `aeromanip params`: the table docs/mavlink.md holds.
 pub fn params(mut cfg: Config, config_path: &Option<PathBuf>) -> Result<ExitCode> {
-    let dir = config_dir(config_path);
-    let gains = aeromanip::config::GainsFile::from_file(&daemon::resolve(&dir, &cfg.daemon.gains))
-        .context("daemon.gains")?;
-    cfg.control = gains.control;
+    crate::files::apply_gains(&mut cfg, &Source::of(config_path.as_deref()))?;
     let t = aeromanip::params::ParamTable::new(1 + cfg.daemon.trajectories.len());
     print!("{}", aeromanip::params::markdown_table(&t, &cfg));
     Ok(ExitCode::SUCCESS)
@@ -231,7 +218,7 @@ pub fn demo(mut cfg: Config, config_path: &Option<PathBuf>, a: &DemoArgs) -> Res
     tracing::info!(sitl = %sitl.display(), pid = child.id(), port, run = %out.display(), "SITL started");
 
     let opts = Options {
-        config_dir: config_dir(config_path),
+        source: Source::of(config_path.as_deref()),
         log_dir: out.clone(),
     };
     let rt = tokio::runtime::Builder::new_multi_thread()

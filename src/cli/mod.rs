@@ -6,8 +6,7 @@ mod daemon;
 mod kin;
 mod track;
 
-use aeromanip::config::{Config, TrackerMethod};
-use anyhow::Context;
+use aeromanip::config::TrackerMethod;
 use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -91,15 +90,8 @@ impl From<MethodArg> for TrackerMethod {
     }
 }
 
-fn load_config(path: &Option<PathBuf>) -> anyhow::Result<Config> {
-    match path {
-        Some(p) => Config::from_file(p).context("configuration refused"),
-        None => Ok(Config::embedded()),
-    }
-}
-
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
-    let cfg = load_config(&cli.config)?;
+    let cfg = crate::files::config(cli.config.as_deref())?;
     match cli.command {
         Command::Fk { q } => kin::fk(&cfg, q.as_deref()),
         Command::Ik => kin::ik(&cfg),

@@ -6,7 +6,7 @@ use aeromanip::dry_run::{run_tracker, steps_for, FlightLimits, TrackSummary};
 use aeromanip::kinematics::fk;
 use aeromanip::rotation::matrix_to_euler_zyx;
 use aeromanip::tracker::{TrackPoint, Tracker, TrackerParams};
-use aeromanip::trajectory::{load_trajectory, EeReference, Trajectory};
+use aeromanip::trajectory::{EeReference, Trajectory};
 use anyhow::{bail, Context};
 use serde_json::json;
 use std::io::Write;
@@ -19,7 +19,7 @@ ref_xe,ref_ye,ref_ze,ref_psie,ref_thetae,ref_phie,\
 fk_xe,fk_ye,fk_ze,fk_psie,fk_thetae,fk_phie,res23,res24";
 
 pub fn ik_track(cfg: &Config, args: &TrackArgs, out: Option<&Path>) -> anyhow::Result<ExitCode> {
-    let mut traj = load_trajectory(&args.trajectory).context("trajectory refused")?;
+    let mut traj = crate::files::trajectory(&args.trajectory).context("trajectory refused")?;
     if let Some(k) = args.speed {
         if !(k.is_finite() && k > 0.0) {
             bail!("--speed {k}: must be a finite number greater than 0");

@@ -7,6 +7,7 @@
 //! ([`mixer`]) turns both into four rotor forces and two joint torques. Time
 //! steps and measurements are arguments; nothing here reads a clock.
 
+pub mod control_loop;
 pub mod controller;
 pub mod dob;
 pub mod mixer;
@@ -15,6 +16,9 @@ pub mod reference;
 pub mod sigma_ref;
 pub mod thrust_curve;
 
+pub use control_loop::{
+    ControlLoop, ControlLoopParams, IkSigma, LoopError, LoopOutput, Setpoint, SetpointKind,
+};
 pub use controller::{
     Actuation, ControlError, ControlOutput, Controller, ControllerParams, Measurement, RateMode,
     RateSetpoint,

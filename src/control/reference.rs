@@ -91,14 +91,14 @@ impl ReferenceGenerator {
 mod tests {
     use super::*;
     use crate::config::Config;
-    use crate::trajectory::load_trajectory;
+    use crate::trajectory::parse_trajectory;
 
     #[test]
     fn an_infeasible_sigma_falls_back_to_the_plan() {
         let c = Config::embedded();
-        let t = load_trajectory(
-            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("config/trajectories/helix_fixed.toml"),
+        let t = parse_trajectory(
+            include_str!("../../config/trajectories/helix_fixed.toml"),
+            "helix_fixed.toml",
         )
         .unwrap();
         let mut g = ReferenceGenerator::new(TrackerParams::from_config(&c));

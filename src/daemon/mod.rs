@@ -14,24 +14,25 @@
 //! returns; the control task stops its setpoints, holds the arm and flushes
 //! its log; the router flushes the .tlogs and saves the signing clock.
 
+pub mod commands;
 pub mod control;
-pub mod fcu_view;
 pub mod link;
 pub mod param_service;
 pub mod router;
 pub mod servo_port;
-pub mod telemetry;
 pub mod tlog;
 
+use crate::files::Source;
 use aeromanip::config::Config;
+use aeromanip::flight::FcuView;
 use aeromanip::mav::signing::{SigningKey, Verifier};
 use aeromanip::mav::{MavMessage, COMPANION_COMPONENT};
 use aeromanip::params::ParamTable;
 use anyhow::{Context, Result};
-use fcu_view::FcuView;
 use mavlink::dialects::common::*;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 use tokio::sync::{mpsc, oneshot, watch, Notify};
 
 /// A command for the control task, from a GCS or the demo.
@@ -109,29 +110,29 @@ impl Handle {
 /// Where the daemon runs, beyond its configuration.
 #[derive(Debug, Clone)]
 pub struct Options {
-    /// Directory the config's relative paths are resolved against.
-    pub config_dir: PathBuf,
+    /// Where the configuration came from: its relative paths lead there.
+    pub source: Source,
     pub log_dir: PathBuf,
 }
 
 pub struct Shared {
     pub view: Mutex<FcuView>,
     pub sample: Notify,
+    /// The daemon's monotonic clock starts here.
+    pub epoch: Instant,
 }
 
-pub fn resolve(dir: &Path, p: &str) -> PathBuf {
-    let p = Path::new(p);
-    if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        dir.join(p)
+impl Shared {
+    /// The daemon's monotonic clock, s.
+    pub fn now(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
     }
 }
 
-fn signing_key(cfg: &Config, dir: &Path) -> Result<Option<SigningKey>> {
+fn signing_key(cfg: &Config, src: &Source) -> Result<Option<SigningKey>> {
     let s = &cfg.daemon.signing;
     if let Some(f) = &s.key_file {
-        let path = resolve(dir, f);
+        let path = src.path(f);
         let text = std::fs::read_to_string(&path)
             .with_context(|| format!("daemon.signing.key_file {}: cannot read", path.display()))?;
         let k = SigningKey::from_hex(&text)
@@ -147,18 +148,16 @@ pub async fn start(
     opts: Options,
 ) -> Result<(Handle, tokio::task::JoinHandle<Result<()>>)> {
     // The gains file's tuning is what the parameters expose and change.
-    let gains =
-        aeromanip::config::GainsFile::from_file(&resolve(&opts.config_dir, &cfg.daemon.gains))
-            .context("daemon.gains")?;
-    cfg.control = gains.control.clone();
-    let state_dir = resolve(&opts.config_dir, &cfg.daemon.state_dir);
+    crate::files::apply_gains(&mut cfg, &opts.source)?;
+    let trajectories = crate::files::trajectories(&cfg, &opts.source)?;
+    let state_dir = opts.source.path(&cfg.daemon.state_dir);
     let table = ParamTable::new(1 + cfg.daemon.trajectories.len());
     let param_path = state_dir.join("aeromanip.params");
     let param_values = param_service::load(&mut cfg, &table, &param_path)?;
     if !param_values.is_empty() {
         tracing::info!(file = %param_path.display(), changed = param_values.len(), "parameters loaded");
     }
-    let key = signing_key(&cfg, &opts.config_dir)?;
+    let key = signing_key(&cfg, &opts.source)?;
     let clock_file = state_dir.join("signing.timestamp");
     let saved_clock = if key.is_some() {
         router::load_clock(&clock_file)?
@@ -213,6 +212,7 @@ pub async fn start(
     let shared = Arc::new(Shared {
         view: Mutex::new(FcuView::new(cfg.environment.gravity)),
         sample: Notify::new(),
+        epoch: Instant::now(),
     });
     let (to_fcu_tx, to_fcu_rx) = mpsc::channel::<MavMessage>(256);
     let (to_gcs_tx, to_gcs_rx) = mpsc::channel::<MavMessage>(1024);
@@ -261,15 +261,18 @@ pub async fn start(
     );
     let ctl = control::ControlTask::new(
         cfg,
-        &opts,
+        trajectories,
+        &opts.log_dir,
         shared.clone(),
-        to_fcu_tx.clone(),
-        to_gcs_tx.clone(),
-        servo.tx.clone(),
-        servo.alive.clone(),
-        state_tx,
-        cfg_rx,
-        params_for_control,
+        control::Links {
+            to_fcu: to_fcu_tx.clone(),
+            to_gcs: to_gcs_tx.clone(),
+            servo_tx: servo.tx.clone(),
+            servo_alive: servo.alive.clone(),
+            state_tx,
+            cfg_rx,
+            params_tx: params_for_control,
+        },
     )?;
     let control_task = tokio::spawn(ctl.run(cmd_rx, target_rx, shutdown_rx.clone()));
 

@@ -440,7 +440,7 @@ impl Router {
                 let sample = {
                     let mut v = self.shared.view.lock().unwrap();
                     let first = v.system_id.is_none();
-                    let s = v.update(&f.header(), &msg, now);
+                    let s = v.update(&f.header(), &msg, self.shared.now());
                     if first && v.system_id.is_some() {
                         tracing::info!(system = sys, "FCU heartbeat: vehicle system id learnt");
                         *self.own_sys.lock().unwrap() = sys;
@@ -755,7 +755,7 @@ impl Router {
             MavState::MAV_STATE_STANDBY
         };
         let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: super::telemetry::state_number(s.state) as u32,
+            custom_mode: aeromanip::flight::telemetry::state_number(s.state) as u32,
             mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
             autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
             base_mode: MavModeFlag::empty(),

@@ -32,7 +32,6 @@ use crate::kinematics::fk::{arm_rotation, JointTrig};
 use crate::rotation::{euler_zyx_to_matrix, rot_z};
 use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
-use std::path::Path;
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -112,8 +111,6 @@ pub struct OrientationSpec {
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrajectoryError {
-    #[error("{file}: cannot read: {message}")]
-    Io { file: String, message: String },
     #[error("{file}: {message}")]
     Parse { file: String, message: String },
     #[error("{file}{}: {key}: {why}", line.map(|l| format!(":{l}")).unwrap_or_default())]
@@ -123,16 +120,6 @@ pub enum TrajectoryError {
         key: String,
         why: String,
     },
-}
-
-/// Read, validate and build a trajectory.
-pub fn load_trajectory(path: &Path) -> Result<Trajectory, TrajectoryError> {
-    let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| TrajectoryError::Io {
-        file: file.clone(),
-        message: e.to_string(),
-    })?;
-    parse_trajectory(&text, &file)
 }
 
 /// Parse TOML text; `origin` names it in errors.

@@ -8,7 +8,7 @@ pub mod helix;
 pub mod live_target;
 pub mod quintic;
 
-pub use file::{load_trajectory, TrajectoryError, TrajectoryFile};
+pub use file::{parse_trajectory, TrajectoryError, TrajectoryFile};
 pub use helix::Helix;
 pub use quintic::{OrientationWaypoints, PositionWaypoints};
 
@@ -25,6 +25,20 @@ pub struct EeReference {
     pub w: Vector3<f64>,
     /// Angular acceleration, world frame.
     pub wd: Vector3<f64>,
+}
+
+impl EeReference {
+    /// The same pose, at rest.
+    pub fn at_rest(&self) -> EeReference {
+        EeReference {
+            p: self.p,
+            v: Vector3::zeros(),
+            a: Vector3::zeros(),
+            r: self.r,
+            w: Vector3::zeros(),
+            wd: Vector3::zeros(),
+        }
+    }
 }
 
 /// Position, velocity and acceleration at one instant.

@@ -111,6 +111,12 @@ def wait_for(pred, timeout, what):
 def recv(conn, types, timeout, cond=lambda m: True, what=None, tick=None):
     """The first message of `types` satisfying `cond` within `timeout`;
     `tick` (e.g. a peer's heartbeat) is called between reads."""
+    stash = getattr(conn, "_stash", [])
+    kinds = [types] if isinstance(types, str) else list(types)
+    for m in list(stash):
+        if m.get_type() in kinds and cond(m):
+            stash.remove(m)
+            return m
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if tick is not None:
@@ -122,8 +128,15 @@ def recv(conn, types, timeout, cond=lambda m: True, what=None, tick=None):
     raise AssertionError(f"timed out after {timeout} s waiting for {what or types}")
 
 
-def command(conn, cmd, params=(0,) * 7, target_component=191, target_system=1, timeout=10.0, confirmation=0):
-    """Send COMMAND_LONG and return its first COMMAND_ACK (and STATUSTEXTs seen)."""
+# What a command may be answered with after its ACK.
+REPLIES = {"COMMAND_ACK", "AUTOPILOT_VERSION"}
+
+
+def command(conn, cmd, params=(0,) * 7, target_component=191, target_system=1, timeout=10.0,
+            confirmation=0, after_ack=0.2):
+    """Send COMMAND_LONG and return its first COMMAND_ACK and the STATUSTEXTs
+    seen before it and up to `after_ack` s after it (the reason for a refusal
+    follows the ACK)."""
     conn.mav.command_long_send(target_system, target_component, cmd, confirmation, *params)
     texts = []
     end = time.monotonic() + timeout
@@ -134,6 +147,17 @@ def command(conn, cmd, params=(0,) * 7, target_component=191, target_system=1, t
         if m.get_type() == "STATUSTEXT":
             texts.append(m.text)
         elif m.command == cmd:
+            until = time.monotonic() + after_ack
+            while time.monotonic() < until:
+                t = conn.recv_match(blocking=True, timeout=max(0.01, until - time.monotonic()))
+                if t is None:
+                    continue
+                if t.get_type() == "STATUSTEXT":
+                    texts.append(t.text)
+                elif t.get_type() in REPLIES:
+                    # A later ACK (a long command's result) or a requested
+                    # message is kept for recv(); streams come again anyway.
+                    conn._stash = getattr(conn, "_stash", []) + [t]
             return m, texts
     raise AssertionError(f"no COMMAND_ACK for {cmd}")
 

@@ -33,6 +33,12 @@ def test_commands_in_the_wrong_state_are_refused_with_the_right_ack(rig_factory)
     rig.start_daemon()
     gcs = rig.connect_gcs()
     recv(gcs, "HEARTBEAT", 15, lambda m: m.get_srcComponent() == 191)
+    # The ACK comes first, then the companion's reason.
+    gcs.mav.command_long_send(1, 191, M.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+    first = recv(gcs, ["COMMAND_ACK", "STATUSTEXT"], 5,
+                 lambda m: m.get_srcComponent() == 191 and (m.get_type() == "COMMAND_ACK" or "take off first" in m.text))
+    assert first.get_type() == "COMMAND_ACK" and first.result == M.MAV_RESULT_DENIED, first
+    recv(gcs, "STATUSTEXT", 5, lambda m: "take off first" in m.text, "the reason, after the ACK")
     ack, texts = command(gcs, M.MAV_CMD_MISSION_START)
     assert ack.result == M.MAV_RESULT_DENIED
     assert any("take off first" in t for t in texts), texts

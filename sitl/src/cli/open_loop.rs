@@ -93,7 +93,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         )));
     }
     let cfg = match &a.config {
-        Some(p) => Config::from_file(p).map_err(|e| Failure::Input(e.into()))?,
+        Some(p) => aeromanip_sitl::files::config(p).map_err(Failure::Input)?,
         None => Config::embedded(),
     };
     let file = a.inputs.display().to_string();

@@ -1,7 +1,6 @@
 //! `aeromanip-sitl sampling`: the rate each Table II loop needs.
 
 use super::Failure;
-use aeromanip::config::GainsFile;
 use aeromanip::control::ReferenceGenerator;
 use aeromanip::kinematics::Q8;
 use aeromanip::tracker::TrackerParams;
@@ -58,7 +57,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         )));
     }
     let s = Scenario::load(&a.scenario, Orientation::Fixed, None)?;
-    let paper = GainsFile::from_file(&a.paper).map_err(|e| Failure::Input(e.into()))?;
+    let paper = aeromanip_sitl::files::gains(&a.paper).map_err(Failure::Input)?;
     let base = s.gains.control.clone();
     let quiet = quiet(&s);
     let m = true_inertias(&s)?;

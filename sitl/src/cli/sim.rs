@@ -157,10 +157,11 @@ pub fn run(a: SimArgs) -> Result<(), Failure> {
     );
     print!("{}", res.metrics.table());
     println!(
-        "simulated {} ticks in {:.3} s wall ({:.1}× real time)",
+        "simulated {} ticks in {:.3} s wall ({:.1}× real time); IK fallbacks to the plan: {}",
         res.ticks,
         res.wall,
-        res.ticks as f64 / res.rate_hz / res.wall
+        res.ticks as f64 / res.rate_hz / res.wall,
+        res.ik_fallbacks
     );
     println!("wrote {}", a.out.display());
     if let Some((t, why)) = res.stopped {

@@ -7,12 +7,9 @@ use super::noise::Noise;
 use super::scenario::{Event, IkSigma, Scenario};
 use crate::plant::{Plant, PlantParams};
 use aeromanip::config::ControlGains;
-use aeromanip::control::{
-    Controller, ControllerParams, Measurement, MixerParams, NominalModel, ReferenceGenerator,
-};
+use aeromanip::control::{ControlLoop, ControlLoopParams, Measurement, Setpoint};
 use aeromanip::kinematics::Q8;
 use aeromanip::rotation::{matrix_to_euler_zyx, rotation_angle_between, unwrap_near};
-use aeromanip::tracker::TrackerParams;
 use anyhow::{Context, Result};
 use nalgebra::Vector3;
 use std::time::Instant;
@@ -63,6 +60,9 @@ pub struct RunResult {
     pub rate_hz: f64,
     /// Why and when the run stopped early.
     pub stopped: Option<(f64, String)>,
+    /// Ticks where σb,r needed the joints outside their limits and the
+    /// plan's ζr was flown instead.
+    pub ik_fallbacks: u64,
 }
 
 fn ee_pose6(p: &Vector3<f64>, r: &nalgebra::Matrix3<f64>, prev: Option<&[f64; 6]>) -> [f64; 6] {
@@ -79,17 +79,13 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
     let rate = o.rate_hz.unwrap_or(s.gains.rate_hz);
     let dt = 1.0 / rate;
     let duration = o.duration.unwrap_or(s.file.duration);
-    let mut tp = TrackerParams::from_config(cfg);
-    tp.dt = dt;
-    let mut refgen = ReferenceGenerator::new(tp);
-    let mut controller = Controller::new(ControllerParams {
-        gains: o.gains.clone().unwrap_or_else(|| s.gains.control.clone()),
-        sigma_form: s.file.sigma_form,
-        use_dob: !o.no_dob,
-        nominal: NominalModel::from_config(cfg),
-        mixer: MixerParams::from_config(cfg),
-        actuation: aeromanip::control::Actuation::Paper,
-    });
+    let gains = o.gains.clone().unwrap_or_else(|| s.gains.control.clone());
+    let mut params = ControlLoopParams::paper(cfg, gains, rate, s.file.sigma_form, !o.no_dob);
+    params.ik_sigma = match s.file.ik_sigma {
+        IkSigma::Controller => aeromanip::control::IkSigma::Controller,
+        IkSigma::Plan => aeromanip::control::IkSigma::Plan,
+    };
+    let mut lp = ControlLoop::new(params.clone());
     let mut plant_params = o
         .plant
         .clone()
@@ -98,9 +94,9 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
     plant_params.rotors.time_constant = s.file.plant.motor_time_constant;
 
     let traj = &s.trajectory;
-    let first_ref = traj.sample(0.0);
-    let (mut reference, plan) = refgen.step(&first_ref, None).context("IK at t = 0")?;
-    let mut plant = Plant::new(plant_params, &plan.q, &Q8::zeros());
+    let (_, q0) =
+        ControlLoop::first_plan(&params.tracker, &traj.sample(0.0)).context("IK at t = 0")?;
+    let mut plant = Plant::new(plant_params, &q0, &Q8::zeros());
     let mut noise = Noise::new(
         s.file.noise.mean,
         s.file.noise.std,
@@ -115,7 +111,6 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
     events.sort_by(|a, b| a.at().total_cmp(&b.at()));
     let mut next_event = 0;
     let mut loss = 1.0;
-    let mut sigma_r = None;
     let mut prev_ee: Option<[f64; 6]> = None;
     let mut prev_ref: Option<[f64; 6]> = None;
     let limit = o.divergence_limit.unwrap_or(5.0);
@@ -137,25 +132,6 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
             next_event += 1;
         }
         let ee_ref = traj.sample(t);
-        if k > 0 {
-            let at = match s.file.ik_sigma {
-                IkSigma::Controller => sigma_r,
-                IkSigma::Plan => None,
-            };
-            reference = match refgen.step(&ee_ref, at) {
-                Ok((r, _)) => r,
-                Err(e) => {
-                    stopped = Some((t, format!("IK: {e}")));
-                    break;
-                }
-            };
-            // Offline, an infeasible σb,r ends the run (the daemon falls back
-            // to the plan and goes on).
-            if refgen.fallbacks > 0 {
-                stopped = Some((t, "IK: σb,r needs the joints outside their limits".into()));
-                break;
-            }
-        }
         let (q, qd) = (plant.q(), plant.qd());
         let acc = plant.accel();
         let m = Measurement {
@@ -163,14 +139,19 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
             qd: qd.map(|v| noise.corrupt(v)),
             accel: acc.map(|v| noise.corrupt(v)),
         };
-        let out = match controller.step(dt, &m, &reference) {
-            Ok(out) => out,
+        // The daemon's fallback policy: an infeasible σb,r flies the plan's
+        // ζr for that tick (counted in the result).
+        let lo = match lp.step(dt, &ee_ref, &m) {
+            Ok(lo) => lo,
             Err(e) => {
-                stopped = Some((t, format!("controller: {e}")));
+                stopped = Some((t, e.to_string()));
                 break;
             }
         };
-        sigma_r = Some(out.sigma_r);
+        let Setpoint::Forces(u) = lo.setpoint else {
+            unreachable!("the offline loop flies rotor forces")
+        };
+        let out = &lo.control;
 
         let (pe, re) = plant.end_effector();
         let pos_err = (pe - ee_ref.p).norm();
@@ -178,12 +159,12 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
         if k == 0 {
             // In hover from the start: the rotors are already at the first
             // command, past any motor lag.
-            plant.set_rotor_thrust([out.u[0], out.u[1], out.u[2], out.u[3]]);
+            plant.set_rotor_thrust([u[0], u[1], u[2], u[3]]);
         }
         // What the plant delivers (after its own limits and lag), not the
         // command; saturated when the controller's demand or the plant's
         // delivery hits a limit.
-        let mut delivered = out.u;
+        let mut delivered = u;
         delivered[..4].copy_from_slice(&plant.rotor_thrust());
         let limit_f = plant.params().rotors.max_thrust;
         let saturated = out.saturated.iter().any(|&s| s)
@@ -202,9 +183,9 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
                     pos_err,
                     ori_err,
                     q: std::array::from_fn(|i| q[i]),
-                    zeta_r: reference.zeta,
+                    zeta_r: lo.reference.zeta,
                     sigma_r: out.sigma_r,
-                    u: out.u,
+                    u,
                     dob: out.disturbance,
                     payload: plant.payload(),
                     loss,
@@ -219,7 +200,7 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
             break;
         }
         if k < n {
-            plant.step(dt, &out.u);
+            plant.step(dt, &u);
         }
         if k % progress_every == 0 {
             progress(k as f64 / n as f64);
@@ -243,5 +224,6 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
         series,
         rate_hz: rate,
         stopped,
+        ik_fallbacks: lp.fallbacks(),
     })
 }

@@ -4,7 +4,7 @@
 
 use aeromanip::config::{Config, GainsFile};
 use aeromanip::control::SigmaForm;
-use aeromanip::trajectory::{load_trajectory, Trajectory};
+use aeromanip::trajectory::Trajectory;
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -190,14 +190,14 @@ impl Scenario {
             return Err(bad("events", "must be listed in time order".into()));
         }
         let config = match &file.vehicle {
-            Some(v) => Config::from_file(&resolve(path, v))?,
+            Some(v) => crate::files::config(&resolve(path, v))?,
             None => Config::embedded(),
         };
         let gains_path = match gains {
             Some(g) => g.to_path_buf(),
             None => resolve(path, &file.gains),
         };
-        let gains = GainsFile::from_file(&gains_path)?;
+        let gains = crate::files::gains(&gains_path)?;
         let traj_path = resolve(
             path,
             match orientation {
@@ -205,7 +205,7 @@ impl Scenario {
                 Orientation::Quintic => &file.trajectory.quintic,
             },
         );
-        let trajectory = load_trajectory(&traj_path)?;
+        let trajectory = crate::files::trajectory(&traj_path)?;
         if trajectory.duration() + 1e-9 < file.duration {
             bail!(
                 "{}: trajectory {} lasts {} s, shorter than the scenario's {} s",

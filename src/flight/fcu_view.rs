@@ -1,18 +1,22 @@
-//! What the daemon knows about the FCU, in the paper's frame: every message is
-//! converted from NED/FRD once, here, and each kind's age and rate are kept.
+//! What the companion knows about the FCU, in the paper's frame: every
+//! message is converted from NED/FRD once, here, and each kind's age and
+//! rate are kept. Time is the caller's monotonic clock, in seconds.
 
-use aeromanip::frames;
-use aeromanip::mav::{MavHeader, MavMessage, Px4Mode};
-use aeromanip::rotation::euler_zyx_to_matrix;
+use crate::control::mixer::euler_to_body_rates;
+use crate::control::Measurement;
+use crate::frames;
+use crate::kinematics::Q8;
+use crate::mav::{MavHeader, MavMessage, Px4Mode};
+use crate::rotation::euler_zyx_to_matrix;
 use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 use std::collections::BTreeMap;
-use std::time::Instant;
 
 #[derive(Debug, Clone, Copy)]
 pub struct Seen {
     pub count: u64,
-    pub last: Instant,
+    /// When the newest one arrived, s (the caller's clock).
+    pub last: f64,
     /// Smoothed rate, Hz.
     pub rate: f64,
 }
@@ -64,23 +68,23 @@ impl FcuView {
     }
 
     /// Age of the newest message of a kind, s (infinite if never seen).
-    pub fn age(&self, id: u32, now: Instant) -> f64 {
+    pub fn age(&self, id: u32, now: f64) -> f64 {
         self.seen
             .get(&id)
-            .map(|s| (now - s.last).as_secs_f64())
+            .map(|s| now - s.last)
             .unwrap_or(f64::INFINITY)
     }
 
     /// Fold in one message from the FCU. Returns true for a HIGHRES_IMU
     /// sample (the tick trigger in lockstep).
-    pub fn update(&mut self, h: &MavHeader, msg: &MavMessage, now: Instant) -> bool {
+    pub fn update(&mut self, h: &MavHeader, msg: &MavMessage, now: f64) -> bool {
         let id = msg_id(msg);
         let e = self.seen.entry(id).or_insert(Seen {
             count: 0,
             last: now,
             rate: 0.0,
         });
-        let dt = (now - e.last).as_secs_f64();
+        let dt = now - e.last;
         if e.count > 0 && dt > 0.0 {
             e.rate += 0.05 * (1.0 / dt - e.rate);
         }
@@ -142,6 +146,25 @@ impl FcuView {
             _ => {}
         }
         false
+    }
+}
+
+impl FcuView {
+    /// The controller's measurement: the FCU's state with the joints the
+    /// servos were told to hold; body rates become Euler-angle rates.
+    pub fn measurement(&self, joints: [f64; 2]) -> Measurement {
+        let [psi, theta, phi] = self.euler;
+        let w = euler_to_body_rates(theta, phi);
+        let eta_d = w
+            .lu()
+            .solve(&self.body_rates)
+            .unwrap_or_else(Vector3::zeros);
+        let (p, v) = (self.position, self.velocity);
+        Measurement {
+            q: Q8::from([p.x, p.y, p.z, psi, theta, phi, joints[0], joints[1]]),
+            qd: Q8::from([v.x, v.y, v.z, eta_d.x, eta_d.y, eta_d.z, 0.0, 0.0]),
+            accel: self.accel,
+        }
     }
 }
 

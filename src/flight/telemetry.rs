@@ -4,14 +4,14 @@
 //! other MAVLink position; the internal vectors (DEBUG_VECT) stay in the
 //! paper's frame (world NWU), as their names say.
 
-use aeromanip::config::Config;
-use aeromanip::control::Measurement;
-use aeromanip::frames;
-use aeromanip::kinematics::{ee_motion, fk, Q8};
-use aeromanip::mav::MavMessage;
-use aeromanip::rotation::{matrix_to_euler_zyx, matrix_to_quaternion, so3_log};
-use aeromanip::supervisor::State;
-use aeromanip::trajectory::EeReference;
+use crate::config::Config;
+use crate::control::Measurement;
+use crate::frames;
+use crate::kinematics::{ee_motion, fk, Q8};
+use crate::mav::MavMessage;
+use crate::rotation::{matrix_to_euler_zyx, matrix_to_quaternion, so3_log};
+use crate::supervisor::State;
+use crate::trajectory::EeReference;
 use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 
@@ -26,6 +26,14 @@ pub struct Sample {
     pub joints_est: [f64; 2],
     pub gripper_closed: bool,
     pub state: State,
+    pub timing: LoopTiming,
+    pub ik_fallbacks: u64,
+}
+
+/// How the control task kept time over the last report period (the shell
+/// measures it).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LoopTiming {
     pub loop_rate_hz: f64,
     pub tick_mean_ms: f64,
     pub tick_max_ms: f64,
@@ -33,7 +41,6 @@ pub struct Sample {
     pub latency_mean_ms: f64,
     pub latency_max_ms: f64,
     pub overruns: u64,
-    pub ik_fallbacks: u64,
 }
 
 /// The state's number in NAMED_VALUE_INT "STATE" and the heartbeat's custom_mode.
@@ -133,6 +140,7 @@ pub fn reference_target(s: &Sample, r: &EeReference) -> MavMessage {
 /// Every telemetry message of one report.
 pub fn report(cfg: &Config, s: &Sample) -> Vec<MavMessage> {
     let ms = s.time_boot_ms;
+    let l = &s.timing;
     let (p, r) = ee_pose(cfg, &s.m);
     let mut out = vec![
         odometry(cfg, s),
@@ -147,10 +155,10 @@ pub fn report(cfg: &Config, s: &Sample) -> Vec<MavMessage> {
             ],
         ),
         vect("JOINT_EST", ms, [s.joints_est[0], s.joints_est[1], 0.0]),
-        vect("LOOP", ms, [s.loop_rate_hz, s.tick_mean_ms, s.tick_max_ms]),
-        vect("LATENCY", ms, [s.latency_mean_ms, s.latency_max_ms, 0.0]),
+        vect("LOOP", ms, [l.loop_rate_hz, l.tick_mean_ms, l.tick_max_ms]),
+        vect("LATENCY", ms, [l.latency_mean_ms, l.latency_max_ms, 0.0]),
         named_int("STATE", ms, i64::from(state_number(s.state))),
-        named_int("OVERRUNS", ms, s.overruns as i64),
+        named_int("OVERRUNS", ms, l.overruns as i64),
         named_int("IK_FALLBK", ms, s.ik_fallbacks as i64),
     ];
     if let Some(rf) = &s.reference {
@@ -200,12 +208,14 @@ mod tests {
             joints_est: [0.2, 0.3],
             gripper_closed: true,
             state: State::Tracking,
-            loop_rate_hz: 250.0,
-            tick_mean_ms: 0.1,
-            tick_max_ms: 0.3,
-            latency_mean_ms: 0.1,
-            latency_max_ms: 0.2,
-            overruns: 0,
+            timing: LoopTiming {
+                loop_rate_hz: 250.0,
+                tick_mean_ms: 0.1,
+                tick_max_ms: 0.3,
+                latency_mean_ms: 0.1,
+                latency_max_ms: 0.2,
+                overruns: 0,
+            },
             ik_fallbacks: 0,
         };
         let msgs = report(&cfg, &s);

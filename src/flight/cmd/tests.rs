@@ -1,0 +1,272 @@
+//! Each command against the pure companion: no sockets, no clock.
+
+use super::*;
+use crate::config::{Config, Profile};
+use crate::flight::testing::{companion, view_at};
+use crate::mav::MavMessage;
+use crate::supervisor::State;
+
+fn long(command: MavCmd, p: [f32; 7]) -> COMMAND_LONG_DATA {
+    COMMAND_LONG_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: p[3],
+        param5: p[4],
+        param6: p[5],
+        param7: p[6],
+        command,
+        target_system: 1,
+        target_component: 191,
+        confirmation: 0,
+    }
+}
+
+/// Run one command at t = 1 s with the FCU as `view_at` makes it.
+fn run(c: &mut Companion, cmd: MavCmd, p: [f32; 7], landed: bool, armed: bool) -> (Reply, Outbox) {
+    let v = view_at(1.0, landed, armed, 0);
+    let status = c.observe(&v, 1.0, true);
+    let now = Now {
+        t: 1.0,
+        status,
+        view: &v,
+        time_boot_ms: 1000,
+        timing: LoopTiming::default(),
+    };
+    let mut out = Outbox::default();
+    let r = c.command(&long(cmd, p), &now, &mut out);
+    (r, out)
+}
+
+fn texts(out: &Outbox) -> Vec<String> {
+    out.to_gcs
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::STATUSTEXT(s) => Some(s.text.to_str().unwrap_or("").to_string()),
+            _ => None,
+        })
+        .collect()
+}
+
+const P0: [f32; 7] = [0.0; 7];
+
+#[test]
+fn takeoff_needs_the_fcu_on_the_ground_and_answers_in_progress() {
+    let mut c = companion(Config::embedded());
+    let (r, out) = run(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, false, false);
+    assert_eq!(r.result, MavResult::MAV_RESULT_DENIED);
+    assert!(
+        texts(&out)[0].contains("FCU reports not landed"),
+        "{:?}",
+        texts(&out)
+    );
+    let (r, out) = run(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, true, false);
+    assert_eq!(r.result, MavResult::MAV_RESULT_IN_PROGRESS);
+    assert_eq!(c.state(), State::TakingOff);
+    assert_eq!(texts(&out), vec!["IDLE -> TAKING_OFF: takeoff command"]);
+    // Not twice.
+    let (r, _) = run(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, true, false);
+    assert_eq!(r.result, MavResult::MAV_RESULT_DENIED);
+}
+
+#[test]
+fn landing_asks_for_the_landing_mode_of_the_fcus_own_profile() {
+    for (profile, main, sub) in [(Profile::Px4, 4.0, 6.0), (Profile::Ardupilot, 9.0, 0.0)] {
+        let mut cfg = Config::embedded();
+        cfg.daemon.profile = profile;
+        let mut c = companion(cfg);
+        let (r, _) = run(&mut c, MavCmd::MAV_CMD_NAV_LAND, P0, true, false);
+        assert_eq!(
+            r.result,
+            MavResult::MAV_RESULT_DENIED,
+            "already on the ground"
+        );
+        run(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, true, false);
+        let (r, out) = run(&mut c, MavCmd::MAV_CMD_NAV_LAND, P0, false, true);
+        assert_eq!(r.result, MavResult::MAV_RESULT_IN_PROGRESS);
+        let modes: Vec<(f32, f32)> = out
+            .to_fcu
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::COMMAND_LONG(d) if d.command == MavCmd::MAV_CMD_DO_SET_MODE => {
+                    Some((d.param2, d.param3))
+                }
+                _ => None,
+            })
+            .collect();
+        assert_eq!(modes, vec![(main, sub)], "{profile:?}");
+    }
+}
+
+#[test]
+fn mission_and_pause_refuse_out_of_order() {
+    let mut c = companion(Config::embedded());
+    let (r, out) = run(&mut c, MavCmd::MAV_CMD_MISSION_START, P0, true, false);
+    assert_eq!(r.result, MavResult::MAV_RESULT_DENIED);
+    assert!(texts(&out)[0].starts_with("MISSION_START denied: take off first"));
+    let (r, _) = run(&mut c, MavCmd::MAV_CMD_DO_PAUSE_CONTINUE, P0, true, false);
+    assert_eq!(r.result, MavResult::MAV_RESULT_DENIED);
+    let (r, _) = run(
+        &mut c,
+        MavCmd::MAV_CMD_DO_PAUSE_CONTINUE,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        true,
+        false,
+    );
+    assert_eq!(r.result, MavResult::MAV_RESULT_DENIED);
+}
+
+#[test]
+fn set_servo_checks_channel_travel_and_the_ground() {
+    let cfg = Config::embedded();
+    let j1 = cfg.servos.joint1.clone();
+    let mut c = companion(cfg.clone());
+    let p = |ch: f32, us: f32| [ch, us, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let (r, _) = run(
+        &mut c,
+        MavCmd::MAV_CMD_DO_SET_SERVO,
+        p(40.0, 1500.0),
+        true,
+        false,
+    );
+    assert_eq!(r.result, MavResult::MAV_RESULT_DENIED);
+    let (r, _) = run(
+        &mut c,
+        MavCmd::MAV_CMD_DO_SET_SERVO,
+        p(1.5, 1500.0),
+        true,
+        false,
+    );
+    assert_eq!(r.result, MavResult::MAV_RESULT_DENIED);
+    let ch = f32::from(j1.channel);
+    let (r, _) = run(
+        &mut c,
+        MavCmd::MAV_CMD_DO_SET_SERVO,
+        p(ch, (j1.travel_us[1] + 10.0) as f32),
+        true,
+        false,
+    );
+    assert_eq!(r.result, MavResult::MAV_RESULT_DENIED);
+    let us = 0.5 * (j1.travel_us[0] + j1.travel_us[1]);
+    let (r, _) = run(
+        &mut c,
+        MavCmd::MAV_CMD_DO_SET_SERVO,
+        p(ch, us as f32),
+        true,
+        false,
+    );
+    assert_eq!(r.result, MavResult::MAV_RESULT_ACCEPTED);
+    assert!((c.joints_ref[0] - j1.angle_for(us)).abs() < 1e-9);
+    // Armed (a pilot flying): the joints are not ours to move.
+    let (r, out) = run(
+        &mut c,
+        MavCmd::MAV_CMD_DO_SET_SERVO,
+        p(ch, us as f32),
+        false,
+        true,
+    );
+    assert_eq!(r.result, MavResult::MAV_RESULT_DENIED);
+    assert!(
+        texts(&out)[0].contains("joints by hand"),
+        "{:?}",
+        texts(&out)
+    );
+    let g = &cfg.servos.gripper;
+    let (r, _) = run(
+        &mut c,
+        MavCmd::MAV_CMD_DO_SET_SERVO,
+        p(f32::from(g.channel), g.open_us as f32),
+        false,
+        true,
+    );
+    assert_eq!(r.result, MavResult::MAV_RESULT_ACCEPTED);
+}
+
+#[test]
+fn user_1_lists_selects_through_the_parameter_and_refuses_unknown_indices() {
+    let mut c = companion(Config::embedded());
+    let p = |i: f32| [i, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let (r, out) = run(&mut c, MavCmd::MAV_CMD_USER_1, p(-1.0), true, false);
+    assert_eq!(r.result, MavResult::MAV_RESULT_ACCEPTED);
+    let t = texts(&out);
+    assert_eq!(t.len(), 2);
+    assert!(
+        t[0].starts_with("*traj 0: ") && t[1].starts_with(" traj 1: "),
+        "{t:?}"
+    );
+    for bad in [2.0, 0.5, f32::NAN] {
+        let (r, _) = run(&mut c, MavCmd::MAV_CMD_USER_1, p(bad), true, false);
+        assert_eq!(r.result, MavResult::MAV_RESULT_DENIED, "{bad}");
+    }
+    let (r, _) = run(&mut c, MavCmd::MAV_CMD_USER_1, p(1.0), true, false);
+    assert_eq!(r.result, MavResult::MAV_RESULT_IN_PROGRESS);
+    assert_eq!(
+        r.save,
+        Some(ParamWrite {
+            id: "TRAJ_INDEX",
+            value: 1.0
+        })
+    );
+}
+
+#[test]
+fn request_message_sends_what_exists_after_the_ack_and_refuses_the_rest() {
+    let mut c = companion(Config::embedded());
+    let p = |i: f32| [i, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let (r, out) = run(
+        &mut c,
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        p(148.0),
+        true,
+        false,
+    );
+    assert_eq!(r.result, MavResult::MAV_RESULT_ACCEPTED);
+    assert!(matches!(out.to_gcs[..], [MavMessage::AUTOPILOT_VERSION(_)]));
+    let (r, out) = run(
+        &mut c,
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        p(331.0),
+        true,
+        false,
+    );
+    assert_eq!(r.result, MavResult::MAV_RESULT_ACCEPTED);
+    assert!(matches!(out.to_gcs[..], [MavMessage::ODOMETRY(_)]));
+    // NaN is no message id (it used to read as HEARTBEAT, id 0).
+    for bad in [f32::NAN, 9999.0, 148.5, -3.0] {
+        let (r, _) = run(&mut c, MavCmd::MAV_CMD_REQUEST_MESSAGE, p(bad), true, false);
+        assert_eq!(r.result, MavResult::MAV_RESULT_DENIED, "{bad}");
+    }
+}
+
+#[test]
+fn gripper_needs_the_servo_controller_and_unknown_commands_are_unsupported() {
+    let mut c = companion(Config::embedded());
+    let (r, _) = run(
+        &mut c,
+        MavCmd::MAV_CMD_DO_GRIPPER,
+        [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        true,
+        false,
+    );
+    assert_eq!(r.result, MavResult::MAV_RESULT_ACCEPTED);
+    assert!(c.gripper_closed);
+    let v = view_at(1.0, true, false, 0);
+    let status = c.observe(&v, 1.0, false);
+    let now = Now {
+        t: 1.0,
+        status,
+        view: &v,
+        time_boot_ms: 0,
+        timing: LoopTiming::default(),
+    };
+    let mut out = Outbox::default();
+    let r = c.command(&long(MavCmd::MAV_CMD_DO_GRIPPER, P0), &now, &mut out);
+    assert_eq!(r.result, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+    assert!(c.gripper_closed, "a refused release changes nothing");
+    let r = c.command(
+        &long(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, P0),
+        &now,
+        &mut out,
+    );
+    assert_eq!(r.result, MavResult::MAV_RESULT_UNSUPPORTED);
+}

@@ -1,0 +1,443 @@
+//! The companion's flight logic, pure: the supervisor, the FCU session, what
+//! the loops follow, the control loop and the servo driver, stepped once per
+//! tick with the FCU's view and the time as arguments. What it wants sent
+//! goes into an [`Outbox`]; the daemon's control task (the shell) sends it.
+
+use super::fcu_view::FcuView;
+use super::follow::{takeoff_path, Follow};
+use super::session::{FcuMode, FcuSession, Stream};
+use super::telemetry::{self, LoopTiming};
+use super::{log, to_fcu};
+use crate::config::{Config, TickSource};
+use crate::control::{ControlLoop, ControlLoopParams, LoopError, LoopOutput, Measurement};
+use crate::mav::{status_text, MavMessage};
+use crate::params::{FlightPhase, ParamTable};
+use crate::servo::ServoDriver;
+use crate::supervisor::{Progress, State, Status, Supervisor, Transition};
+use crate::trajectory::{EeReference, Trajectory};
+use mavlink::dialects::common::MavSeverity;
+use nalgebra::Vector3;
+
+/// What one call wants sent; the shell drains it.
+#[derive(Debug, Default)]
+pub struct Outbox {
+    pub to_fcu: Vec<MavMessage>,
+    pub to_gcs: Vec<MavMessage>,
+    /// The servo move of this tick.
+    pub servo: Option<crate::ssc32::Command>,
+    /// A row of daemon.csv.
+    pub log: Option<String>,
+    /// A control-loop setpoint went to the FCU this tick.
+    pub flew: bool,
+}
+
+impl Outbox {
+    pub fn say(&mut self, severity: MavSeverity, text: &str) {
+        self.to_gcs.push(status_text(severity, text));
+    }
+}
+
+/// The control clock of one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tick {
+    /// The control clock (the FCU's sample time in lockstep), s.
+    pub t: f64,
+    pub dt: f64,
+    /// A new sample (or timer tick) to act on; a stale wake-up only keeps
+    /// the supervisor and the commands going.
+    pub fresh: bool,
+    /// The companion's monotonic clock, s (ground stations stream on it).
+    pub now: f64,
+}
+
+/// The last tick's reference and observer estimates, for telemetry.
+#[derive(Debug, Clone, Copy)]
+struct Flown {
+    ee: EeReference,
+    dob: [f64; 8],
+}
+
+pub struct Companion {
+    pub(super) cfg: Config,
+    pub(super) trajectories: Vec<Trajectory>,
+    pub(super) trajectory: Trajectory,
+    pub(super) sup: Supervisor,
+    session: FcuSession,
+    pub(super) follow: Follow,
+    control: Option<ControlLoop>,
+    pub(super) last_ee: Option<EeReference>,
+    last_flown: Option<Flown>,
+    pub(super) joints_ref: [f64; 2],
+    pub(super) servo: ServoDriver,
+    pub(super) gripper_closed: bool,
+    pause_offset: Option<f64>,
+    pending_cfg: Option<Config>,
+    params: ParamTable,
+    pub(super) targets: super::targets::TargetStream,
+    /// The FCU's system id and body position, as last observed.
+    pub(super) fcu_system: u8,
+    body_now: Vector3<f64>,
+    on_ground: bool,
+    last_servo: f64,
+    last_log: f64,
+    /// The FCU stream rate changed: the shell asks the FCU again.
+    pub telemetry_changed: bool,
+}
+
+impl Companion {
+    /// `trajectories[0]` is daemon.trajectory, then daemon.trajectories.
+    pub fn new(cfg: Config, trajectories: Vec<Trajectory>) -> Self {
+        assert!(!trajectories.is_empty(), "at least one trajectory");
+        let n = trajectories.len();
+        let trajectory = trajectories[cfg.daemon.trajectory_index.min(n - 1)].clone();
+        Companion {
+            servo: ServoDriver::new(&cfg.servos),
+            session: FcuSession::new(cfg.daemon.profile),
+            joints_ref: [cfg.ik.initial_theta1, 20f64.to_radians()],
+            cfg,
+            trajectories,
+            trajectory,
+            sup: Supervisor::default(),
+            follow: Follow::Nothing,
+            control: None,
+            last_ee: None,
+            last_flown: None,
+            gripper_closed: false,
+            pause_offset: None,
+            pending_cfg: None,
+            params: ParamTable::new(n),
+            targets: Default::default(),
+            fcu_system: 1,
+            body_now: Vector3::zeros(),
+            on_ground: false,
+            last_servo: f64::NEG_INFINITY,
+            last_log: f64::NEG_INFINITY,
+            telemetry_changed: false,
+        }
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    pub fn state(&self) -> State {
+        self.sup.state()
+    }
+
+    pub fn trajectory(&self) -> &Trajectory {
+        &self.trajectory
+    }
+
+    pub fn transitions(&self) -> &[Transition] {
+        &self.sup.transitions
+    }
+
+    /// Seconds into the trajectory (0 when not tracking).
+    pub fn trajectory_time(&self, t: f64) -> f64 {
+        self.follow.trajectory_time(t).unwrap_or(0.0)
+    }
+
+    /// Take-off progress for IN_PROGRESS reports (None: unknown, e.g. the
+    /// FCU's landing).
+    pub fn takeoff_percent(&self, t: f64) -> Option<u8> {
+        self.follow.takeoff_percent(t)
+    }
+
+    /// Ticks where the IK at σb,r fell back to the plan.
+    pub fn ik_fallbacks(&self) -> u64 {
+        self.control.as_ref().map_or(0, |c| c.fallbacks())
+    }
+
+    /// The control rate the loops are discretised for, Hz.
+    pub fn tick_rate(&self) -> f64 {
+        match self.cfg.daemon.tick {
+            TickSource::Timer => self.cfg.daemon.rate_hz,
+            TickSource::Telemetry => self.cfg.daemon.telemetry_hz,
+        }
+    }
+
+    /// Read the links' health from the FCU view at `now`; remembers what
+    /// commands need (the FCU's id, where the body is, on the ground).
+    pub fn observe(&mut self, v: &FcuView, now: f64, servo_alive: bool) -> Status {
+        let timeout = self.cfg.daemon.link_timeout.max(0.05);
+        let mut fcu_link = v.age(0, now) < 3.0 && v.age(30, now) < timeout;
+        if self.cfg.daemon.tick == TickSource::Telemetry {
+            // Ticks come from HIGHRES_IMU: without it nothing can fly.
+            fcu_link &= v.age(105, now) < timeout;
+        }
+        self.fcu_system = v.system_id.unwrap_or(1);
+        self.body_now = v.position;
+        self.on_ground = v.landed && !v.armed;
+        Status {
+            fcu_link,
+            servo_link: servo_alive,
+            armed: v.armed,
+            offboard: self.session.is_offboard(&FcuMode {
+                armed: v.armed,
+                custom_mode: v.custom_mode,
+            }),
+            landed: v.landed,
+        }
+    }
+
+    /// Landed and disarmed as the FCU said at the last observation.
+    pub fn fcu_on_ground(&self) -> bool {
+        self.on_ground
+    }
+
+    /// The joints as the servos were last told (the plan's start before).
+    pub fn joints_estimate(&self) -> [f64; 2] {
+        self.servo.commanded_angles().unwrap_or(self.joints_ref)
+    }
+
+    /// The move that holds the arm where it is (on shutdown).
+    pub fn servo_hold(&self) -> Option<crate::ssc32::Command> {
+        self.servo.hold()
+    }
+
+    pub fn measurement(&self, v: &FcuView) -> Measurement {
+        v.measurement(self.joints_estimate())
+    }
+
+    /// One tick: the supervisor's progress, then (on a fresh sample) the
+    /// session's stream, the loops, the servos and the log.
+    pub fn tick(&mut self, k: &Tick, v: &FcuView, st: &Status, out: &mut Outbox) {
+        self.targets_housekeeping(k.now, out);
+        let progress = Progress {
+            takeoff_done: self.follow.takeoff_done(k.t),
+            trajectory_done: self
+                .follow
+                .trajectory_time(k.t)
+                .is_some_and(|tt| tt >= self.trajectory.duration()),
+        };
+        if let Some(tr) = self.sup.update(k.t, st, progress) {
+            self.on_transition(&tr, k.t, out);
+        }
+        if !k.fresh {
+            return;
+        }
+        let state = self.sup.state();
+        let fcu = FcuMode {
+            armed: v.armed,
+            custom_mode: v.custom_mode,
+        };
+        let (stream, request) = self.session.step(k.t, state, self.sup.in_control(), &fcu);
+        if let Some(r) = request {
+            tracing::info!(request = ?r, "asking the FCU");
+            out.to_fcu.push(to_fcu::request(self.fcu_system, &r));
+        }
+        let m = self.measurement(v);
+        let flown = match stream {
+            Stream::Nothing => None,
+            Stream::Idle => {
+                out.to_fcu.push(to_fcu::idle(self.fcu_system, v.sample_ms));
+                None
+            }
+            Stream::Control => self.fly(k, &m, v.sample_ms, out),
+        };
+        self.step_servos(k.t, out);
+        if k.t - self.last_log >= 0.01 {
+            self.last_log = k.t;
+            let traj_t = self.follow.trajectory_time(k.t).unwrap_or(-1.0);
+            out.log = Some(log::row(k.t, state, traj_t, &m, flown.as_ref()));
+        }
+    }
+
+    /// Servos at their own rate; the start pose until there is a reference.
+    fn step_servos(&mut self, t: f64, out: &mut Outbox) {
+        if t - self.last_servo < 1.0 / self.cfg.daemon.servo_rate_hz {
+            return;
+        }
+        let dt = if self.last_servo.is_finite() {
+            t - self.last_servo
+        } else {
+            0.02
+        };
+        self.last_servo = t;
+        out.servo = Some(self.servo.step(dt, self.joints_ref, self.gripper_closed));
+    }
+
+    /// One tick in the air: the reference, the loop, the setpoint.
+    fn fly(
+        &mut self,
+        k: &Tick,
+        m: &Measurement,
+        sample_ms: u32,
+        out: &mut Outbox,
+    ) -> Option<(EeReference, LoopOutput)> {
+        let ee = self.follow.sample(k.t, &self.trajectory)?;
+        self.last_ee = Some(ee);
+        let lp = self.control.as_mut()?;
+        match lp.step(k.dt, &ee, m) {
+            Ok(o) => {
+                if o.ik_fallback && lp.fallbacks().is_power_of_two() {
+                    tracing::warn!(
+                        count = lp.fallbacks(),
+                        "IK at σb,r outside the joint limits: using the plan"
+                    );
+                }
+                self.joints_ref = o.joints();
+                if let Some(msg) = to_fcu::setpoint(self.fcu_system, sample_ms, &o.setpoint) {
+                    out.to_fcu.push(msg);
+                    out.flew = true;
+                }
+                self.last_flown = Some(Flown {
+                    ee,
+                    dob: o.control.disturbance,
+                });
+                Some((ee, o))
+            }
+            Err(e) => {
+                tracing::error!(error = %e, "the control loop cannot go on");
+                let why = match e {
+                    LoopError::Ik(_) => "IK failed",
+                    LoopError::Reference { .. } => "reference not finite",
+                    LoopError::Control(_) => "controller fault",
+                };
+                self.fault(k.t, why, out);
+                None
+            }
+        }
+    }
+
+    pub(super) fn fault(&mut self, t: f64, why: &str, out: &mut Outbox) {
+        if let Some(tr) = self.sup.fault(t, why) {
+            self.on_transition(&tr, t, out);
+        }
+    }
+
+    /// The effects of a supervisor transition: what to follow, the loops,
+    /// what the FCU is asked.
+    pub(super) fn on_transition(&mut self, tr: &Transition, t: f64, out: &mut Outbox) {
+        tracing::info!(from = %tr.from, to = %tr.to, why = %tr.why, t, "supervisor");
+        let sev = if tr.to == State::Failsafe {
+            MavSeverity::MAV_SEVERITY_WARNING
+        } else {
+            MavSeverity::MAV_SEVERITY_INFO
+        };
+        out.say(sev, &format!("{} -> {}: {}", tr.from, tr.to, tr.why));
+        match tr.to {
+            State::TakingOff => {
+                self.follow = Follow::Takeoff {
+                    path: self.takeoff_path(),
+                    t0: None,
+                };
+                self.control = Some(ControlLoop::new(ControlLoopParams::for_fcu(
+                    &self.cfg,
+                    self.tick_rate(),
+                )));
+            }
+            State::Hovering => {
+                if let Some(ee) = self.last_ee {
+                    self.follow = Follow::Hold { at: ee.at_rest() };
+                }
+            }
+            State::Tracking => {
+                let resumed = (tr.from == State::Holding)
+                    .then(|| self.pause_offset.take())
+                    .flatten();
+                self.follow = match (&self.follow, resumed) {
+                    (_, Some(p)) => Follow::Track { t0: t - p },
+                    (Follow::Track { t0 }, None) => Follow::Track { t0: *t0 },
+                    _ => Follow::Track { t0: t },
+                };
+            }
+            State::Holding => {
+                if let (Follow::Track { t0 }, Some(ee)) = (&self.follow, self.last_ee) {
+                    self.pause_offset = Some(t - t0);
+                    self.follow = Follow::Hold { at: ee.at_rest() };
+                }
+            }
+            State::Landing | State::Failsafe | State::Idle => self.follow = Follow::Nothing,
+        }
+        let lands = self.cfg.daemon.failsafe_action == 1;
+        if let Some(r) = self.session.entered(t, tr.to, lands) {
+            if tr.to == State::Failsafe {
+                tracing::warn!("failsafe action: land");
+            }
+            out.to_fcu.push(to_fcu::request(self.fcu_system, &r));
+        }
+    }
+
+    /// From where the vehicle stands to the trajectory's start.
+    fn takeoff_path(&self) -> Trajectory {
+        let start = self.trajectory.sample(0.0);
+        let tp = crate::tracker::TrackerParams::from_config(&self.cfg);
+        let body_start = ControlLoop::plan_at_rest(&tp, &start)
+            .map(|(_, q)| Vector3::new(q[0], q[1], q[2]))
+            .unwrap_or(start.p);
+        takeoff_path(
+            &start,
+            body_start,
+            self.body_now,
+            self.cfg.daemon.takeoff_speed,
+        )
+    }
+
+    /// A new parameter set: each parameter applies when its declaration
+    /// says (crate::params); all of them once on the ground.
+    pub fn apply_config(&mut self, new: Config) {
+        let phase = match self.sup.state() {
+            State::Tracking | State::Holding => FlightPhase::Tracking,
+            _ => FlightPhase::Airborne,
+        };
+        let index = self.cfg.daemon.trajectory_index;
+        let changed = self.params.apply(&mut self.cfg, &new, phase);
+        if !changed.is_empty() {
+            tracing::info!(?changed, "parameters applied");
+        }
+        if let Some(c) = self.control.as_mut() {
+            c.retune(&self.cfg.control);
+        }
+        self.servo.set_gripper(&self.cfg.servos.gripper);
+        let i = self.cfg.daemon.trajectory_index;
+        if i != index {
+            self.trajectory = self.trajectories[i].clone();
+            tracing::info!(index = i, trajectory = %self.trajectory.name, "trajectory selected");
+        }
+        self.pending_cfg = Some(new);
+    }
+
+    /// On the ground (supervisor idle, FCU landed and disarmed): the
+    /// parameters that wait for it. Returns whether the config changed.
+    pub fn on_ground_housekeeping(&mut self) -> bool {
+        if !(self.sup.state() == State::Idle && self.on_ground) {
+            return false;
+        }
+        let Some(new) = self.pending_cfg.take() else {
+            return false;
+        };
+        if format!("{:?}", new.servos) != format!("{:?}", self.cfg.servos) {
+            let manual = self.servo.manual_gripper_us;
+            self.servo = ServoDriver::new(&new.servos);
+            self.servo.manual_gripper_us = manual;
+        }
+        if new.daemon.telemetry_hz != self.cfg.daemon.telemetry_hz {
+            self.telemetry_changed = true;
+        }
+        self.cfg = new;
+        self.trajectory = self.trajectories[self.cfg.daemon.trajectory_index].clone();
+        true
+    }
+
+    /// What the telemetry reports now.
+    pub fn telemetry_sample(
+        &self,
+        v: &FcuView,
+        time_boot_ms: u32,
+        timing: LoopTiming,
+    ) -> telemetry::Sample {
+        telemetry::Sample {
+            time_boot_ms,
+            m: self.measurement(v),
+            reference: self.last_flown.map(|f| f.ee),
+            dob: self.last_flown.map(|f| f.dob),
+            joints_cmd: self.joints_ref,
+            joints_est: self.joints_estimate(),
+            gripper_closed: self.gripper_closed,
+            state: self.sup.state(),
+            timing,
+            ik_fallbacks: self.ik_fallbacks(),
+        }
+    }
+}

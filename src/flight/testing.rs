@@ -1,0 +1,41 @@
+//! Helpers for the flight tests: a companion and FCU views made by hand.
+
+use super::fcu_view::{FcuView, Seen};
+use super::Companion;
+use crate::config::Config;
+use crate::trajectory::parse_trajectory;
+
+/// The embedded configuration's two trajectories.
+pub fn trajectories() -> Vec<crate::trajectory::Trajectory> {
+    [
+        include_str!("../../config/trajectories/helix_fixed.toml"),
+        include_str!("../../config/trajectories/point_to_point.toml"),
+    ]
+    .iter()
+    .map(|t| parse_trajectory(t, "embedded").unwrap())
+    .collect()
+}
+
+pub fn companion(cfg: Config) -> Companion {
+    Companion::new(cfg, trajectories())
+}
+
+/// An FCU heard from at `now` (heartbeat, attitude, position, IMU).
+pub fn view_at(now: f64, landed: bool, armed: bool, custom_mode: u32) -> FcuView {
+    let mut v = FcuView::new(9.81);
+    v.system_id = Some(1);
+    v.landed = landed;
+    v.armed = armed;
+    v.custom_mode = custom_mode;
+    for id in [0, 30, 32, 105] {
+        v.seen.insert(
+            id,
+            Seen {
+                count: 1,
+                last: now,
+                rate: 0.0,
+            },
+        );
+    }
+    v
+}

@@ -1,0 +1,153 @@
+//! The messages the companion sends the FCU: setpoints (NWU/FLU inside,
+//! NED/FRD on the wire through [`crate::frames`]), commands, stream requests.
+
+use super::session::FcuRequest;
+use crate::control::Setpoint;
+use crate::frames;
+use crate::mav::{MavMessage, AUTOPILOT_COMPONENT};
+use crate::rotation::matrix_to_quaternion;
+use mavlink::dialects::common::*;
+use nalgebra::Vector3;
+
+/// ATTITUDE, LOCAL_POSITION_NED, HIGHRES_IMU: what the loop needs.
+pub const CONTROL_STREAMS: [u32; 3] = [30, 32, 105];
+
+pub fn command(target: u8, command: MavCmd, p: [f32; 7]) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: p[3],
+        param5: p[4],
+        param6: p[5],
+        param7: p[6],
+        command,
+        target_system: target,
+        target_component: AUTOPILOT_COMPONENT,
+        confirmation: 0,
+    })
+}
+
+pub fn request(target: u8, r: &FcuRequest) -> MavMessage {
+    match r {
+        FcuRequest::Arm => command(
+            target,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ),
+        FcuRequest::SetMode(m) => command(target, MavCmd::MAV_CMD_DO_SET_MODE, m.params()),
+    }
+}
+
+/// SET_MESSAGE_INTERVAL for each control stream at `hz`.
+pub fn stream_requests(target: u8, hz: f64) -> Vec<MavMessage> {
+    let us = (1e6 / hz) as f32;
+    CONTROL_STREAMS
+        .into_iter()
+        .map(|id| {
+            command(
+                target,
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [id as f32, us, 0.0, 0.0, 0.0, 0.0, 0.0],
+            )
+        })
+        .collect()
+}
+
+/// Zero body rates and zero thrust: streamed before the switch.
+pub fn idle(target: u8, sample_ms: u32) -> MavMessage {
+    setpoint(
+        target,
+        sample_ms,
+        &Setpoint::Rates {
+            body_rates: Vector3::zeros(),
+            throttle: 0.0,
+        },
+    )
+    .expect("a rate setpoint has a message")
+}
+
+/// SET_ATTITUDE_TARGET for a rate or attitude setpoint (None for forces,
+/// which no FCU takes). `sample_ms` is the FCU sample it answers.
+pub fn setpoint(target: u8, sample_ms: u32, sp: &Setpoint) -> Option<MavMessage> {
+    let (q, rates, thrust, type_mask) = match sp {
+        Setpoint::Rates {
+            body_rates,
+            throttle,
+        } => (
+            [1.0, 0.0, 0.0, 0.0],
+            frames::body_flu_to_frd(body_rates),
+            *throttle,
+            AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+        ),
+        Setpoint::Attitude { r, throttle } => (
+            frames::quaternion_nwu_flu_to_ned_frd(matrix_to_quaternion(r)),
+            Vector3::zeros(),
+            *throttle,
+            AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+        ),
+        Setpoint::Forces(_) => return None,
+    };
+    Some(MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+        time_boot_ms: sample_ms,
+        q: q.map(|x| x as f32),
+        body_roll_rate: rates.x as f32,
+        body_pitch_rate: rates.y as f32,
+        body_yaw_rate: rates.z as f32,
+        thrust: thrust as f32,
+        target_system: target,
+        target_component: AUTOPILOT_COMPONENT,
+        type_mask,
+        thrust_body: [0.0; 3],
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rotation::euler_zyx_to_matrix;
+
+    #[test]
+    fn setpoints_go_out_in_frd_and_ned() {
+        let m = setpoint(
+            7,
+            42,
+            &Setpoint::Rates {
+                body_rates: Vector3::new(0.1, 0.2, 0.3),
+                throttle: 0.5,
+            },
+        );
+        let Some(MavMessage::SET_ATTITUDE_TARGET(d)) = m else {
+            panic!("{m:?}")
+        };
+        // FLU → FRD: y and z change sign.
+        assert_eq!(
+            (d.body_roll_rate, d.body_pitch_rate, d.body_yaw_rate),
+            (0.1, -0.2, -0.3)
+        );
+        assert_eq!((d.thrust, d.time_boot_ms, d.target_system), (0.5, 42, 7));
+        assert!(d
+            .type_mask
+            .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE));
+        // A yaw of +0.4 rad (NWU, to the left) is −0.4 in NED.
+        let a = setpoint(
+            1,
+            0,
+            &Setpoint::Attitude {
+                r: euler_zyx_to_matrix(0.4, 0.0, 0.0),
+                throttle: 0.3,
+            },
+        );
+        let Some(MavMessage::SET_ATTITUDE_TARGET(d)) = a else {
+            panic!("{a:?}")
+        };
+        let yaw = 2.0 * f64::from(d.q[3]).atan2(f64::from(d.q[0]));
+        assert!((yaw + 0.4).abs() < 1e-6, "yaw {yaw}");
+        assert!(!d
+            .type_mask
+            .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE));
+        assert!(setpoint(1, 0, &Setpoint::Forces([0.0; 6])).is_none());
+    }
+}
