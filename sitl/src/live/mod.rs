@@ -1,0 +1,328 @@
+//! `aeromanip-sitl run`: the plant behind a real MAVLink/UDP FCU and a real
+//! pseudo-terminal SSC-32, in real time or in lockstep with the daemon.
+//!
+//! - [`vehicle`]: the plant, the emulated FCU, the SSC-32 and its servos,
+//!   events and noise, with no I/O;
+//! - [`telemetry`]: the FCU's sensor messages in NED/FRD (its own conversion);
+//! - [`link`]: the UDP link; [`lockstep`]: which samples wait for an answer;
+//! - `run` here: the loop that paces them in real time or in lockstep.
+
+pub mod link;
+pub mod lockstep;
+pub mod telemetry;
+pub mod vehicle;
+
+use crate::fcu::control::FcuGains;
+use crate::fcu::LossAction;
+use crate::plant::contact::Ground;
+use crate::pty::Pty;
+use crate::sim::scenario::{Event, NoiseSpec};
+use aeromanip::config::Config;
+use aeromanip::control::ThrustCurve;
+use anyhow::{Context, Result};
+use link::Link;
+use lockstep::Lockstep;
+use serde::Deserialize;
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+pub use vehicle::Vehicle;
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SitlConfig {
+    pub name: String,
+    /// Vehicle file (relative to this file); the embedded one if absent.
+    pub vehicle: Option<String>,
+    pub system_id: u8,
+    /// Where telemetry goes: the daemon's FCU port.
+    pub fcu_address: String,
+    /// Our own socket.
+    pub bind: String,
+    /// Where the SSC-32's pty is linked.
+    pub servo_link: String,
+    pub rate_hz: f64,
+    pub substeps: usize,
+    pub motor_time_constant: f64,
+    pub truth_rate_hz: f64,
+    pub start: Start,
+    pub noise: NoiseSpec,
+    pub ground: Ground,
+    pub fcu: FcuSpec,
+    pub servos: ServoSpec,
+    pub payload: PayloadSpec,
+    /// Timed events, at simulated time (the gripper and
+    /// MAV_CMD_INJECT_FAILURE cause them too).
+    #[serde(default)]
+    pub events: Vec<Event>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Start {
+    pub position: [f64; 2],
+    pub yaw_deg: f64,
+    pub joints_deg: [f64; 2],
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FcuSpec {
+    /// COM_OF_LOSS_T, s.
+    pub com_of_loss_t: f64,
+    pub loss_action: LossAction,
+    /// The actuator factor MAV_CMD_INJECT_FAILURE applies.
+    pub injected_loss: f64,
+    /// The bare quadrotor's inertia, as the FCU's rate loop assumes it.
+    pub inertia: [f64; 3],
+    /// The true thrust curve (the daemon is configured with a guess).
+    pub thrust_curve: ThrustCurve,
+    pub gains: FcuGains,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoSpec {
+    /// N·m/rad and N·m·s/rad of each servo's internal loop.
+    pub stiffness: f64,
+    pub damping: f64,
+    pub deadband_us: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PayloadSpec {
+    /// kg, grasped when the gripper closes and let go when it opens.
+    pub mass: f64,
+}
+
+impl SitlConfig {
+    pub fn load(path: &Path) -> Result<(SitlConfig, Config)> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        let mut c: SitlConfig = toml::from_str(&text)
+            .with_context(|| format!("{}: not a valid SITL configuration", path.display()))?;
+        c.fcu.gains.max_tilt = c.fcu.gains.max_tilt.to_radians();
+        let vehicle = match &c.vehicle {
+            Some(v) => crate::files::config(&path.parent().unwrap_or(Path::new(".")).join(v))?,
+            None => Config::embedded(),
+        };
+        anyhow::ensure!(
+            c.rate_hz >= 100.0 && c.rate_hz <= 20_000.0,
+            "{}: rate_hz = {} must lie in [100, 20000]",
+            path.display(),
+            c.rate_hz
+        );
+        anyhow::ensure!(
+            (1..=100).contains(&c.substeps),
+            "{}: substeps = {} must lie in [1, 100]",
+            path.display(),
+            c.substeps
+        );
+        for (i, e) in c.events.iter().enumerate() {
+            let ok = match *e {
+                Event::ActuatorLoss { at, factor } => at >= 0.0 && factor > 0.0 && factor <= 1.0,
+                Event::Pick { at, mass } => at >= 0.0 && mass > 0.0 && mass.is_finite(),
+                Event::Release { at } => at >= 0.0,
+            };
+            anyhow::ensure!(
+                ok,
+                "{}: events[{i}] = {e:?}: times must be ≥ 0, factors in (0, 1], masses > 0",
+                path.display()
+            );
+        }
+        c.events.sort_by(|a, b| a.at().total_cmp(&b.at()));
+        Ok((c, vehicle))
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct RunArgs {
+    pub lockstep: bool,
+    pub speed: f64,
+    /// Stop after this much simulated time, s.
+    pub duration: Option<f64>,
+    pub out: Option<PathBuf>,
+    pub fcu_address: Option<String>,
+    pub servo_link: Option<String>,
+    pub system_id: Option<u8>,
+    pub seed: Option<u64>,
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+fn install_signals() {
+    // SAFETY: the handler only stores to an atomic.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+/// The summary printed and written at the end of a run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Summary {
+    pub sim_seconds: f64,
+    pub wall_seconds: f64,
+    pub ticks: u64,
+    pub lockstep: bool,
+    pub setpoints: u64,
+    pub latency_samples: usize,
+    pub latency_median_ms: f64,
+    pub latency_p99_ms: f64,
+    pub lockstep_timeouts: u64,
+    pub mavlink_bad_datagrams: u64,
+    pub ssc32_commands: u64,
+    pub ssc32_malformed: u64,
+    pub journal: Vec<(f64, String)>,
+}
+
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
+    install_signals();
+    let dt = 1.0 / cfg.rate_hz;
+    let sys = a.system_id.unwrap_or(cfg.system_id);
+    let address = a.fcu_address.as_deref().unwrap_or(&cfg.fcu_address);
+    let target: SocketAddr = address
+        .parse()
+        .with_context(|| format!("fcu_address {address:?} is not host:port"))?;
+    let mut link = Link::open(&cfg.bind, target, sys)?;
+    let servo_link = PathBuf::from(a.servo_link.as_deref().unwrap_or(&cfg.servo_link));
+    let pty = Pty::open(&servo_link)?;
+    eprintln!(
+        "sitl: FCU system {sys} on udp {}, telemetry to {target}; SSC-32 on {} -> {}; {}",
+        link.local_addr()?,
+        servo_link.display(),
+        pty.slave_path.display(),
+        if a.lockstep {
+            "lockstep".to_string()
+        } else {
+            format!("real time x{}", a.speed)
+        }
+    );
+    let mut v = Vehicle::new(cfg, vehicle, sys, a.seed.unwrap_or(cfg.noise.seed));
+    let mut truth = truth_log(a.out.as_deref())?;
+    let truth_every = ((cfg.rate_hz / cfg.truth_rate_hz).round() as u64).max(1);
+    let started = Instant::now();
+    let mut ls = Lockstep::default();
+    let mut buf = vec![0u8; 4096];
+    let mut k: u64 = 0;
+    // Wall-clock pacing restarts from here whenever lockstep hands over.
+    let mut anchor = (Instant::now(), 0.0f64);
+    let stop = || STOP.load(Ordering::SeqCst);
+    loop {
+        let t = k as f64 * dt;
+        if stop() || a.duration.is_some_and(|d| t > d) {
+            break;
+        }
+        v.sense();
+        link.drain(t, &mut v, &mut ls);
+        v.events(t, dt);
+        let n = pty.read_available(&mut buf);
+        if n > 0 {
+            let reply = v.servo_line(&buf[..n]);
+            if !reply.is_empty() {
+                pty.write_all(&reply);
+            }
+        }
+        v.step_servos(t, dt);
+        let mut rotors = v.control(t, dt);
+        let (msgs, imu) = v.telemetry(t);
+        for m in &msgs {
+            link.broadcast(m);
+        }
+        let ms = ((t * 1e6).round() as u64 / 1000) as u32;
+        if imu {
+            ls.sample(ms, Instant::now());
+        }
+        let streaming = ls.stream_live() && v.fcu.setpoint_age(t) < 0.1;
+        if a.lockstep && imu && streaming {
+            // With a setpoint stream running, the plant waits for the
+            // setpoint that answers this sample.
+            if !link.wait_answer(t, ms, LOCKSTEP_WAIT, &mut v, &mut ls, &stop)? {
+                ls.timed_out();
+            }
+            // The answer arrived after the controller ran: use it this tick.
+            rotors = v.control(t, 0.0);
+            anchor = (Instant::now(), t);
+        } else if !a.lockstep || !streaming {
+            // Real time, or lockstep without a stream: pace by the wall
+            // clock at --speed.
+            let due = anchor.0 + Duration::from_secs_f64((t - anchor.1) / a.speed.max(1e-3));
+            let now = Instant::now();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+        }
+        v.step_plant(dt, rotors);
+        if let Some(w) = truth.as_mut() {
+            if k % truth_every == 0 {
+                writeln!(w, "{}", v.truth_row(t))?;
+            }
+        }
+        k += 1;
+    }
+    if let Some(mut w) = truth {
+        w.flush()?;
+    }
+    let summary = summarise(a, k as f64 * dt, started, k, &ls, &link, &v);
+    if let Some(d) = &a.out {
+        std::fs::write(
+            d.join("summary.json"),
+            serde_json::to_string_pretty(&summary)? + "\n",
+        )?;
+    }
+    Ok(summary)
+}
+
+/// How long lockstep waits for a setpoint before it calls the stream stopped.
+const LOCKSTEP_WAIT: Duration = Duration::from_millis(50);
+
+fn truth_log(out: Option<&Path>) -> Result<Option<std::io::BufWriter<std::fs::File>>> {
+    let Some(d) = out else { return Ok(None) };
+    std::fs::create_dir_all(d).with_context(|| format!("{}: cannot create", d.display()))?;
+    let f = std::fs::File::create(d.join("truth.csv")).context("truth.csv")?;
+    let mut w = std::io::BufWriter::new(f);
+    writeln!(w, "{}", vehicle::TRUTH_HEADER)?;
+    Ok(Some(w))
+}
+
+fn summarise(
+    a: &RunArgs,
+    sim_seconds: f64,
+    started: Instant,
+    ticks: u64,
+    ls: &Lockstep,
+    link: &Link,
+    v: &Vehicle,
+) -> Summary {
+    let mut lat = ls.latencies.clone();
+    Summary {
+        sim_seconds,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        ticks,
+        lockstep: a.lockstep,
+        setpoints: ls.setpoints,
+        latency_samples: lat.len(),
+        latency_median_ms: percentile(&mut lat, 0.5),
+        latency_p99_ms: percentile(&mut lat, 0.99),
+        lockstep_timeouts: ls.timeouts,
+        mavlink_bad_datagrams: link.decoder.bad_datagrams,
+        ssc32_commands: v.board.commands,
+        ssc32_malformed: v.board.malformed(),
+        journal: v.fcu.journal.clone(),
+    }
+}

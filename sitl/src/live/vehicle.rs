@@ -1,0 +1,272 @@
+//! The emulated vehicle, without I/O: the plant on its landing gear, the
+//! emulated FCU flying it, the SSC-32 and its servos, the gripper's payload,
+//! the timed events and the sensor noise. The live SITL feeds it bytes and
+//! messages from sockets and a pty; a test feeds it from memory.
+
+use super::telemetry::{self, Sensed};
+use super::SitlConfig;
+use crate::fcu::control::{FcuController, FcuState};
+use crate::fcu::{Fcu, Injected};
+use crate::plant::{Plant, PlantParams};
+use crate::sim::noise::Noise;
+use crate::sim::scenario::Event;
+use crate::ssc32_board::{Board, ServoPhysics};
+use aeromanip::config::{Config, Servos};
+use aeromanip::kinematics::Q8;
+use aeromanip::mav::MavMessage;
+use nalgebra::Vector3;
+use std::fmt::Write;
+
+pub const TRUTH_HEADER: &str = "t,x,y,z,psi,theta,phi,th1,th2,xe,ye,ze,psie,thetae,phie,F1,F2,F3,F4,tau1,tau2,payload,actuator_factor,armed,mode,contacts";
+
+pub struct Vehicle {
+    pub plant: Plant,
+    pub fcu: Fcu,
+    pub board: Board,
+    servo: [ServoPhysics; 2],
+    servos: Servos,
+    gripping: bool,
+    payload_mass: f64,
+    noise: Noise,
+    gravity: f64,
+    events: Vec<Event>,
+    next_event: usize,
+    /// The actuator factor in force (1: healthy).
+    pub loss: f64,
+    /// The sensed state of the current tick (what the FCU estimates).
+    sensed: Sensed,
+    /// Joint torques of the servos this tick.
+    tau: [f64; 2],
+}
+
+/// The plant's weight on its feet: the gear's static compression, m.
+fn static_sink(cfg: &SitlConfig, vehicle: &Config) -> f64 {
+    let mass = vehicle.vehicle.mass + vehicle.arm.m0 + vehicle.arm.m1 + vehicle.arm.m2;
+    vehicle.environment.gravity * mass / (4.0 * cfg.ground.stiffness)
+}
+
+impl Vehicle {
+    pub fn new(cfg: &SitlConfig, vehicle: &Config, system_id: u8, seed: u64) -> Self {
+        // The plant on the ground, the arm where the servos were left.
+        let mut pp = PlantParams::from_config(vehicle);
+        pp.substeps = cfg.substeps;
+        pp.rotors.time_constant = cfg.motor_time_constant;
+        let kf_mean = pp.rotors.kf.iter().sum::<f64>() / 4.0;
+        // The FCU's mixer assumes identical rotors: each produces KFj/KF̄ of its command.
+        pp.rotors.thrust_gain = pp.rotors.kf.map(|k| k / kf_mean);
+        let foot = cfg.ground.feet.iter().map(|f| f[2]).fold(0.0, f64::min);
+        pp.ground = Some(cfg.ground.clone());
+        let mut q0 = Q8::zeros();
+        q0[0] = cfg.start.position[0];
+        q0[1] = cfg.start.position[1];
+        q0[2] = -foot - static_sink(cfg, vehicle);
+        q0[3] = cfg.start.yaw_deg.to_radians();
+        q0[6] = cfg.start.joints_deg[0].to_radians();
+        q0[7] = cfg.start.joints_deg[1].to_radians();
+        let plant = Plant::new(pp, &q0, &Q8::zeros());
+        let v = &vehicle.vehicle;
+        let gamma = (0..4).map(|j| v.km[j] / v.kf[j]).sum::<f64>() / 4.0;
+        let ctl = FcuController::new(
+            cfg.fcu.gains.clone(),
+            Vector3::from(cfg.fcu.inertia),
+            cfg.fcu.thrust_curve,
+            v.arm_length,
+            gamma,
+        );
+        let fcu = Fcu::new(
+            system_id,
+            cfg.fcu.com_of_loss_t,
+            cfg.fcu.loss_action,
+            cfg.fcu.injected_loss,
+            ctl,
+            vehicle.environment.gravity,
+        );
+        let s = &vehicle.servos;
+        let physics = |speed: f64, torque: f64, us_per_rad: f64| {
+            ServoPhysics::new(
+                cfg.servos.stiffness,
+                cfg.servos.damping,
+                torque,
+                speed,
+                cfg.servos.deadband_us / us_per_rad,
+            )
+        };
+        let lim = &vehicle.limits.joint_torque;
+        let servo = [
+            physics(s.joint1.speed, lim[0], s.joint1.us_per_rad),
+            physics(s.joint2.speed, lim[1], s.joint2.us_per_rad),
+        ];
+        let mut me = Vehicle {
+            plant,
+            fcu,
+            board: Board::default(),
+            servo,
+            servos: s.clone(),
+            gripping: false,
+            payload_mass: cfg.payload.mass,
+            noise: Noise::new(cfg.noise.mean, cfg.noise.std, seed),
+            gravity: vehicle.environment.gravity,
+            events: cfg.events.clone(),
+            next_event: 0,
+            loss: 1.0,
+            sensed: Sensed::default(),
+            tau: [0.0; 2],
+        };
+        me.sense();
+        me
+    }
+
+    /// Read the sensors (the paper's noise on every signal) for this tick.
+    pub fn sense(&mut self) {
+        let p = &self.plant;
+        let q = p.q();
+        let truth = telemetry::Truth {
+            p: Vector3::new(q[0], q[1], q[2]),
+            v: Vector3::new(p.qd()[0], p.qd()[1], p.qd()[2]),
+            r: p.attitude(),
+            w: p.body_rates(),
+            accel: p.accel(),
+        };
+        self.sensed = Sensed::from_truth(&truth, self.gravity, |x| self.noise.corrupt(x));
+    }
+
+    /// The FCU's state estimate this tick.
+    pub fn estimate(&self) -> FcuState {
+        self.sensed.estimate()
+    }
+
+    /// A message to the FCU; returns its replies.
+    pub fn receive(&mut self, t: f64, from: (u8, u8), msg: &MavMessage) -> Vec<MavMessage> {
+        let est = self.estimate();
+        self.fcu.handle(t, from, msg, &est)
+    }
+
+    /// Bytes on the servo line; returns the board's reply.
+    pub fn servo_line(&mut self, bytes: &[u8]) -> Vec<u8> {
+        self.board.input(bytes)
+    }
+
+    /// Timed and injected events due at t.
+    pub fn events(&mut self, t: f64, dt: f64) {
+        while self.next_event < self.events.len()
+            && self.events[self.next_event].at() <= t + 0.5 * dt
+        {
+            let e = self.events[self.next_event];
+            match e {
+                Event::ActuatorLoss { factor, .. } => self.set_loss(factor),
+                Event::Pick { mass, .. } => self.plant.pick(mass),
+                Event::Release { .. } => self.plant.release(),
+            }
+            self.fcu.journal.push((t, format!("event: {}", e.label())));
+            self.next_event += 1;
+        }
+        for inj in self.fcu.injected.drain(..).collect::<Vec<_>>() {
+            let Injected::ActuatorLoss(f) = inj;
+            self.set_loss(f);
+        }
+    }
+
+    fn set_loss(&mut self, factor: f64) {
+        self.loss = factor;
+        self.plant.set_actuator_loss(factor);
+    }
+
+    /// The board's pulses through the servos' own loops, and the gripper.
+    pub fn step_servos(&mut self, t: f64, dt: f64) {
+        self.board.advance(dt);
+        let (q, qd) = (self.plant.q(), self.plant.qd());
+        let s = &self.servos;
+        for (j, cal) in [&s.joint1, &s.joint2].into_iter().enumerate() {
+            let cmd = self.board.output(cal.channel).map(|pw| cal.angle_for(pw));
+            self.tau[j] = self.servo[j].torque(cmd, q[6 + j], qd[6 + j], dt);
+        }
+        let g = &s.gripper;
+        let Some(pw) = self.board.output(g.channel) else {
+            return;
+        };
+        let mid = 0.5 * (g.open_us + g.closed_us);
+        let closed = if g.closed_us > g.open_us {
+            pw > mid
+        } else {
+            pw < mid
+        };
+        if closed && !self.gripping && self.payload_mass > 0.0 {
+            self.plant.pick(self.payload_mass);
+            let line = format!("gripper closed: payload {} kg picked", self.payload_mass);
+            self.fcu.journal.push((t, line));
+        } else if !closed && self.gripping && self.plant.payload() > 0.0 {
+            self.plant.release();
+            self.fcu
+                .journal
+                .push((t, "gripper opened: payload released".into()));
+        }
+        self.gripping = closed;
+    }
+
+    /// The FCU's control on this tick's estimate; `dt` 0 re-runs it with a
+    /// setpoint that arrived after it ran. Returns the rotor commands.
+    pub fn control(&mut self, t: f64, dt: f64) -> [f64; 4] {
+        let est = self.estimate();
+        self.fcu.control(t, dt, &est, self.plant.contacts())
+    }
+
+    /// The telemetry due at t; HIGHRES_IMU (if due) last, so that a daemon
+    /// ticking on it has the rest of the sample.
+    pub fn telemetry(&mut self, t: f64) -> (Vec<MavMessage>, bool) {
+        let mut out: Vec<MavMessage> = self.fcu.outbox.drain(..).collect();
+        let mut imu = false;
+        for id in self.fcu.due(t) {
+            match id {
+                0 => out.push(self.fcu.heartbeat()),
+                245 => out.push(self.fcu.extended_sys_state()),
+                105 => imu = true,
+                id => out.extend(self.sensed.message(id, t)),
+            }
+        }
+        if imu {
+            out.push(self.sensed.highres_imu(t));
+        }
+        (out, imu)
+    }
+
+    /// The plant over one tick under the rotor commands and the servos.
+    pub fn step_plant(&mut self, dt: f64, rotors: [f64; 4]) {
+        let u = [
+            rotors[0],
+            rotors[1],
+            rotors[2],
+            rotors[3],
+            self.tau[0],
+            self.tau[1],
+        ];
+        self.plant.step(dt, &u);
+    }
+
+    /// A row of truth.csv at t (without the newline).
+    pub fn truth_row(&self, t: f64) -> String {
+        let p = &self.plant;
+        let (pe, re) = p.end_effector();
+        let ee = aeromanip::rotation::matrix_to_euler_zyx(&re);
+        let mut s = format!("{t:.4}");
+        for x in p
+            .q()
+            .iter()
+            .chain(pe.iter())
+            .chain(ee.iter())
+            .chain(p.rotor_thrust().iter())
+            .chain(p.joint_torque().iter())
+        {
+            let _ = write!(s, ",{x:.6}");
+        }
+        let _ = write!(
+            s,
+            ",{},{},{},{},{}",
+            p.payload(),
+            self.loss,
+            self.fcu.armed as u8,
+            self.fcu.mode.name(),
+            p.contacts()
+        );
+        s
+    }
+}
