@@ -143,6 +143,11 @@ impl Companion {
         self.follow.takeoff_percent(t)
     }
 
+    /// The end-effector reference the loops followed last.
+    pub fn reference(&self) -> Option<EeReference> {
+        self.last_ee
+    }
+
     /// Ticks where the IK at σb,r fell back to the plan.
     pub fn ik_fallbacks(&self) -> u64 {
         self.control.as_ref().map_or(0, |c| c.fallbacks())

@@ -1,0 +1,84 @@
+//! The daemon's flight logic flying the SITL vehicle in memory on a
+//! simulated clock: deterministic for a seed, and tracking as the demo does.
+
+use aeromanip::config::Config;
+use aeromanip::supervisor::State;
+use aeromanip_sitl::files;
+use aeromanip_sitl::live::SitlConfig;
+use aeromanip_sitl::sim::daemon_path::{fly, rms_after, PathRun, Script};
+use std::path::{Path, PathBuf};
+
+fn repo(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(p)
+}
+
+/// The demo's vehicle: the embedded config with its gains file applied.
+fn setup() -> (SitlConfig, Config, Vec<aeromanip::trajectory::Trajectory>) {
+    let (sitl, _) = SitlConfig::load(&repo("config/sitl.toml")).unwrap();
+    let mut cfg = Config::embedded();
+    cfg.control = files::gains(&repo("config").join(&cfg.daemon.gains))
+        .unwrap()
+        .control;
+    let trajectories = std::iter::once(&cfg.daemon.trajectory)
+        .chain(&cfg.daemon.trajectories)
+        .map(|t| files::trajectory(&repo("config").join(t)).unwrap())
+        .collect();
+    (sitl, cfg, trajectories)
+}
+
+fn short(seed: u64) -> PathRun {
+    let (sitl, cfg, tr) = setup();
+    let script = Script {
+        seed,
+        track_for: Some(3.0),
+        events: false,
+        limit: 60.0,
+    };
+    fly(&sitl, &cfg, tr, &script).unwrap()
+}
+
+#[test]
+fn two_flights_with_one_seed_write_byte_identical_daemon_csvs() {
+    let a = short(7);
+    let b = short(7);
+    assert_eq!(
+        a.states,
+        vec![
+            State::Idle,
+            State::TakingOff,
+            State::Hovering,
+            State::Tracking,
+            State::Landing,
+            State::Idle
+        ]
+    );
+    assert!(a.daemon_csv.lines().count() > 1000, "{} rows", a.daemon_csv.lines().count());
+    assert!(a.daemon_csv == b.daemon_csv, "the same seed flew differently");
+    // And the comparison can fail: another seed is another noise draw.
+    let c = short(8);
+    assert!(a.daemon_csv != c.daemon_csv);
+}
+
+#[test]
+fn the_whole_demo_flight_in_memory_tracks_within_the_demo_target() {
+    let (sitl, cfg, tr) = setup();
+    let script = Script {
+        seed: sitl.noise.seed,
+        track_for: None,
+        events: true,
+        limit: 200.0,
+    };
+    let run = fly(&sitl, &cfg, tr, &script).unwrap();
+    let (pos, ori) = rms_after(&run.errors, 5.0);
+    eprintln!(
+        "in memory: {:.1} s flown, position RMS {:.2} cm, orientation RMS {:.2}° after 5 s",
+        run.sim_seconds,
+        pos * 100.0,
+        ori.to_degrees()
+    );
+    // The demo's target (docs/performance.md): < 3 cm; it measures ~1.0 cm.
+    assert!(pos < 0.03, "position RMS {pos}");
+    assert!(ori.to_degrees() < 2.0, "orientation RMS {}", ori.to_degrees());
+    assert_eq!(run.states.last(), Some(&State::Idle));
+    assert!(!run.states.contains(&State::Failsafe), "{:?}", run.states);
+}
