@@ -5,8 +5,10 @@
 pub mod fcu;
 pub mod files;
 pub mod live;
+pub mod ned;
 pub mod plant;
 pub mod plot;
 pub mod pty;
 pub mod sim;
 pub mod ssc32_board;
+pub mod ssc32_line;

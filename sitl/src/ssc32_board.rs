@@ -3,7 +3,7 @@
 //! malformed input ignored and counted) and, in [`ServoPhysics`], the hobby
 //! servo each channel drives (rate limit, deadband, torque limit).
 
-use aeromanip::ssc32::{Command, StreamParser};
+use crate::ssc32_line::{Command, LineReader};
 
 pub const VERSION: &str = "SSC32-V2.50USB";
 
@@ -21,7 +21,7 @@ pub struct Channel {
 #[derive(Debug, Clone, Default)]
 pub struct Board {
     pub channels: [Channel; 32],
-    parser: StreamParser,
+    parser: LineReader,
     pub commands: u64,
 }
 
@@ -33,10 +33,10 @@ impl Board {
     /// Bytes from the line; returns the board's answer bytes (often none).
     pub fn input(&mut self, bytes: &[u8]) -> Vec<u8> {
         let mut out = Vec::new();
-        for cmd in self.parser.feed(bytes) {
+        for cmd in self.parser.read(bytes) {
             self.commands += 1;
             match cmd {
-                Command::Move { moves, time_ms } => {
+                Command::GroupMove { moves, time_ms } => {
                     // All channels of a group arrive together: the slowest
                     // sets the time, T is a lower bound.
                     let mut duration: f64 = time_ms.map(|t| f64::from(t) * 1e-3).unwrap_or(0.0);
@@ -86,7 +86,7 @@ impl Board {
                     let c = &mut self.channels[channel as usize];
                     c.target = c.pulse;
                 }
-                Command::QueryMoving => {
+                Command::QueryMovement => {
                     let moving = self
                         .channels
                         .iter()

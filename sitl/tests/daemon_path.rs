@@ -52,8 +52,15 @@ fn two_flights_with_one_seed_write_byte_identical_daemon_csvs() {
             State::Idle
         ]
     );
-    assert!(a.daemon_csv.lines().count() > 1000, "{} rows", a.daemon_csv.lines().count());
-    assert!(a.daemon_csv == b.daemon_csv, "the same seed flew differently");
+    assert!(
+        a.daemon_csv.lines().count() > 1000,
+        "{} rows",
+        a.daemon_csv.lines().count()
+    );
+    assert!(
+        a.daemon_csv == b.daemon_csv,
+        "the same seed flew differently"
+    );
     // And the comparison can fail: another seed is another noise draw.
     let c = short(8);
     assert!(a.daemon_csv != c.daemon_csv);
@@ -78,7 +85,11 @@ fn the_whole_demo_flight_in_memory_tracks_within_the_demo_target() {
     );
     // The demo's target (docs/performance.md): < 3 cm; it measures ~1.0 cm.
     assert!(pos < 0.03, "position RMS {pos}");
-    assert!(ori.to_degrees() < 2.0, "orientation RMS {}", ori.to_degrees());
+    assert!(
+        ori.to_degrees() < 2.0,
+        "orientation RMS {}",
+        ori.to_degrees()
+    );
     assert_eq!(run.states.last(), Some(&State::Idle));
     assert!(!run.states.contains(&State::Failsafe), "{:?}", run.states);
 }

@@ -9,6 +9,7 @@ use super::control::Snapshot;
 use super::link::{Inbound, Kind, Opened, SERIAL_PEER};
 use super::tlog::Tlog;
 use super::{CommandRequest, Shared, TargetUpdate};
+use aeromanip::flight::to_fcu;
 use aeromanip::mav::frame::{encode_frame, FrameSplitter, RawFrame};
 use aeromanip::mav::routing::RouteTable;
 use aeromanip::mav::signing::{timestamp_from_unix_us, Policy, SigningClock, SigningKey, Verifier};
@@ -34,9 +35,11 @@ const CLOCK_SAVE_EVERY: Duration = Duration::from_secs(10);
 /// FCU streams that run at control rate and are thinned toward ground stations.
 const HIGH_RATE: [u32; 8] = [30, 31, 32, 83, 105, 116, 245, 331];
 
-/// Streams the control loop asks of the FCU (ATTITUDE, LOCAL_POSITION_NED,
-/// HIGHRES_IMU, EXTENDED_SYS_STATE).
-const CONTROL_STREAMS: [u32; 4] = [30, 32, 105, 245];
+/// Whether the companion asks the FCU for this stream (the control
+/// streams and the landed state, as `to_fcu::stream_requests` sends them).
+fn ours(id: u32) -> bool {
+    to_fcu::CONTROL_STREAMS.contains(&id) || id == to_fcu::LANDED_STATE
+}
 /// The companion's messages that also go toward the FCU while a ground
 /// station talks to us through it. Never its telemetry: PX4 could take the
 /// end-effector's ODOMETRY for the vehicle's.
@@ -57,8 +60,7 @@ fn slows_our_streams(m: &MavMessage) -> Option<u32> {
         _ => return None,
     };
     let id = p1 as u32;
-    (command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && p1 >= 0.0 && CONTROL_STREAMS.contains(&id))
-        .then_some(id)
+    (command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && p1 >= 0.0 && ours(id)).then_some(id)
 }
 
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]

@@ -356,7 +356,7 @@ impl Companion {
             State::Landing | State::Failsafe | State::Idle => self.follow = Follow::Nothing,
         }
         let lands = self.cfg.daemon.failsafe_action == 1;
-        if let Some(r) = self.session.entered(t, tr.to, lands) {
+        if let Some(r) = self.session.entered(t, tr.from, tr.to, lands) {
             if tr.to == State::Failsafe {
                 tracing::warn!("failsafe action: land");
             }

@@ -25,6 +25,8 @@ pub struct FcuMode {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FcuRequest {
     Arm,
+    /// A take-off that gave up: the motors must not keep spinning.
+    Disarm,
     SetMode(ModeRequest),
 }
 
@@ -64,14 +66,21 @@ impl FcuSession {
         profile::is_offboard(self.profile, fcu.custom_mode)
     }
 
-    /// The supervisor entered `to`; `failsafe_lands` is the configured
-    /// failsafe action (land, instead of leaving it to the FCU).
-    pub fn entered(&mut self, t: f64, to: State, failsafe_lands: bool) -> Option<FcuRequest> {
+    /// The supervisor went from `from` to `to`; `failsafe_lands` is the
+    /// configured failsafe action (land, instead of leaving it to the FCU).
+    pub fn entered(
+        &mut self,
+        t: f64,
+        from: State,
+        to: State,
+        failsafe_lands: bool,
+    ) -> Option<FcuRequest> {
         match to {
             State::TakingOff => {
                 self.streaming_since = None;
                 None
             }
+            State::Idle if from == State::TakingOff => self.request(t, FcuRequest::Disarm),
             State::Landing => self.request(t, FcuRequest::SetMode(profile::land(self.profile))),
             State::Failsafe if failsafe_lands => {
                 self.request(t, FcuRequest::SetMode(profile::land(self.profile)))

@@ -35,22 +35,33 @@ pub fn request(target: u8, r: &FcuRequest) -> MavMessage {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         ),
+        FcuRequest::Disarm => command(
+            target,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ),
         FcuRequest::SetMode(m) => command(target, MavCmd::MAV_CMD_DO_SET_MODE, m.params()),
     }
 }
 
-/// SET_MESSAGE_INTERVAL for each control stream at `hz`.
+/// EXTENDED_SYS_STATE: the landed state (ArduPilot sends it only if asked).
+pub const LANDED_STATE: u32 = 245;
+const LANDED_STATE_HZ: f64 = 1.0;
+
+/// SET_MESSAGE_INTERVAL for each control stream at `hz`, and for the
+/// landed state at 1 Hz.
 pub fn stream_requests(target: u8, hz: f64) -> Vec<MavMessage> {
-    let us = (1e6 / hz) as f32;
+    let interval = |id: u32, hz: f64| {
+        command(
+            target,
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [id as f32, (1e6 / hz) as f32, 0.0, 0.0, 0.0, 0.0, 0.0],
+        )
+    };
     CONTROL_STREAMS
         .into_iter()
-        .map(|id| {
-            command(
-                target,
-                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                [id as f32, us, 0.0, 0.0, 0.0, 0.0, 0.0],
-            )
-        })
+        .map(|id| interval(id, hz))
+        .chain(std::iter::once(interval(LANDED_STATE, LANDED_STATE_HZ)))
         .collect()
 }
 

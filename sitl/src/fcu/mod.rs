@@ -3,13 +3,17 @@
 //! The MAVLink sockets are in [`crate::live`]; this is the logic.
 
 pub mod control;
+pub mod px4_mode;
 
-use aeromanip::mav::{status_text, Px4Mode, AUTOPILOT_COMPONENT};
+use crate::ned;
+use aeromanip::mav::{status_text, AUTOPILOT_COMPONENT};
 use control::{FcuController, FcuState};
 use mavlink::dialects::common::*;
 use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
 use std::collections::BTreeMap;
+
+pub use px4_mode::Px4Mode;
 
 /// What PX4 does when the offboard stream stops (COM_OBL_RC_ACT).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -173,14 +177,12 @@ impl Fcu {
                         f64::from(d.body_yaw_rate),
                     );
                     Setpoint::Rates {
-                        w: aeromanip::frames::body_frd_to_flu(&frd),
+                        w: ned::frd_to_flu(&frd),
                         throttle,
                     }
                 } else {
-                    let q = d.q.map(f64::from);
-                    let q = aeromanip::frames::quaternion_ned_frd_to_nwu_flu(q);
                     Setpoint::Attitude {
-                        r: aeromanip::rotation::quaternion_to_matrix(q),
+                        r: ned::attitude_from_ned_frd_quaternion(d.q.map(f64::from)),
                         throttle,
                     }
                 };
@@ -439,5 +441,182 @@ impl Fcu {
                 MavLandedState::MAV_LANDED_STATE_IN_AIR
             },
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aeromanip::control::ThrustCurve;
+    use control::FcuGains;
+    use nalgebra::Matrix3;
+
+    fn fcu() -> Fcu {
+        let gains = FcuGains {
+            attitude_p: [6.0; 3],
+            rate_k: [20.0; 3],
+            rate_i: [0.0; 3],
+            max_rate: [3.0; 3],
+            position_p: 1.0,
+            velocity_p: 2.0,
+            velocity_i: 0.0,
+            max_velocity: 2.0,
+            land_speed: 0.5,
+            hover_throttle: 0.5,
+            max_tilt: 0.5,
+        };
+        let curve = ThrustCurve {
+            max_thrust: 40.0,
+            model_factor: 0.0,
+        };
+        let ctl = FcuController::new(gains, Vector3::new(0.03, 0.03, 0.05), curve, 0.25, 0.02);
+        Fcu::new(1, 0.5, LossAction::Hold, 0.5, ctl, 9.81)
+    }
+
+    fn still() -> FcuState {
+        FcuState {
+            p: Vector3::zeros(),
+            v: Vector3::zeros(),
+            r: Matrix3::identity(),
+            w: Vector3::zeros(),
+        }
+    }
+
+    fn target(q: [f32; 4], rates: [f32; 3], type_mask: AttitudeTargetTypemask) -> MavMessage {
+        MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+            time_boot_ms: 0,
+            q,
+            body_roll_rate: rates[0],
+            body_pitch_rate: rates[1],
+            body_yaw_rate: rates[2],
+            thrust: 0.6,
+            target_system: 1,
+            target_component: AUTOPILOT_COMPONENT,
+            type_mask,
+            thrust_body: [0.0; 3],
+        })
+    }
+
+    #[test]
+    fn a_nose_right_ned_attitude_target_becomes_a_negative_nwu_yaw() {
+        let mut f = fcu();
+        let half = 15f64.to_radians();
+        let q = [half.cos() as f32, 0.0, 0.0, half.sin() as f32];
+        let rates_ignored = AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE;
+        assert!(f
+            .handle(
+                1.0,
+                (255, 190),
+                &target(q, [0.0; 3], rates_ignored),
+                &still()
+            )
+            .is_empty());
+        let Some((_, Setpoint::Attitude { r, throttle })) = f.setpoint.clone() else {
+            panic!("no attitude setpoint")
+        };
+        assert!((throttle - 0.6).abs() < 1e-6);
+        // −30° about NWU's up, written out.
+        let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+        let expected = Matrix3::new(c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0);
+        assert!((r - expected).abs().max() < 1e-6, "{r}");
+        assert!((control::yaw_of(&r) + 30f64.to_radians()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn frd_rate_targets_become_flu_rates() {
+        let mut f = fcu();
+        let msg = target(
+            [1.0, 0.0, 0.0, 0.0],
+            [0.1, 0.2, 0.3],
+            AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+        );
+        f.handle(1.0, (255, 190), &msg, &still());
+        let Some((_, Setpoint::Rates { w, .. })) = f.setpoint.clone() else {
+            panic!("no rate setpoint")
+        };
+        assert!((w - Vector3::new(0.1, -0.2, -0.3)).norm() < 1e-6, "{w}");
+    }
+
+    #[test]
+    fn set_mode_and_heartbeat_use_px4_numbers() {
+        let mut f = fcu();
+        let MavMessage::HEARTBEAT(h) = f.heartbeat() else {
+            panic!()
+        };
+        assert_eq!(h.custom_mode, 0x0003_0000); // POSCTL
+        let set_mode = |main: f32, sub: f32| {
+            MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                param1: 1.0,
+                param2: main,
+                param3: sub,
+                command: MavCmd::MAV_CMD_DO_SET_MODE,
+                target_system: 1,
+                target_component: AUTOPILOT_COMPONENT,
+                ..Default::default()
+            })
+        };
+        let out = f.handle(2.0, (255, 190), &set_mode(4.0, 6.0), &still());
+        let MavMessage::COMMAND_ACK(a) = &out[0] else {
+            panic!()
+        };
+        assert_eq!(a.result, MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(f.mode, Px4Mode::AutoLand);
+        let MavMessage::HEARTBEAT(h) = f.heartbeat() else {
+            panic!()
+        };
+        assert_eq!(h.custom_mode, 0x0604_0000);
+        assert!(f
+            .journal
+            .iter()
+            .any(|(_, s)| s == "mode POSCTL -> AUTO.LAND"));
+        // AUTO.RTL is a real mode the FCU does not emulate.
+        let out = f.handle(3.0, (255, 190), &set_mode(4.0, 5.0), &still());
+        let MavMessage::COMMAND_ACK(a) = &out[0] else {
+            panic!()
+        };
+        assert_eq!(a.result, MavResult::MAV_RESULT_UNSUPPORTED);
+        assert!(f
+            .journal
+            .iter()
+            .any(|(_, s)| s == "Mode AUTO.RTL not emulated"));
+        // OFFBOARD without a setpoint stream is refused.
+        let out = f.handle(4.0, (255, 190), &set_mode(6.0, 0.0), &still());
+        let MavMessage::COMMAND_ACK(a) = &out[0] else {
+            panic!()
+        };
+        assert_eq!(a.result, MavResult::MAV_RESULT_DENIED);
+        assert_eq!(f.mode, Px4Mode::AutoLand);
+    }
+    #[test]
+    fn the_daemons_setpoints_arrive_as_it_meant_them() {
+        // A cross-check, not a borrowing: the daemon's NED/FRD encoding
+        // against this FCU's decoding (pinned above to a known attitude).
+        use aeromanip::control::Setpoint as Sent;
+        use aeromanip::flight::to_fcu::setpoint;
+        let mut f = fcu();
+        let r = ned::from_zyx(0.4, -0.3, 0.2);
+        let msg = setpoint(1, 0, &Sent::Attitude { r, throttle: 0.5 }).unwrap();
+        f.handle(1.0, (1, 191), &msg, &still());
+        let Some((_, Setpoint::Attitude { r: got, .. })) = f.setpoint.clone() else {
+            panic!("no attitude setpoint")
+        };
+        assert!((got - r).abs().max() < 1e-6, "{got} vs {r}");
+        let w = Vector3::new(0.3, -0.2, 0.1);
+        let msg = setpoint(
+            1,
+            0,
+            &Sent::Rates {
+                body_rates: w,
+                throttle: 0.5,
+            },
+        )
+        .unwrap();
+        f.handle(1.1, (1, 191), &msg, &still());
+        let Some((_, Setpoint::Rates { w: got, .. })) = f.setpoint.clone() else {
+            panic!("no rate setpoint")
+        };
+        assert!((got - w).norm() < 1e-6, "{got}");
     }
 }

@@ -8,6 +8,7 @@
 //! `frames` module: an error in one is caught by the other.
 
 use crate::fcu::control::FcuState;
+use crate::ned::{from_zyx, ned, zyx, T};
 use aeromanip::mav::MavMessage;
 use mavlink::dialects::common::*;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
@@ -32,31 +33,6 @@ pub struct Sensed {
     r: Matrix3<f64>,
     /// Specific force, body FLU.
     f: Vector3<f64>,
-}
-
-const T: Matrix3<f64> = Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0);
-
-fn ned(v: &Vector3<f64>) -> Vector3<f64> {
-    T * v
-}
-
-/// ZYX angles (yaw, pitch, roll) of a rotation.
-fn zyx(r: &Matrix3<f64>) -> (f64, f64, f64) {
-    let pitch = (-r[(2, 0)]).clamp(-1.0, 1.0).asin();
-    (
-        r[(1, 0)].atan2(r[(0, 0)]),
-        pitch,
-        r[(2, 1)].atan2(r[(2, 2)]),
-    )
-}
-
-fn from_zyx(yaw: f64, pitch: f64, roll: f64) -> Matrix3<f64> {
-    let (z, y, x) = (Vector3::z_axis(), Vector3::y_axis(), Vector3::x_axis());
-    (UnitQuaternion::from_axis_angle(&z, yaw)
-        * UnitQuaternion::from_axis_angle(&y, pitch)
-        * UnitQuaternion::from_axis_angle(&x, roll))
-    .to_rotation_matrix()
-    .into_inner()
 }
 
 /// The sample's time as HIGHRES_IMU carries it, and the ms the other

@@ -181,7 +181,10 @@ pub fn fly(
         } else if took_off && !started && state == State::Hovering {
             started = true;
             rig.command(t, MavCmd::MAV_CMD_MISSION_START, [0.0; 7]);
-        } else if started && !landing && (state == State::Hovering || script.track_for.is_some_and(|d| tt >= d)) {
+        } else if started
+            && !landing
+            && (state == State::Hovering || script.track_for.is_some_and(|d| tt >= d))
+        {
             landing = true;
             rig.command(t, MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]);
         }
@@ -240,7 +243,11 @@ fn paper_events(rig: &mut Rig, fired: &mut [bool; 3], t: f64, tt: f64) {
     for (i, at, close) in [(1, 20.0, 1.0), (2, 40.0, 0.0)] {
         if tt >= at && !fired[i] {
             fired[i] = true;
-            rig.command(t, MavCmd::MAV_CMD_DO_GRIPPER, [1.0, close, 0.0, 0.0, 0.0, 0.0, 0.0]);
+            rig.command(
+                t,
+                MavCmd::MAV_CMD_DO_GRIPPER,
+                [1.0, close, 0.0, 0.0, 0.0, 0.0, 0.0],
+            );
         }
     }
 }

@@ -23,7 +23,7 @@ fn take_off_streams_first_then_arms_then_switches_with_retries() {
     for p in PROFILES {
         let mut s = FcuSession::new(p);
         let mut fcu = disarmed();
-        assert_eq!(s.entered(0.0, State::TakingOff, false), None);
+        assert_eq!(s.entered(0.0, State::Idle, State::TakingOff, false), None);
         // Streaming for 1.2 s before anything is asked.
         for t in [0.0, 0.5, 1.0, 1.2] {
             assert_eq!(
@@ -77,7 +77,8 @@ fn landing_sends_the_profiles_landing_mode_once_then_retries_each_second() {
             armed: true,
             custom_mode: mode_of(p, &profile::offboard(p)),
         };
-        let Some(FcuRequest::SetMode(m)) = s.entered(10.0, State::Landing, false) else {
+        let Some(FcuRequest::SetMode(m)) = s.entered(10.0, State::Hovering, State::Landing, false)
+        else {
             panic!("{p:?}: no landing request")
         };
         assert_eq!(m, profile::land(p));
@@ -113,9 +114,12 @@ fn landing_sends_the_profiles_landing_mode_once_then_retries_each_second() {
 fn failsafe_lands_only_when_configured_and_streams_nothing() {
     for p in PROFILES {
         let mut s = FcuSession::new(p);
-        assert_eq!(s.entered(1.0, State::Failsafe, false), None);
         assert_eq!(
-            s.entered(1.0, State::Failsafe, true),
+            s.entered(1.0, State::Tracking, State::Failsafe, false),
+            None
+        );
+        assert_eq!(
+            s.entered(1.0, State::Tracking, State::Failsafe, true),
             Some(FcuRequest::SetMode(profile::land(p)))
         );
         let fcu = FcuMode {
@@ -132,18 +136,32 @@ fn failsafe_lands_only_when_configured_and_streams_nothing() {
 fn a_second_take_off_streams_again_before_asking() {
     let mut s = FcuSession::new(Profile::Px4);
     let fcu = disarmed();
-    s.entered(0.0, State::TakingOff, false);
+    s.entered(0.0, State::Idle, State::TakingOff, false);
     s.step(0.0, State::TakingOff, false, &fcu);
     assert_eq!(
         s.step(1.3, State::TakingOff, false, &fcu).1,
         Some(FcuRequest::Arm)
     );
     s.step(2.0, State::Idle, false, &fcu);
-    s.entered(50.0, State::TakingOff, false);
+    s.entered(50.0, State::Idle, State::TakingOff, false);
     assert_eq!(s.step(50.0, State::TakingOff, false, &fcu).1, None);
     assert_eq!(s.step(51.0, State::TakingOff, false, &fcu).1, None);
     assert_eq!(
         s.step(51.3, State::TakingOff, false, &fcu).1,
         Some(FcuRequest::Arm)
     );
+}
+
+#[test]
+fn a_take_off_that_gives_up_disarms_and_a_landing_does_not() {
+    for p in PROFILES {
+        let mut s = FcuSession::new(p);
+        assert_eq!(
+            s.entered(11.0, State::TakingOff, State::Idle, false),
+            Some(FcuRequest::Disarm)
+        );
+        // Landed and disarmed by the FCU itself: nothing to ask.
+        assert_eq!(s.entered(30.0, State::Landing, State::Idle, false), None);
+        assert_eq!(s.entered(30.0, State::Failsafe, State::Idle, true), None);
+    }
 }
