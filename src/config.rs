@@ -451,6 +451,15 @@ impl Config {
     /// Every physically impossible value (in file units, before conversion).
     fn validate(&self) -> Vec<Problem> {
         let mut v = Checker::default();
+        self.check_vehicle(&mut v);
+        self.check_servos(&mut v);
+        self.check_daemon(&mut v);
+        self.check_ik(&mut v);
+        v.problems
+    }
+
+    /// The vehicle, the arm, the limits and the gains.
+    fn check_vehicle(&self, v: &mut Checker) {
         v.positive("environment.gravity", self.environment.gravity);
         let veh = &self.vehicle;
         v.positive("vehicle.mass", veh.mass);
@@ -482,8 +491,12 @@ impl Config {
         v.positive("limits.joint_torque[0]", lim.joint_torque[0]);
         v.positive("limits.joint_torque[1]", lim.joint_torque[1]);
 
-        check_gains(&mut v, "control", &self.control);
+        check_gains(v, "control", &self.control);
+    }
 
+    /// Servo calibrations, their travel against the joint limits, the gripper.
+    fn check_servos(&self, v: &mut Checker) {
+        let lim = &self.limits;
         let d2r = std::f64::consts::PI / 180.0;
         let s = &self.servos;
         for (name, servo, range) in [
@@ -546,7 +559,10 @@ impl Config {
                 "servo channels must be distinct".into(),
             );
         }
+    }
 
+    /// The daemon: rates, links, limits of streamed targets, logs, signing.
+    fn check_daemon(&self, v: &mut Checker) {
         let d = &self.daemon;
         v.in_range_open_low("daemon.rate_hz", d.rate_hz, 0.0, 10_000.0);
         v.in_range_open_low("daemon.telemetry_hz", d.telemetry_hz, 0.0, 1_000.0);
@@ -634,7 +650,11 @@ impl Config {
                 why: "give one of key_file and passphrase, not both".into(),
             });
         }
+    }
 
+    /// The IK settings.
+    fn check_ik(&self, v: &mut Checker) {
+        let lim = &self.limits;
         v.in_range_open_low("ik.dt", self.ik.dt, 0.0, 0.1);
         v.in_range_open_low("ik.singular_tol", self.ik.singular_tol, 0.0, 1e-3);
         if lim.theta1[0] <= lim.theta1[1]
@@ -649,7 +669,6 @@ impl Config {
                 ),
             );
         }
-        v.problems
     }
 }
 

@@ -108,353 +108,17 @@ pub struct ParamTable {
 
 impl ParamTable {
     /// `trajectories`: how many trajectories are loaded (TRAJ_INDEX's range).
+    /// The order is the parameters' index order.
     pub fn new(trajectories: usize) -> Self {
-        let mut defs = Vec::new();
-        let mut add = |id: String,
-                       ty: ParamType,
-                       unit: &'static str,
-                       (min, max): (f64, f64),
-                       settable: Settable,
-                       what: String,
-                       get: Getter,
-                       set: Setter| {
-            assert!(id.len() <= 16, "{id}: MAVLink ids hold 16 characters");
-            defs.push(ParamDef {
-                id,
-                ty,
-                unit,
-                min,
-                max,
-                settable,
-                what,
-                get,
-                set,
-            });
-        };
-        use ParamType::*;
-        use Settable::*;
-        for (i, ax) in AXES.iter().enumerate() {
-            add(
-                format!("ZETA_KP_{ax}"),
-                Real32,
-                "1/s²",
-                (0.0, 1e6),
-                Always,
-                format!("ζ loop proportional gain, {ax}"),
-                Box::new(move |c| c.control.kp_zeta[i]),
-                Box::new(move |c, v| c.control.kp_zeta[i] = v),
-            );
-            add(
-                format!("ZETA_KD_{ax}"),
-                Real32,
-                "1/s",
-                (0.0, 1e4),
-                Always,
-                format!("ζ loop derivative gain, {ax}"),
-                Box::new(move |c| c.control.kd_zeta[i]),
-                Box::new(move |c, v| c.control.kd_zeta[i] = v),
-            );
-            add(
-                format!("ZETA_MN_{ax}"),
-                Real32,
-                if i < 3 { "kg" } else { "kg·m²" },
-                (1e-5, 1e3),
-                OnGround,
-                format!("ζ loop nominal inertia Mn, {ax}"),
-                Box::new(move |c| c.control.mn_zeta[i]),
-                Box::new(move |c, v| c.control.mn_zeta[i] = v),
-            );
-        }
-        for j in 0..2 {
-            let n = j + 1;
-            add(
-                format!("SIG_KP_{n}"),
-                Real32,
-                "1/s²",
-                (0.0, 1e7),
-                Always,
-                format!("σ loop proportional gain, joint {n}"),
-                Box::new(move |c| c.control.kp_sigma[j]),
-                Box::new(move |c, v| c.control.kp_sigma[j] = v),
-            );
-            add(
-                format!("SIG_KD_{n}"),
-                Real32,
-                "1/s",
-                (0.0, 1e5),
-                Always,
-                format!("σ loop derivative gain, joint {n}"),
-                Box::new(move |c| c.control.kd_sigma[j]),
-                Box::new(move |c, v| c.control.kd_sigma[j] = v),
-            );
-            add(
-                format!("SIG_MN_{n}"),
-                Real32,
-                "kg·m²",
-                (1e-7, 1e2),
-                OnGround,
-                format!("σ loop nominal inertia Mn, joint {n}"),
-                Box::new(move |c| c.control.mn_sigma[j]),
-                Box::new(move |c, v| c.control.mn_sigma[j] = v),
-            );
-        }
-        let dob = ["X", "Y", "Z", "PSI", "THE", "PHI", "TH1", "TH2"];
-        for (i, ax) in dob.iter().enumerate() {
-            add(
-                format!("DOB_BW_{ax}"),
-                Real32,
-                "rad/s",
-                (0.1, 1e4),
-                OnGround,
-                format!("disturbance observer bandwidth, {ax}"),
-                Box::new(move |c| c.control.dob_bandwidth[i]),
-                Box::new(move |c, v| c.control.dob_bandwidth[i] = v),
-            );
-        }
-        add(
-            "NOM_MASS".into(),
-            Real32,
-            "kg",
-            (0.1, 50.0),
-            OnGround,
-            "body mass in the nominal model G(q)".into(),
-            Box::new(|c| c.vehicle.mass),
-            Box::new(|c, v| c.vehicle.mass = v),
-        );
-        for (j, name) in ["TH1", "TH2"].iter().enumerate() {
-            for (k, end) in ["MIN", "MAX"].iter().enumerate() {
-                add(
-                    format!("LIM_{name}_{end}"),
-                    Real32,
-                    "deg",
-                    (-180.0, 180.0),
-                    OnGround,
-                    format!("joint {} {} angle", j + 1, end.to_lowercase()),
-                    Box::new(move |c| {
-                        let r = if j == 0 {
-                            c.limits.theta1
-                        } else {
-                            c.limits.theta2
-                        };
-                        r[k] / DEG
-                    }),
-                    Box::new(move |c, v| {
-                        let r = if j == 0 {
-                            &mut c.limits.theta1
-                        } else {
-                            &mut c.limits.theta2
-                        };
-                        r[k] = v * DEG;
-                    }),
-                );
-            }
-        }
-        add(
-            "LIM_TILT".into(),
-            Real32,
-            "deg",
-            (1.0, 89.0),
-            OnGround,
-            "largest body tilt the IK may ask for".into(),
-            Box::new(|c| c.limits.max_tilt / DEG),
-            Box::new(|c, v| c.limits.max_tilt = v * DEG),
-        );
-        add(
-            "FS_LINK_TO".into(),
-            Real32,
-            "s",
-            (0.05, 10.0),
-            Always,
-            "FCU telemetry older than this is a lost link (FAILSAFE)".into(),
-            Box::new(|c| c.daemon.link_timeout),
-            Box::new(|c, v| c.daemon.link_timeout = v),
-        );
-        add(
-            "FS_ACTION".into(),
-            Int32,
-            "",
-            (0.0, 1.0),
-            Always,
-            "on FAILSAFE: 0 stop setpoints (the FCU's offboard-loss action), 1 also land".into(),
-            Box::new(|c| f64::from(c.daemon.failsafe_action)),
-            Box::new(|c, v| c.daemon.failsafe_action = v as u8),
-        );
-        for (j, n) in [1, 2].iter().enumerate() {
-            let pick = move |c: &Config| {
-                if j == 0 {
-                    c.servos.joint1.clone()
-                } else {
-                    c.servos.joint2.clone()
-                }
-            };
-            fn joint_mut(c: &mut Config, j: usize) -> &mut crate::config::ServoCalibration {
-                if j == 0 {
-                    &mut c.servos.joint1
-                } else {
-                    &mut c.servos.joint2
-                }
-            }
-            add(
-                format!("SRV{n}_ZERO_US"),
-                Real32,
-                "µs",
-                (500.0, 2500.0),
-                OnGround,
-                format!("joint {n} servo pulse at 0 rad"),
-                Box::new(move |c| pick(c).pulse_at_zero_us),
-                Box::new(move |c, v| joint_mut(c, j).pulse_at_zero_us = v),
-            );
-            add(
-                format!("SRV{n}_US_RAD"),
-                Real32,
-                "µs/rad",
-                (100.0, 2000.0),
-                OnGround,
-                format!("joint {n} servo pulse per radian"),
-                Box::new(move |c| pick(c).us_per_rad),
-                Box::new(move |c, v| joint_mut(c, j).us_per_rad = v),
-            );
-            add(
-                format!("SRV{n}_SPEED"),
-                Real32,
-                "deg/s",
-                (1.0, 2000.0),
-                OnGround,
-                format!("joint {n} servo speed"),
-                Box::new(move |c| pick(c).speed / DEG),
-                Box::new(move |c, v| joint_mut(c, j).speed = v * DEG),
-            );
-        }
-        add(
-            "GRIP_OPEN_US".into(),
-            Real32,
-            "µs",
-            (500.0, 2500.0),
-            Always,
-            "gripper pulse when open".into(),
-            Box::new(|c| c.servos.gripper.open_us),
-            Box::new(|c, v| c.servos.gripper.open_us = v),
-        );
-        add(
-            "GRIP_CLOSE_US".into(),
-            Real32,
-            "µs",
-            (500.0, 2500.0),
-            Always,
-            "gripper pulse when closed".into(),
-            Box::new(|c| c.servos.gripper.closed_us),
-            Box::new(|c, v| c.servos.gripper.closed_us = v),
-        );
-        add(
-            "THR_MAX".into(),
-            Real32,
-            "N",
-            (1.0, 200.0),
-            OnGround,
-            "thrust curve: collective thrust at full throttle".into(),
-            Box::new(|c| c.daemon.thrust_max),
-            Box::new(|c, v| c.daemon.thrust_max = v),
-        );
-        add(
-            "THR_FACTOR".into(),
-            Real32,
-            "",
-            (0.0, 1.0),
-            OnGround,
-            "thrust curve: 0 linear, 1 quadratic in throttle".into(),
-            Box::new(|c| c.daemon.thrust_model_factor),
-            Box::new(|c, v| c.daemon.thrust_model_factor = v),
-        );
-        add(
-            "RATE_BW".into(),
-            Real32,
-            "rad/s",
-            (1.0, 500.0),
-            OnGround,
-            "the FCU's rate-loop bandwidth, as modelled".into(),
-            Box::new(|c| c.daemon.rate_bandwidth),
-            Box::new(|c, v| c.daemon.rate_bandwidth = v),
-        );
-        add(
-            "RATE_MAX".into(),
-            Real32,
-            "rad/s",
-            (0.1, 20.0),
-            OnGround,
-            "largest body rate sent to the FCU".into(),
-            Box::new(|c| c.daemon.max_body_rate),
-            Box::new(|c, v| c.daemon.max_body_rate = v),
-        );
-        add(
-            "TKOFF_SPEED".into(),
-            Real32,
-            "m/s",
-            (0.05, 3.0),
-            Always,
-            "climb speed of the take-off".into(),
-            Box::new(|c| c.daemon.takeoff_speed),
-            Box::new(|c, v| c.daemon.takeoff_speed = v),
-        );
-        add(
-            "TGT_SPEED".into(),
-            Real32,
-            "m/s",
-            (0.01, 3.0),
-            Always,
-            "largest speed of a path to a streamed target".into(),
-            Box::new(|c| c.daemon.target_speed),
-            Box::new(|c, v| c.daemon.target_speed = v),
-        );
-        add(
-            "TGT_ACCEL".into(),
-            Real32,
-            "m/s²",
-            (0.01, 10.0),
-            Always,
-            "largest acceleration of a path to a streamed target".into(),
-            Box::new(|c| c.daemon.target_accel),
-            Box::new(|c, v| c.daemon.target_accel = v),
-        );
-        add(
-            "LOOP_RATE_HZ".into(),
-            Real32,
-            "Hz",
-            (50.0, 2000.0),
-            OnGround,
-            "control tick rate (timer ticks)".into(),
-            Box::new(|c| c.daemon.rate_hz),
-            Box::new(|c, v| c.daemon.rate_hz = v),
-        );
-        add(
-            "TEL_FCU_HZ".into(),
-            Real32,
-            "Hz",
-            (10.0, 1000.0),
-            OnGround,
-            "rate asked of the FCU's ATTITUDE, LOCAL_POSITION_NED, HIGHRES_IMU".into(),
-            Box::new(|c| c.daemon.telemetry_hz),
-            Box::new(|c, v| c.daemon.telemetry_hz = v),
-        );
-        add(
-            "TEL_GCS_HZ".into(),
-            Real32,
-            "Hz",
-            (0.0, 100.0),
-            Always,
-            "companion telemetry rate to ground stations (0 off)".into(),
-            Box::new(|c| c.daemon.gcs_telemetry_hz),
-            Box::new(|c, v| c.daemon.gcs_telemetry_hz = v),
-        );
-        add(
-            "TRAJ_INDEX".into(),
-            Int32,
-            "",
-            (0.0, trajectories.saturating_sub(1) as f64),
-            NotTracking,
-            "which loaded trajectory MISSION_START flies (see MAV_CMD_USER_1)".into(),
-            Box::new(|c| c.daemon.trajectory_index as f64),
-            Box::new(|c, v| c.daemon.trajectory_index = v as usize),
-        );
+        let mut b = Builder::default();
+        loop_gains(&mut b);
+        model(&mut b);
+        limits(&mut b);
+        failsafe(&mut b);
+        servos(&mut b);
+        fcu_model(&mut b);
+        flight(&mut b, trajectories);
+        let defs = b.defs;
         let index = defs
             .iter()
             .enumerate()
@@ -566,6 +230,404 @@ impl ParamTable {
         }
         changed
     }
+}
+
+/// Collects the definitions in index order.
+#[derive(Default)]
+struct Builder {
+    defs: Vec<ParamDef>,
+}
+
+impl Builder {
+    #[allow(clippy::too_many_arguments)]
+    fn add(
+        &mut self,
+        id: String,
+        ty: ParamType,
+        unit: &'static str,
+        (min, max): (f64, f64),
+        settable: Settable,
+        what: String,
+        get: Getter,
+        set: Setter,
+    ) {
+        assert!(id.len() <= 16, "{id}: MAVLink ids hold 16 characters");
+        self.defs.push(ParamDef {
+            id,
+            ty,
+            unit,
+            min,
+            max,
+            settable,
+            what,
+            get,
+            set,
+        });
+    }
+}
+
+/// The parameters of the ζ and σ loops' gains and nominal inertias.
+fn loop_gains(b: &mut Builder) {
+    use ParamType::*;
+    use Settable::*;
+    for (i, ax) in AXES.iter().enumerate() {
+        b.add(
+            format!("ZETA_KP_{ax}"),
+            Real32,
+            "1/s²",
+            (0.0, 1e6),
+            Always,
+            format!("ζ loop proportional gain, {ax}"),
+            Box::new(move |c| c.control.kp_zeta[i]),
+            Box::new(move |c, v| c.control.kp_zeta[i] = v),
+        );
+        b.add(
+            format!("ZETA_KD_{ax}"),
+            Real32,
+            "1/s",
+            (0.0, 1e4),
+            Always,
+            format!("ζ loop derivative gain, {ax}"),
+            Box::new(move |c| c.control.kd_zeta[i]),
+            Box::new(move |c, v| c.control.kd_zeta[i] = v),
+        );
+        b.add(
+            format!("ZETA_MN_{ax}"),
+            Real32,
+            if i < 3 { "kg" } else { "kg·m²" },
+            (1e-5, 1e3),
+            OnGround,
+            format!("ζ loop nominal inertia Mn, {ax}"),
+            Box::new(move |c| c.control.mn_zeta[i]),
+            Box::new(move |c, v| c.control.mn_zeta[i] = v),
+        );
+    }
+    for j in 0..2 {
+        let n = j + 1;
+        b.add(
+            format!("SIG_KP_{n}"),
+            Real32,
+            "1/s²",
+            (0.0, 1e7),
+            Always,
+            format!("σ loop proportional gain, joint {n}"),
+            Box::new(move |c| c.control.kp_sigma[j]),
+            Box::new(move |c, v| c.control.kp_sigma[j] = v),
+        );
+        b.add(
+            format!("SIG_KD_{n}"),
+            Real32,
+            "1/s",
+            (0.0, 1e5),
+            Always,
+            format!("σ loop derivative gain, joint {n}"),
+            Box::new(move |c| c.control.kd_sigma[j]),
+            Box::new(move |c, v| c.control.kd_sigma[j] = v),
+        );
+        b.add(
+            format!("SIG_MN_{n}"),
+            Real32,
+            "kg·m²",
+            (1e-7, 1e2),
+            OnGround,
+            format!("σ loop nominal inertia Mn, joint {n}"),
+            Box::new(move |c| c.control.mn_sigma[j]),
+            Box::new(move |c, v| c.control.mn_sigma[j] = v),
+        );
+    }
+}
+
+/// The parameters of the observers and the nominal model.
+fn model(b: &mut Builder) {
+    use ParamType::*;
+    use Settable::*;
+    let dob = ["X", "Y", "Z", "PSI", "THE", "PHI", "TH1", "TH2"];
+    for (i, ax) in dob.iter().enumerate() {
+        b.add(
+            format!("DOB_BW_{ax}"),
+            Real32,
+            "rad/s",
+            (0.1, 1e4),
+            OnGround,
+            format!("disturbance observer bandwidth, {ax}"),
+            Box::new(move |c| c.control.dob_bandwidth[i]),
+            Box::new(move |c, v| c.control.dob_bandwidth[i] = v),
+        );
+    }
+    b.add(
+        "NOM_MASS".into(),
+        Real32,
+        "kg",
+        (0.1, 50.0),
+        OnGround,
+        "body mass in the nominal model G(q)".into(),
+        Box::new(|c| c.vehicle.mass),
+        Box::new(|c, v| c.vehicle.mass = v),
+    );
+}
+
+/// The parameters of joint and tilt limits.
+fn limits(b: &mut Builder) {
+    use ParamType::*;
+    use Settable::*;
+    for (j, name) in ["TH1", "TH2"].iter().enumerate() {
+        for (k, end) in ["MIN", "MAX"].iter().enumerate() {
+            b.add(
+                format!("LIM_{name}_{end}"),
+                Real32,
+                "deg",
+                (-180.0, 180.0),
+                OnGround,
+                format!("joint {} {} angle", j + 1, end.to_lowercase()),
+                Box::new(move |c| {
+                    let r = if j == 0 {
+                        c.limits.theta1
+                    } else {
+                        c.limits.theta2
+                    };
+                    r[k] / DEG
+                }),
+                Box::new(move |c, v| {
+                    let r = if j == 0 {
+                        &mut c.limits.theta1
+                    } else {
+                        &mut c.limits.theta2
+                    };
+                    r[k] = v * DEG;
+                }),
+            );
+        }
+    }
+    b.add(
+        "LIM_TILT".into(),
+        Real32,
+        "deg",
+        (1.0, 89.0),
+        OnGround,
+        "largest body tilt the IK may ask for".into(),
+        Box::new(|c| c.limits.max_tilt / DEG),
+        Box::new(|c, v| c.limits.max_tilt = v * DEG),
+    );
+}
+
+/// The parameters of the failsafe.
+fn failsafe(b: &mut Builder) {
+    use ParamType::*;
+    use Settable::*;
+    b.add(
+        "FS_LINK_TO".into(),
+        Real32,
+        "s",
+        (0.05, 10.0),
+        Always,
+        "FCU telemetry older than this is a lost link (FAILSAFE)".into(),
+        Box::new(|c| c.daemon.link_timeout),
+        Box::new(|c, v| c.daemon.link_timeout = v),
+    );
+    b.add(
+        "FS_ACTION".into(),
+        Int32,
+        "",
+        (0.0, 1.0),
+        Always,
+        "on FAILSAFE: 0 stop setpoints (the FCU's offboard-loss action), 1 also land".into(),
+        Box::new(|c| f64::from(c.daemon.failsafe_action)),
+        Box::new(|c, v| c.daemon.failsafe_action = v as u8),
+    );
+}
+
+/// The parameters of servo calibration and the gripper.
+fn servos(b: &mut Builder) {
+    use ParamType::*;
+    use Settable::*;
+    for (j, n) in [1, 2].iter().enumerate() {
+        let pick = move |c: &Config| {
+            if j == 0 {
+                c.servos.joint1.clone()
+            } else {
+                c.servos.joint2.clone()
+            }
+        };
+        fn joint_mut(c: &mut Config, j: usize) -> &mut crate::config::ServoCalibration {
+            if j == 0 {
+                &mut c.servos.joint1
+            } else {
+                &mut c.servos.joint2
+            }
+        }
+        b.add(
+            format!("SRV{n}_ZERO_US"),
+            Real32,
+            "µs",
+            (500.0, 2500.0),
+            OnGround,
+            format!("joint {n} servo pulse at 0 rad"),
+            Box::new(move |c| pick(c).pulse_at_zero_us),
+            Box::new(move |c, v| joint_mut(c, j).pulse_at_zero_us = v),
+        );
+        b.add(
+            format!("SRV{n}_US_RAD"),
+            Real32,
+            "µs/rad",
+            (100.0, 2000.0),
+            OnGround,
+            format!("joint {n} servo pulse per radian"),
+            Box::new(move |c| pick(c).us_per_rad),
+            Box::new(move |c, v| joint_mut(c, j).us_per_rad = v),
+        );
+        b.add(
+            format!("SRV{n}_SPEED"),
+            Real32,
+            "deg/s",
+            (1.0, 2000.0),
+            OnGround,
+            format!("joint {n} servo speed"),
+            Box::new(move |c| pick(c).speed / DEG),
+            Box::new(move |c, v| joint_mut(c, j).speed = v * DEG),
+        );
+    }
+    b.add(
+        "GRIP_OPEN_US".into(),
+        Real32,
+        "µs",
+        (500.0, 2500.0),
+        Always,
+        "gripper pulse when open".into(),
+        Box::new(|c| c.servos.gripper.open_us),
+        Box::new(|c, v| c.servos.gripper.open_us = v),
+    );
+    b.add(
+        "GRIP_CLOSE_US".into(),
+        Real32,
+        "µs",
+        (500.0, 2500.0),
+        Always,
+        "gripper pulse when closed".into(),
+        Box::new(|c| c.servos.gripper.closed_us),
+        Box::new(|c, v| c.servos.gripper.closed_us = v),
+    );
+}
+
+/// The parameters of the FCU as the daemon models it.
+fn fcu_model(b: &mut Builder) {
+    use ParamType::*;
+    use Settable::*;
+    b.add(
+        "THR_MAX".into(),
+        Real32,
+        "N",
+        (1.0, 200.0),
+        OnGround,
+        "thrust curve: collective thrust at full throttle".into(),
+        Box::new(|c| c.daemon.thrust_max),
+        Box::new(|c, v| c.daemon.thrust_max = v),
+    );
+    b.add(
+        "THR_FACTOR".into(),
+        Real32,
+        "",
+        (0.0, 1.0),
+        OnGround,
+        "thrust curve: 0 linear, 1 quadratic in throttle".into(),
+        Box::new(|c| c.daemon.thrust_model_factor),
+        Box::new(|c, v| c.daemon.thrust_model_factor = v),
+    );
+    b.add(
+        "RATE_BW".into(),
+        Real32,
+        "rad/s",
+        (1.0, 500.0),
+        OnGround,
+        "the FCU's rate-loop bandwidth, as modelled".into(),
+        Box::new(|c| c.daemon.rate_bandwidth),
+        Box::new(|c, v| c.daemon.rate_bandwidth = v),
+    );
+    b.add(
+        "RATE_MAX".into(),
+        Real32,
+        "rad/s",
+        (0.1, 20.0),
+        OnGround,
+        "largest body rate sent to the FCU".into(),
+        Box::new(|c| c.daemon.max_body_rate),
+        Box::new(|c, v| c.daemon.max_body_rate = v),
+    );
+}
+
+/// The parameters of take-off, streamed targets, rates, the trajectory.
+fn flight(b: &mut Builder, trajectories: usize) {
+    use ParamType::*;
+    use Settable::*;
+    b.add(
+        "TKOFF_SPEED".into(),
+        Real32,
+        "m/s",
+        (0.05, 3.0),
+        Always,
+        "climb speed of the take-off".into(),
+        Box::new(|c| c.daemon.takeoff_speed),
+        Box::new(|c, v| c.daemon.takeoff_speed = v),
+    );
+    b.add(
+        "TGT_SPEED".into(),
+        Real32,
+        "m/s",
+        (0.01, 3.0),
+        Always,
+        "largest speed of a path to a streamed target".into(),
+        Box::new(|c| c.daemon.target_speed),
+        Box::new(|c, v| c.daemon.target_speed = v),
+    );
+    b.add(
+        "TGT_ACCEL".into(),
+        Real32,
+        "m/s²",
+        (0.01, 10.0),
+        Always,
+        "largest acceleration of a path to a streamed target".into(),
+        Box::new(|c| c.daemon.target_accel),
+        Box::new(|c, v| c.daemon.target_accel = v),
+    );
+    b.add(
+        "LOOP_RATE_HZ".into(),
+        Real32,
+        "Hz",
+        (50.0, 2000.0),
+        OnGround,
+        "control tick rate (timer ticks)".into(),
+        Box::new(|c| c.daemon.rate_hz),
+        Box::new(|c, v| c.daemon.rate_hz = v),
+    );
+    b.add(
+        "TEL_FCU_HZ".into(),
+        Real32,
+        "Hz",
+        (10.0, 1000.0),
+        OnGround,
+        "rate asked of the FCU's ATTITUDE, LOCAL_POSITION_NED, HIGHRES_IMU".into(),
+        Box::new(|c| c.daemon.telemetry_hz),
+        Box::new(|c, v| c.daemon.telemetry_hz = v),
+    );
+    b.add(
+        "TEL_GCS_HZ".into(),
+        Real32,
+        "Hz",
+        (0.0, 100.0),
+        Always,
+        "companion telemetry rate to ground stations (0 off)".into(),
+        Box::new(|c| c.daemon.gcs_telemetry_hz),
+        Box::new(|c, v| c.daemon.gcs_telemetry_hz = v),
+    );
+    b.add(
+        "TRAJ_INDEX".into(),
+        Int32,
+        "",
+        (0.0, trajectories.saturating_sub(1) as f64),
+        NotTracking,
+        "which loaded trajectory MISSION_START flies (see MAV_CMD_USER_1)".into(),
+        Box::new(|c| c.daemon.trajectory_index as f64),
+        Box::new(|c, v| c.daemon.trajectory_index = v as usize),
+    );
 }
 
 /// The parameter list as a Markdown table, defaults from `c` (what

@@ -222,3 +222,38 @@ fn bad_configuration_and_arguments_exit_2_with_the_reason() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("8 comma-separated values, got 3"));
 }
+
+#[test]
+fn the_embedded_configuration_works_outside_the_repository() {
+    // An installed binary: no config/ beside it.
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_aeromanip"))
+        .current_dir(dir.path())
+        .arg("params")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("`ZETA_KP_X`") && table.contains("`TRAJ_INDEX`"));
+    // A config file's paths are its own directory's: a copy elsewhere
+    // without its gains file is refused, naming the file.
+    std::fs::write(
+        dir.path().join("v.toml"),
+        include_str!("../config/pelican.toml"),
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_aeromanip"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .arg("--config")
+        .arg(dir.path().join("v.toml"))
+        .arg("params")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("gains/rate_mode.toml: cannot read"), "{err}");
+}

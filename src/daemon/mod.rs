@@ -168,46 +168,7 @@ pub async fn start(
     let d = cfg.daemon.clone();
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
     let (inbound_tx, inbound_rx) = mpsc::channel(4096);
-    let tlog_dir = opts.log_dir.clone();
-    let tlog_max = (d.tlog_max_mb * 1e6) as u64;
-    let tlog_keep = (d.tlog_keep_mb * 1e6) as u64;
-    let allowed =
-        (!d.signing.allowed_systems.is_empty()).then(|| d.signing.allowed_systems.clone());
-    let mut links = Vec::new();
-    let mut addrs = vec![(d.fcu.clone(), true, d.signing.fcu)];
-    for g in &d.gcs {
-        addrs.push((g.address.clone(), false, g.signing.unwrap_or(d.signing.gcs)));
-    }
-    for (i, (addr, is_fcu, policy)) in addrs.into_iter().enumerate() {
-        let opened = link::open(&addr, i, inbound_tx.clone(), shutdown_rx.clone()).await?;
-        let name = if is_fcu {
-            "fcu".to_string()
-        } else {
-            format!("gcs{}", i - 1)
-        };
-        let verifier = Verifier::new(
-            key.clone(),
-            policy,
-            if is_fcu { None } else { allowed.clone() },
-        );
-        tracing::info!(link = %name, address = %addr, transport = %opened.description, signing = ?verifier.policy(), "link open");
-        let tlog = if d.tlog {
-            Some(
-                tlog::Tlog::create(&tlog_dir, &name, tlog_max, tlog_keep).with_context(|| {
-                    format!("{}: cannot create the {name} tlog", tlog_dir.display())
-                })?,
-            )
-        } else {
-            None
-        };
-        let mut link = router::Link::new(&name, opened, is_fcu, i as u8, verifier, tlog);
-        if is_fcu {
-            // Ground stations behind the FCU get the ground-station rules.
-            link.set_remote(Verifier::new(key.clone(), d.signing.gcs, allowed.clone()));
-        }
-        links.push(link);
-    }
-    drop(inbound_tx);
+    let links = open_links(&d, &key, &opts.log_dir, inbound_tx, &shutdown_rx).await?;
 
     let shared = Arc::new(Shared {
         view: Mutex::new(FcuView::new(cfg.environment.gravity)),
@@ -298,6 +259,56 @@ pub async fn start(
         }
     });
     Ok((handle, joined))
+}
+
+/// The FCU link and every ground-station endpoint, each with its signing
+/// rules and its .tlog.
+async fn open_links(
+    d: &aeromanip::config::DaemonSettings,
+    key: &Option<SigningKey>,
+    tlog_dir: &std::path::Path,
+    inbound_tx: mpsc::Sender<link::Inbound>,
+    shutdown_rx: &watch::Receiver<bool>,
+) -> Result<Vec<router::Link>> {
+    let tlog_max = (d.tlog_max_mb * 1e6) as u64;
+    let tlog_keep = (d.tlog_keep_mb * 1e6) as u64;
+    let allowed =
+        (!d.signing.allowed_systems.is_empty()).then(|| d.signing.allowed_systems.clone());
+    let mut links = Vec::new();
+    let mut addrs = vec![(d.fcu.clone(), true, d.signing.fcu)];
+    for g in &d.gcs {
+        addrs.push((g.address.clone(), false, g.signing.unwrap_or(d.signing.gcs)));
+    }
+    for (i, (addr, is_fcu, policy)) in addrs.into_iter().enumerate() {
+        let opened = link::open(&addr, i, inbound_tx.clone(), shutdown_rx.clone()).await?;
+        let name = if is_fcu {
+            "fcu".to_string()
+        } else {
+            format!("gcs{}", i - 1)
+        };
+        let verifier = Verifier::new(
+            key.clone(),
+            policy,
+            if is_fcu { None } else { allowed.clone() },
+        );
+        tracing::info!(link = %name, address = %addr, transport = %opened.description, signing = ?verifier.policy(), "link open");
+        let tlog = if d.tlog {
+            Some(
+                tlog::Tlog::create(tlog_dir, &name, tlog_max, tlog_keep).with_context(|| {
+                    format!("{}: cannot create the {name} tlog", tlog_dir.display())
+                })?,
+            )
+        } else {
+            None
+        };
+        let mut link = router::Link::new(&name, opened, is_fcu, i as u8, verifier, tlog);
+        if is_fcu {
+            // Ground stations behind the FCU get the ground-station rules.
+            link.set_remote(Verifier::new(key.clone(), d.signing.gcs, allowed.clone()));
+        }
+        links.push(link);
+    }
+    Ok(links)
 }
 
 /// Run until SIGINT or SIGTERM.

@@ -51,6 +51,16 @@ const TOWARD_FCU: [u32; 5] = [
     STATUSTEXT_DATA::ID,
 ];
 
+/// Where a checked frame came from, for routing it on.
+struct Origin {
+    link: usize,
+    port: Port,
+    /// From a system behind the FCU (a radio PX4 forwards).
+    remote: bool,
+    /// Verified-signed on a link that signs.
+    verified: bool,
+}
+
 /// The message id if `m` is a ground station's SET_MESSAGE_INTERVAL for one
 /// of the control streams.
 fn slows_our_streams(m: &MavMessage) -> Option<u32> {
@@ -439,19 +449,7 @@ impl Router {
             // The vehicle's own frames only: a forwarded heartbeat of another
             // system must not become "the FCU".
             if is_fcu && !remote {
-                let sample = {
-                    let mut v = self.shared.view.lock().unwrap();
-                    let first = v.system_id.is_none();
-                    let s = v.update(&f.header(), &msg, self.shared.now());
-                    if first && v.system_id.is_some() {
-                        tracing::info!(system = sys, "FCU heartbeat: vehicle system id learnt");
-                        *self.own_sys.lock().unwrap() = sys;
-                    }
-                    s
-                };
-                if sample {
-                    self.shared.sample.notify_one();
-                }
+                self.observe_fcu(&f, &msg);
             }
             let own = self.own();
             if is_fcu && !remote && self.shared.view.lock().unwrap().system_id.is_some() {
@@ -486,32 +484,71 @@ impl Router {
             if !self.forward || only_ours || setup_signing {
                 continue;
             }
-            if !is_fcu {
-                if let Some(id) = slows_our_streams(&msg) {
-                    self.refuse_interval(id, (sys, comp)).await;
-                    continue;
-                }
-            }
-            if is_fcu && target.is_none_or(|(s, _)| s == 0) && self.thinned(f.message_id(), now) {
-                self.links[li].stats.thinned += 1;
-                continue;
-            }
-            let mut dests = self
-                .table
-                .destinations(Some(port), target, &self.all_ports());
-            if dests.is_empty() && target.is_some_and(|(s, _)| s != 0) {
-                self.links[li].stats.unroutable += 1;
-                continue;
-            }
-            // No laundering: a frame that was not verified-signed (or from
-            // the FCU) is not signed by us into a link that requires signing.
-            if !((is_fcu && !remote) || verified) {
-                let before = dests.len();
-                dests.retain(|(lj, _)| self.links[*lj].verifier.policy() != Policy::Require);
-                self.links[li].stats.dropped += (before - dests.len()) as u64;
-            }
-            self.send(&dests, &f).await;
+            let from = Origin {
+                link: li,
+                port,
+                remote,
+                verified,
+            };
+            self.forward(&from, &f, &msg, target, now).await;
         }
+    }
+
+    /// A frame of the vehicle's own on the FCU link, into the FCU view.
+    fn observe_fcu(&self, f: &RawFrame, msg: &MavMessage) {
+        let sample = {
+            let mut v = self.shared.view.lock().unwrap();
+            let first = v.system_id.is_none();
+            let s = v.update(&f.header(), msg, self.shared.now());
+            if first && v.system_id.is_some() {
+                let sys = f.system_id();
+                tracing::info!(system = sys, "FCU heartbeat: vehicle system id learnt");
+                *self.own_sys.lock().unwrap() = sys;
+            }
+            s
+        };
+        if sample {
+            self.shared.sample.notify_one();
+        }
+    }
+
+    /// Route a checked frame on to the other links.
+    async fn forward(
+        &mut self,
+        from: &Origin,
+        f: &RawFrame,
+        msg: &MavMessage,
+        target: Option<(u8, u8)>,
+        now: Instant,
+    ) {
+        let li = from.link;
+        let is_fcu = self.links[li].is_fcu;
+        if !is_fcu {
+            if let Some(id) = slows_our_streams(msg) {
+                self.refuse_interval(id, (f.system_id(), f.component_id()))
+                    .await;
+                return;
+            }
+        }
+        if is_fcu && target.is_none_or(|(s, _)| s == 0) && self.thinned(f.message_id(), now) {
+            self.links[li].stats.thinned += 1;
+            return;
+        }
+        let mut dests = self
+            .table
+            .destinations(Some(from.port), target, &self.all_ports());
+        if dests.is_empty() && target.is_some_and(|(s, _)| s != 0) {
+            self.links[li].stats.unroutable += 1;
+            return;
+        }
+        // No laundering: a frame that was not verified-signed (or from
+        // the FCU) is not signed by us into a link that requires signing.
+        if !((is_fcu && !from.remote) || from.verified) {
+            let before = dests.len();
+            dests.retain(|(lj, _)| self.links[*lj].verifier.policy() != Policy::Require);
+            self.links[li].stats.dropped += (before - dests.len()) as u64;
+        }
+        self.send(&dests, f).await;
     }
 
     /// Whether (sys, comp) has been heard on the FCU link.

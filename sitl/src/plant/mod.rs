@@ -201,6 +201,11 @@ impl Plant {
     }
 
     /// Actuator effectiveness: every column of N scaled by `factor`.
+    /// The actuator factor in force (1: healthy).
+    pub fn actuator_loss(&self) -> f64 {
+        self.loss
+    }
+
     pub fn set_actuator_loss(&mut self, factor: f64) {
         self.loss = factor;
     }

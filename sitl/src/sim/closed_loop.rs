@@ -74,29 +74,46 @@ fn ee_pose6(p: &Vector3<f64>, r: &nalgebra::Matrix3<f64>, prev: Option<&[f64; 6]
     [p.x, p.y, p.z, psi, theta, phi]
 }
 
-pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Result<RunResult> {
-    let cfg = &s.config;
-    let rate = o.rate_hz.unwrap_or(s.gains.rate_hz);
-    let dt = 1.0 / rate;
-    let duration = o.duration.unwrap_or(s.file.duration);
+/// The paper's loop with the scenario's gains, (54) form, IK σ and rate.
+fn loop_params(s: &Scenario, o: &RunOptions, rate: f64) -> ControlLoopParams {
     let gains = o.gains.clone().unwrap_or_else(|| s.gains.control.clone());
-    let mut params = ControlLoopParams::paper(cfg, gains, rate, s.file.sigma_form, !o.no_dob);
-    params.ik_sigma = match s.file.ik_sigma {
+    let mut p = ControlLoopParams::paper(&s.config, gains, rate, s.file.sigma_form, !o.no_dob);
+    p.ik_sigma = match s.file.ik_sigma {
         IkSigma::Controller => aeromanip::control::IkSigma::Controller,
         IkSigma::Plan => aeromanip::control::IkSigma::Plan,
     };
-    let mut lp = ControlLoop::new(params.clone());
-    let mut plant_params = o
+    p
+}
+
+/// The configured plant (or the sweep's), with the scenario's integration.
+fn plant_params(s: &Scenario, o: &RunOptions) -> PlantParams {
+    let mut p = o
         .plant
         .clone()
-        .unwrap_or_else(|| PlantParams::from_config(cfg));
-    plant_params.substeps = s.file.plant.substeps;
-    plant_params.rotors.time_constant = s.file.plant.motor_time_constant;
+        .unwrap_or_else(|| PlantParams::from_config(&s.config));
+    p.substeps = s.file.plant.substeps;
+    p.rotors.time_constant = s.file.plant.motor_time_constant;
+    p
+}
 
+fn apply(e: &Event, plant: &mut Plant) {
+    match *e {
+        Event::ActuatorLoss { factor, .. } => plant.set_actuator_loss(factor),
+        Event::Pick { mass, .. } => plant.pick(mass),
+        Event::Release { .. } => plant.release(),
+    }
+}
+
+pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Result<RunResult> {
+    let rate = o.rate_hz.unwrap_or(s.gains.rate_hz);
+    let dt = 1.0 / rate;
+    let duration = o.duration.unwrap_or(s.file.duration);
+    let params = loop_params(s, o, rate);
+    let mut lp = ControlLoop::new(params.clone());
     let traj = &s.trajectory;
     let (_, q0) =
         ControlLoop::first_plan(&params.tracker, &traj.sample(0.0)).context("IK at t = 0")?;
-    let mut plant = Plant::new(plant_params, &q0, &Q8::zeros());
+    let mut plant = Plant::new(plant_params(s, o), &q0, &Q8::zeros());
     let mut noise = Noise::new(
         s.file.noise.mean,
         s.file.noise.std,
@@ -110,7 +127,6 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
     let mut events: Vec<Event> = s.file.events.clone();
     events.sort_by(|a, b| a.at().total_cmp(&b.at()));
     let mut next_event = 0;
-    let mut loss = 1.0;
     let mut prev_ee: Option<[f64; 6]> = None;
     let mut prev_ref: Option<[f64; 6]> = None;
     let limit = o.divergence_limit.unwrap_or(5.0);
@@ -121,14 +137,7 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
     for k in 0..=n {
         let t = k as f64 * dt;
         while next_event < events.len() && events[next_event].at() <= t + 0.5 * dt {
-            match events[next_event] {
-                Event::ActuatorLoss { factor, .. } => {
-                    loss = factor;
-                    plant.set_actuator_loss(factor);
-                }
-                Event::Pick { mass, .. } => plant.pick(mass),
-                Event::Release { .. } => plant.release(),
-            }
+            apply(&events[next_event], &mut plant);
             next_event += 1;
         }
         let ee_ref = traj.sample(t);
@@ -188,7 +197,7 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
                     u,
                     dob: out.disturbance,
                     payload: plant.payload(),
-                    loss,
+                    loss: plant.actuator_loss(),
                 });
             }
         }
