@@ -93,3 +93,53 @@ fn the_whole_demo_flight_in_memory_tracks_within_the_demo_target() {
     assert_eq!(run.states.last(), Some(&State::Idle));
     assert!(!run.states.contains(&State::Failsafe), "{:?}", run.states);
 }
+
+#[test]
+fn the_daemon_path_and_sim_through_the_fcu_track_alike() {
+    use aeromanip_sitl::sim::closed_loop::{run, FcuModel, RunOptions};
+    use aeromanip_sitl::sim::scenario::{Orientation, Scenario};
+    let (sitl, cfg, tr) = setup();
+    let script = Script {
+        seed: sitl.noise.seed,
+        track_for: None,
+        events: true,
+        limit: 200.0,
+    };
+    let daemon = fly(&sitl, &cfg, tr, &script).unwrap();
+    let (d_pos, d_ori) = rms_after(&daemon.errors, 5.0);
+    // `sim` on the same helix with the same events, flying the same loop
+    // through the same FCU and servo models (starting in hover).
+    let mut s = Scenario::load(
+        &repo("config/scenarios/paper.toml"),
+        Orientation::Fixed,
+        None,
+    )
+    .unwrap();
+    s.gains.rate_hz = sitl.rate_hz;
+    let opts = RunOptions {
+        gains: Some(cfg.control.clone()),
+        fcu: Some(FcuModel {
+            fcu: sitl.fcu.clone(),
+            servos: sitl.servos.clone(),
+            daemon: cfg.daemon.clone(),
+        }),
+        ..Default::default()
+    };
+    let r = run(&s, &opts, |_| {}).unwrap();
+    assert!(r.stopped.is_none(), "{:?}", r.stopped);
+    let (s_pos, s_ori) = (
+        r.metrics.tracking.pos_rms_m,
+        r.metrics.tracking.ori_rms_deg.to_radians(),
+    );
+    eprintln!(
+        "after 5 s: daemon path {:.2} cm {:.2}°, sim through the FCU {:.2} cm {:.2}°",
+        d_pos * 100.0,
+        d_ori.to_degrees(),
+        s_pos * 100.0,
+        s_ori.to_degrees()
+    );
+    // Within noise: the two differ in their start (take-off against hover),
+    // the servo board's blending and the noise draws.
+    assert!((d_pos / s_pos - 1.0).abs() < 0.25, "{d_pos} vs {s_pos}");
+    assert!((d_ori / s_ori - 1.0).abs() < 0.25, "{d_ori} vs {s_ori}");
+}

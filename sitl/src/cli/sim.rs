@@ -1,9 +1,11 @@
 //! `aeromanip-sitl sim`: one closed-loop run with plots and a metrics table.
 
 use super::Failure;
+use aeromanip_sitl::files;
+use aeromanip_sitl::live::SitlConfig;
 use aeromanip_sitl::plant::PlantParams;
 use aeromanip_sitl::plot;
-use aeromanip_sitl::sim::closed_loop::{run as run_loop, RunOptions};
+use aeromanip_sitl::sim::closed_loop::{run as run_loop, FcuModel, RunOptions};
 use aeromanip_sitl::sim::log::write_csv;
 use aeromanip_sitl::sim::scenario::{Orientation, Scenario};
 use aeromanip_sitl::sim::sweep::Perturbation;
@@ -47,6 +49,11 @@ pub struct SimArgs {
     /// Measurement noise mean instead of the scenario's.
     #[arg(long, allow_negative_numbers = true)]
     noise_mean: Option<f64>,
+    /// Fly as the daemon does, through the emulated FCU and servos of this
+    /// SITL config (config/sitl.toml): rate setpoints, the vehicle's daemon
+    /// settings and gains file.
+    #[arg(long)]
+    fcu: Option<PathBuf>,
     /// Directory for log.csv, metrics.json and the plots.
     #[arg(long)]
     out: PathBuf,
@@ -77,6 +84,22 @@ pub fn progress_bar(label: &'static str) -> impl FnMut(f64) {
         }
         let _ = e.flush();
     }
+}
+
+/// The SITL's FCU and servos; the daemon's gains file replaces the
+/// scenario's tuning (and rate), as the daemon flies it.
+fn fcu_model(path: &std::path::Path, s: &mut Scenario) -> Result<FcuModel, Failure> {
+    let (sitl, vehicle) = SitlConfig::load(path).map_err(Failure::Input)?;
+    let dir = path.parent().unwrap_or(std::path::Path::new("."));
+    let gains = files::gains(&dir.join(&vehicle.daemon.gains)).map_err(Failure::Input)?;
+    s.gains.control = gains.control;
+    s.gains.name = format!("{} through the FCU", gains.name);
+    s.gains.rate_hz = sitl.rate_hz;
+    Ok(FcuModel {
+        fcu: sitl.fcu,
+        servos: sitl.servos,
+        daemon: vehicle.daemon,
+    })
 }
 
 pub fn run(a: SimArgs) -> Result<(), Failure> {
@@ -114,7 +137,12 @@ pub fn run(a: SimArgs) -> Result<(), Failure> {
             p.apply(&PlantParams::from_config(&s.config), a.thrust_errors),
         )
     });
+    let fcu = match &a.fcu {
+        Some(p) => Some(fcu_model(p, &mut s)?),
+        None => None,
+    };
     let opts = RunOptions {
+        fcu,
         no_dob: a.no_dob,
         seed: a.seed.or(perturbed.as_ref().map(|p| p.0)),
         plant: perturbed.map(|p| p.1),

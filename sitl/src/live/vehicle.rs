@@ -4,7 +4,7 @@
 //! messages from sockets and a pty; a test feeds it from memory.
 
 use super::telemetry::{self, Sensed};
-use super::SitlConfig;
+use super::{FcuSpec, ServoSpec, SitlConfig};
 use crate::fcu::control::{FcuController, FcuState};
 use crate::fcu::{Fcu, Injected};
 use crate::plant::{Plant, PlantParams};
@@ -45,15 +45,52 @@ fn static_sink(cfg: &SitlConfig, vehicle: &Config) -> f64 {
     vehicle.environment.gravity * mass / (4.0 * cfg.ground.stiffness)
 }
 
+/// The emulated FCU's attitude/rate loops and identical-rotor mixer.
+pub fn fcu_controller(spec: &FcuSpec, vehicle: &Config) -> FcuController {
+    let v = &vehicle.vehicle;
+    let gamma = (0..4).map(|j| v.km[j] / v.kf[j]).sum::<f64>() / 4.0;
+    FcuController::new(
+        spec.gains.clone(),
+        Vector3::from(spec.inertia),
+        spec.thrust_curve,
+        v.arm_length,
+        gamma,
+    )
+}
+
+/// The arm's two hobby servos, each a position loop with finite stiffness.
+pub fn servo_physics(spec: &ServoSpec, vehicle: &Config) -> [ServoPhysics; 2] {
+    let s = &vehicle.servos;
+    let lim = &vehicle.limits.joint_torque;
+    let physics = |speed: f64, torque: f64, us_per_rad: f64| {
+        ServoPhysics::new(
+            spec.stiffness,
+            spec.damping,
+            torque,
+            speed,
+            spec.deadband_us / us_per_rad,
+        )
+    };
+    [
+        physics(s.joint1.speed, lim[0], s.joint1.us_per_rad),
+        physics(s.joint2.speed, lim[1], s.joint2.us_per_rad),
+    ]
+}
+
+/// The FCU's mixer assumes identical rotors: each produces KFj/KF̄ of its
+/// command.
+pub fn identical_rotor_gains(pp: &mut PlantParams) {
+    let kf_mean = pp.rotors.kf.iter().sum::<f64>() / 4.0;
+    pp.rotors.thrust_gain = pp.rotors.kf.map(|k| k / kf_mean);
+}
+
 impl Vehicle {
     pub fn new(cfg: &SitlConfig, vehicle: &Config, system_id: u8, seed: u64) -> Self {
         // The plant on the ground, the arm where the servos were left.
         let mut pp = PlantParams::from_config(vehicle);
         pp.substeps = cfg.substeps;
         pp.rotors.time_constant = cfg.motor_time_constant;
-        let kf_mean = pp.rotors.kf.iter().sum::<f64>() / 4.0;
-        // The FCU's mixer assumes identical rotors: each produces KFj/KF̄ of its command.
-        pp.rotors.thrust_gain = pp.rotors.kf.map(|k| k / kf_mean);
+        identical_rotor_gains(&mut pp);
         let foot = cfg.ground.feet.iter().map(|f| f[2]).fold(0.0, f64::min);
         pp.ground = Some(cfg.ground.clone());
         let mut q0 = Q8::zeros();
@@ -64,15 +101,7 @@ impl Vehicle {
         q0[6] = cfg.start.joints_deg[0].to_radians();
         q0[7] = cfg.start.joints_deg[1].to_radians();
         let plant = Plant::new(pp, &q0, &Q8::zeros());
-        let v = &vehicle.vehicle;
-        let gamma = (0..4).map(|j| v.km[j] / v.kf[j]).sum::<f64>() / 4.0;
-        let ctl = FcuController::new(
-            cfg.fcu.gains.clone(),
-            Vector3::from(cfg.fcu.inertia),
-            cfg.fcu.thrust_curve,
-            v.arm_length,
-            gamma,
-        );
+        let ctl = fcu_controller(&cfg.fcu, vehicle);
         let fcu = Fcu::new(
             system_id,
             cfg.fcu.com_of_loss_t,
@@ -82,20 +111,7 @@ impl Vehicle {
             vehicle.environment.gravity,
         );
         let s = &vehicle.servos;
-        let physics = |speed: f64, torque: f64, us_per_rad: f64| {
-            ServoPhysics::new(
-                cfg.servos.stiffness,
-                cfg.servos.damping,
-                torque,
-                speed,
-                cfg.servos.deadband_us / us_per_rad,
-            )
-        };
-        let lim = &vehicle.limits.joint_torque;
-        let servo = [
-            physics(s.joint1.speed, lim[0], s.joint1.us_per_rad),
-            physics(s.joint2.speed, lim[1], s.joint2.us_per_rad),
-        ];
+        let servo = servo_physics(&cfg.servos, vehicle);
         let mut me = Vehicle {
             plant,
             fcu,

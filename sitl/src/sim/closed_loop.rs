@@ -5,10 +5,15 @@
 use super::metrics::{Metrics, Series};
 use super::noise::Noise;
 use super::scenario::{Event, IkSigma, Scenario};
+use crate::fcu::control::{FcuController, FcuState};
+use crate::live::vehicle::{fcu_controller, identical_rotor_gains, servo_physics};
+use crate::live::{FcuSpec, ServoSpec};
 use crate::plant::{Plant, PlantParams};
+use crate::ssc32_board::ServoPhysics;
 use aeromanip::config::ControlGains;
 use aeromanip::control::{ControlLoop, ControlLoopParams, Measurement, Setpoint};
 use aeromanip::kinematics::Q8;
+use aeromanip::rotation::euler_zyx_to_matrix;
 use aeromanip::rotation::{matrix_to_euler_zyx, rotation_angle_between, unwrap_near};
 use anyhow::{Context, Result};
 use nalgebra::Vector3;
@@ -30,6 +35,50 @@ pub struct RunOptions {
     pub log: bool,
     /// Stop early once the end-effector is this far off (m).
     pub divergence_limit: Option<f64>,
+    /// Fly as the daemon does: the loop's body rates and throttle through
+    /// this emulated FCU, the joints through the servos (the live SITL's
+    /// models), instead of the paper's rotor forces and joint torques.
+    pub fcu: Option<FcuModel>,
+}
+
+/// The FCU and servos the daemon flies through (from the SITL's config).
+#[derive(Debug, Clone)]
+pub struct FcuModel {
+    pub fcu: FcuSpec,
+    pub servos: ServoSpec,
+    /// The daemon's configuration of its side (rate mode, thrust curve).
+    pub daemon: aeromanip::config::DaemonSettings,
+}
+
+/// The FCU's rate loop and the servos, turning a rate setpoint and the
+/// joint references into rotor forces and joint torques.
+struct FcuSide {
+    ctl: FcuController,
+    servo: [ServoPhysics; 2],
+}
+
+impl FcuSide {
+    fn actuate(
+        &mut self,
+        est: &FcuState,
+        sp: &Setpoint,
+        joints: [f64; 2],
+        plant: &Plant,
+        dt: f64,
+    ) -> [f64; 6] {
+        let Setpoint::Rates {
+            body_rates,
+            throttle,
+        } = *sp
+        else {
+            unreachable!("the FCU path flies rate setpoints")
+        };
+        let f = self.ctl.rates(est, body_rates, throttle, dt);
+        let (q, qd) = (plant.q(), plant.qd());
+        let tau: [f64; 2] =
+            std::array::from_fn(|j| self.servo[j].torque(Some(joints[j]), q[6 + j], qd[6 + j], dt));
+        [f[0], f[1], f[2], f[3], tau[0], tau[1]]
+    }
 }
 
 /// One row of log.csv.
@@ -74,10 +123,22 @@ fn ee_pose6(p: &Vector3<f64>, r: &nalgebra::Matrix3<f64>, prev: Option<&[f64; 6]
     [p.x, p.y, p.z, psi, theta, phi]
 }
 
-/// The paper's loop with the scenario's gains, (54) form, IK σ and rate.
+/// The paper's loop (or the daemon's, through an FCU) with the scenario's
+/// gains, (54) form, IK σ and rate.
 fn loop_params(s: &Scenario, o: &RunOptions, rate: f64) -> ControlLoopParams {
     let gains = o.gains.clone().unwrap_or_else(|| s.gains.control.clone());
-    let mut p = ControlLoopParams::paper(&s.config, gains, rate, s.file.sigma_form, !o.no_dob);
+    let mut p =
+        ControlLoopParams::paper(&s.config, gains.clone(), rate, s.file.sigma_form, !o.no_dob);
+    if let Some(f) = &o.fcu {
+        let mut c = s.config.clone();
+        c.daemon = f.daemon.clone();
+        c.daemon.actuation = aeromanip::config::ActuationMode::Rates;
+        c.control = gains;
+        let mut d = ControlLoopParams::for_fcu(&c, rate);
+        d.controller.sigma_form = s.file.sigma_form;
+        d.controller.use_dob = !o.no_dob;
+        p = d;
+    }
     p.ik_sigma = match s.file.ik_sigma {
         IkSigma::Controller => aeromanip::control::IkSigma::Controller,
         IkSigma::Plan => aeromanip::control::IkSigma::Plan,
@@ -93,6 +154,9 @@ fn plant_params(s: &Scenario, o: &RunOptions) -> PlantParams {
         .unwrap_or_else(|| PlantParams::from_config(&s.config));
     p.substeps = s.file.plant.substeps;
     p.rotors.time_constant = s.file.plant.motor_time_constant;
+    if o.fcu.is_some() {
+        identical_rotor_gains(&mut p);
+    }
     p
 }
 
@@ -114,6 +178,10 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
     let (_, q0) =
         ControlLoop::first_plan(&params.tracker, &traj.sample(0.0)).context("IK at t = 0")?;
     let mut plant = Plant::new(plant_params(s, o), &q0, &Q8::zeros());
+    let mut fcu = o.fcu.as_ref().map(|f| FcuSide {
+        ctl: fcu_controller(&f.fcu, &s.config),
+        servo: servo_physics(&f.servos, &s.config),
+    });
     let mut noise = Noise::new(
         s.file.noise.mean,
         s.file.noise.std,
@@ -157,8 +225,18 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
                 break;
             }
         };
-        let Setpoint::Forces(u) = lo.setpoint else {
-            unreachable!("the offline loop flies rotor forces")
+        let u = match (&mut fcu, lo.setpoint) {
+            (None, Setpoint::Forces(u)) => u,
+            (Some(f), sp) => {
+                let est = FcuState {
+                    p: Vector3::new(m.q[0], m.q[1], m.q[2]),
+                    v: Vector3::new(m.qd[0], m.qd[1], m.qd[2]),
+                    r: euler_zyx_to_matrix(m.q[3], m.q[4], m.q[5]),
+                    w: plant.body_rates().map(|v| noise.corrupt(v)),
+                };
+                f.actuate(&est, &sp, lo.joints(), &plant, dt)
+            }
+            (None, _) => unreachable!("the paper's loop flies rotor forces"),
         };
         let out = &lo.control;
 
