@@ -77,6 +77,16 @@ struct TickStats {
     latency_max: f64,
 }
 
+/// What one tick of the core leaves for the shell to send and publish.
+struct Stepped {
+    out: Outbox,
+    tick: Tick,
+    status: Status,
+    /// When the newest HIGHRES_IMU arrived (the daemon's clock).
+    sample_arrived: Option<f64>,
+    fcu_system: Option<u8>,
+}
+
 /// Stream requests to a silent FCU are repeated this often, s.
 const STREAM_REQUEST_EVERY: f64 = 5.0;
 /// In lockstep, wake up this often without a sample to keep commands going.
@@ -167,12 +177,12 @@ impl ControlTask {
             }
             let started = Instant::now();
             let rate = self.core.config().daemon.rate_hz;
-            let view = shared.view.lock().unwrap().clone();
-            let now = shared.now();
-            let st = self
-                .core
-                .observe(&view, now, self.links.servo_alive.load(Ordering::Relaxed));
-            self.parameters();
+            // The view is held only while the core decides (no await): the
+            // router waits at most one tick's computation.
+            let s = {
+                let view = shared.view.lock().unwrap();
+                self.step(&view, shared.now(), lockstep, &mut cmds, &mut targets)
+            };
             if self.core.config().daemon.rate_hz != rate {
                 timer = self.timer();
                 tracing::info!(
@@ -180,26 +190,12 @@ impl ControlTask {
                     "control rate changed"
                 );
             }
-            let t = if lockstep { view.sample_time } else { now };
-            let tick = self.clock.next(t, 1.0 / self.core.tick_rate(), now);
-            let mut out = Outbox::default();
-            self.request_streams(&view, &st, now, &mut out);
-            while let Ok(req) = cmds.try_recv() {
-                let n = self.now(&tick, &st, &view);
-                self.desk.handle(req, &mut self.core, &n, now, &mut out);
+            let flew = s.out.flew;
+            self.send(s.out).await;
+            if let (true, Some(arrived)) = (flew, s.sample_arrived) {
+                self.latency(shared.now() - arrived);
             }
-            while let Ok(u) = targets.try_recv() {
-                self.core.target(&u.msg, u.from, tick.t, now, &mut out);
-            }
-            self.core.tick(&tick, &view, &st, &mut out);
-            self.desk.progress(&self.core, tick.t, now, &mut out);
-            self.telemetry(&view, now, &mut out);
-            let flew = out.flew;
-            self.send(out).await;
-            if flew {
-                self.latency(&view, shared.now());
-            }
-            self.publish(&tick, &view, &st, started, lockstep);
+            self.publish(&s.tick, s.fcu_system, &s.status, started, lockstep);
         }
         // Shutdown: setpoints simply stop (never re-sent), the arm holds.
         if let Some(hold) = self.core.servo_hold() {
@@ -214,6 +210,42 @@ impl ControlTask {
             "control task stopped"
         );
         Ok(())
+    }
+
+    /// One tick of the core: parameters, stream requests, commands, targets,
+    /// the tick itself, long commands' progress, telemetry.
+    fn step(
+        &mut self,
+        view: &FcuView,
+        now: f64,
+        lockstep: bool,
+        cmds: &mut mpsc::Receiver<CommandRequest>,
+        targets: &mut mpsc::Receiver<TargetUpdate>,
+    ) -> Stepped {
+        let alive = self.links.servo_alive.load(Ordering::Relaxed);
+        let status = self.core.observe(view, now, alive);
+        self.parameters();
+        let t = if lockstep { view.sample_time } else { now };
+        let tick = self.clock.next(t, 1.0 / self.core.tick_rate(), now);
+        let mut out = Outbox::default();
+        self.request_streams(view, &status, now, &mut out);
+        while let Ok(req) = cmds.try_recv() {
+            let n = self.now(&tick, &status, view);
+            self.desk.handle(req, &mut self.core, &n, now, &mut out);
+        }
+        while let Ok(u) = targets.try_recv() {
+            self.core.target(&u.msg, u.from, tick.t, now, &mut out);
+        }
+        self.core.tick(&tick, view, &status, &mut out);
+        self.desk.progress(&self.core, tick.t, now, &mut out);
+        self.telemetry(view, now, &mut out);
+        Stepped {
+            out,
+            tick,
+            status,
+            sample_arrived: view.seen.get(&105).map(|s| s.last),
+            fcu_system: view.system_id,
+        }
     }
 
     /// A new parameter set (live ones now), and what waited for the ground.
@@ -301,21 +333,25 @@ impl ControlTask {
         }
     }
 
-    /// From the sample's arrival to its setpoint queued for the FCU.
-    fn latency(&mut self, v: &FcuView, now: f64) {
-        if let Some(s) = v.seen.get(&105) {
-            let l = now - s.last;
-            let ts = &mut self.stats;
-            ts.latency_n += 1;
-            ts.latency_sum += l;
-            ts.latency_max = ts.latency_max.max(l);
-        }
+    /// From the sample's arrival to its setpoint queued for the FCU, s.
+    fn latency(&mut self, l: f64) {
+        let ts = &mut self.stats;
+        ts.latency_n += 1;
+        ts.latency_sum += l;
+        ts.latency_max = ts.latency_max.max(l);
     }
 
-    fn publish(&mut self, tick: &Tick, v: &FcuView, st: &Status, started: Instant, lockstep: bool) {
+    fn publish(
+        &mut self,
+        tick: &Tick,
+        fcu_system: Option<u8>,
+        st: &Status,
+        started: Instant,
+        lockstep: bool,
+    ) {
         let mut snap = *self.links.state_tx.borrow();
         snap.state = self.core.state();
-        snap.fcu_system = v.system_id;
+        snap.fcu_system = fcu_system;
         snap.servo_alive = st.servo_link;
         snap.fcu_armed = st.armed;
         snap.fcu_landed = st.landed;
