@@ -75,10 +75,12 @@ fn the_whole_demo_flight_in_memory_tracks_within_the_demo_target() {
         events: true,
         limit: 200.0,
     };
+    let wall = std::time::Instant::now();
     let run = fly(&sitl, &cfg, tr, &script).unwrap();
+    let wall = wall.elapsed().as_secs_f64();
     let (pos, ori) = rms_after(&run.errors, 5.0);
     eprintln!(
-        "in memory: {:.1} s flown, position RMS {:.2} cm, orientation RMS {:.2}° after 5 s",
+        "in memory: {:.1} s flown in {wall:.2} s wall, position RMS {:.2} cm, orientation RMS {:.2}° after 5 s",
         run.sim_seconds,
         pos * 100.0,
         ori.to_degrees()
