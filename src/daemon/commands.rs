@@ -138,14 +138,15 @@ impl Desk {
             );
             (r.result, None)
         };
-        let selecting = c.command == MavCmd::MAV_CMD_USER_1 && c.param1 >= 0.0;
-        if selecting && self.param_op.is_some() {
-            return busy("a selection is being saved", said);
-        }
         let reply = core.command(c, now, said);
         let Some(w) = reply.save else {
             return (reply.result, None);
         };
+        // Refused after all: what the command would have announced is not said.
+        if self.param_op.is_some() {
+            said.to_gcs.clear();
+            return busy("a selection is being saved", said);
+        }
         let (tx, rx) = oneshot::channel();
         let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
             param_value: w.value,
@@ -160,6 +161,7 @@ impl Desk {
             done: Some(tx),
         };
         if self.params_tx.try_send(req).is_err() {
+            said.to_gcs.clear();
             return busy("parameter service busy", said);
         }
         (reply.result, Some(rx))
@@ -226,5 +228,119 @@ impl Desk {
                 op.from,
             ));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use aeromanip::config::Config;
+    use aeromanip::flight::telemetry::LoopTiming;
+    use aeromanip::flight::FcuView;
+    use aeromanip::trajectory::parse_trajectory;
+
+    fn companion() -> Companion {
+        let t = [
+            include_str!("../../config/trajectories/helix_fixed.toml"),
+            include_str!("../../config/trajectories/point_to_point.toml"),
+        ]
+        .iter()
+        .map(|t| parse_trajectory(t, "t").unwrap())
+        .collect();
+        Companion::new(Config::embedded(), t)
+    }
+
+    fn user_1(index: f32, confirmation: u8) -> CommandRequest {
+        CommandRequest {
+            cmd: COMMAND_LONG_DATA {
+                param1: index,
+                command: MavCmd::MAV_CMD_USER_1,
+                target_component: COMPANION_COMPONENT,
+                confirmation,
+                ..Default::default()
+            },
+            from: (255, 190),
+            reply: None,
+            int: false,
+        }
+    }
+
+    /// What the ground station gets for one command: ACK result first?, texts.
+    fn handle(desk: &mut Desk, c: &mut Companion, req: CommandRequest) -> (MavResult, Vec<String>) {
+        let view = FcuView::new(9.81);
+        let now = Now {
+            t: 1.0,
+            status: c.observe(&view, 1.0, true),
+            view: &view,
+            time_boot_ms: 1000,
+            timing: LoopTiming::default(),
+        };
+        let mut out = Outbox::default();
+        desk.handle(req, c, &now, 1.0, &mut out);
+        let MavMessage::COMMAND_ACK(a) = &out.to_gcs[0] else {
+            panic!("the ACK comes first: {:?}", out.to_gcs)
+        };
+        let texts = out.to_gcs[1..]
+            .iter()
+            .filter_map(|m| match m {
+                MavMessage::STATUSTEXT(s) => Some(s.text.to_str().unwrap_or("").to_string()),
+                _ => None,
+            })
+            .collect();
+        (a.result, texts)
+    }
+
+    #[test]
+    fn a_selection_waits_for_the_parameter_service_and_busy_says_only_why() {
+        let (tx, mut rx) = mpsc::channel(1);
+        let mut desk = Desk::new(tx);
+        let mut c = companion();
+        let (r, texts) = handle(&mut desk, &mut c, user_1(1.0, 0));
+        assert_eq!(r, MavResult::MAV_RESULT_IN_PROGRESS);
+        assert_eq!(texts.len(), 1);
+        assert!(texts[0].starts_with("selecting trajectory 1"), "{texts:?}");
+        // A second selection while the first is saved: refused, nothing announced.
+        let (r, texts) = handle(&mut desk, &mut c, user_1(0.0, 0));
+        assert_eq!(r, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+        assert_eq!(texts, vec!["USER_1 rejected: a selection is being saved"]);
+        // A bad index is the command's own refusal, whatever is pending.
+        let (r, _) = handle(&mut desk, &mut c, user_1(9.0, 0));
+        assert_eq!(r, MavResult::MAV_RESULT_DENIED);
+        // Saved: the long command finishes ACCEPTED with progress 100.
+        let req = rx.try_recv().unwrap();
+        req.done.unwrap().send(true).unwrap();
+        let mut out = Outbox::default();
+        desk.progress(&c, 1.0, 1.1, &mut out);
+        let Some(MavMessage::COMMAND_ACK(a)) = out.to_gcs.first() else {
+            panic!("{:?}", out.to_gcs)
+        };
+        assert_eq!(
+            (a.result, a.progress),
+            (MavResult::MAV_RESULT_ACCEPTED, 100)
+        );
+        // The service's queue full: refused without "selecting ...".
+        let (tx, _rx) = mpsc::channel(1);
+        tx.try_send(ParamRequest {
+            msg: MavMessage::HEARTBEAT(Default::default()),
+            from: (0, 0),
+            done: None,
+        })
+        .unwrap();
+        let mut desk = Desk::new(tx);
+        let (r, texts) = handle(&mut desk, &mut c, user_1(1.0, 0));
+        assert_eq!(r, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+        assert_eq!(texts, vec!["USER_1 rejected: parameter service busy"]);
+    }
+
+    #[test]
+    fn a_retry_gets_the_first_result_without_running_again() {
+        let (tx, _rx) = mpsc::channel(4);
+        let mut desk = Desk::new(tx);
+        let mut c = companion();
+        let (r, texts) = handle(&mut desk, &mut c, user_1(-1.0, 0));
+        assert_eq!((r, texts.len()), (MavResult::MAV_RESULT_ACCEPTED, 2));
+        let (r, texts) = handle(&mut desk, &mut c, user_1(-1.0, 1));
+        assert_eq!(r, MavResult::MAV_RESULT_ACCEPTED);
+        assert!(texts.is_empty(), "run again: {texts:?}");
     }
 }

@@ -191,9 +191,9 @@ impl ControlTask {
                 );
             }
             let flew = s.out.flew;
-            self.send(s.out).await;
+            let queued = self.send(s.out).await;
             if let (true, Some(arrived)) = (flew, s.sample_arrived) {
-                self.latency(shared.now() - arrived);
+                self.latency(queued - arrived);
             }
             self.publish(&s.tick, s.fcu_system, &s.status, started, lockstep);
         }
@@ -316,11 +316,13 @@ impl ControlTask {
             .extend(telemetry::report(self.core.config(), &sample));
     }
 
-    /// Everything the core asked for, in order.
-    async fn send(&mut self, out: Outbox) {
+    /// Everything the core asked for, in order; returns when the FCU's
+    /// messages were queued (the daemon's clock).
+    async fn send(&mut self, out: Outbox) -> f64 {
         for m in out.to_fcu {
             let _ = self.links.to_fcu.send(m).await;
         }
+        let queued = self.shared.now();
         for m in out.to_gcs {
             // Ground stations never hold up the loop: a full queue drops.
             let _ = self.links.to_gcs.try_send(m);
@@ -331,6 +333,7 @@ impl ControlTask {
         if let (Some(row), Some(log)) = (out.log, self.log.as_mut()) {
             let _ = writeln!(log, "{row}");
         }
+        queued
     }
 
     /// From the sample's arrival to its setpoint queued for the FCU, s.

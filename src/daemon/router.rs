@@ -364,6 +364,7 @@ impl Router {
 
     async fn on_inbound(&mut self, m: Inbound) {
         let now = Instant::now();
+        let arrived = self.shared.now();
         let li = m.link;
         let frames = {
             let l = &mut self.links[li];
@@ -449,7 +450,7 @@ impl Router {
             // The vehicle's own frames only: a forwarded heartbeat of another
             // system must not become "the FCU".
             if is_fcu && !remote {
-                self.observe_fcu(&f, &msg);
+                self.observe_fcu(&f, &msg, arrived);
             }
             let own = self.own();
             if is_fcu && !remote && self.shared.view.lock().unwrap().system_id.is_some() {
@@ -494,12 +495,13 @@ impl Router {
         }
     }
 
-    /// A frame of the vehicle's own on the FCU link, into the FCU view.
-    fn observe_fcu(&self, f: &RawFrame, msg: &MavMessage) {
+    /// A frame of the vehicle's own on the FCU link, into the FCU view;
+    /// `arrived` is when its datagram was taken in (the daemon's clock).
+    fn observe_fcu(&self, f: &RawFrame, msg: &MavMessage, arrived: f64) {
         let sample = {
             let mut v = self.shared.view.lock().unwrap();
             let first = v.system_id.is_none();
-            let s = v.update(&f.header(), msg, self.shared.now());
+            let s = v.update(&f.header(), msg, arrived);
             if first && v.system_id.is_some() {
                 let sys = f.system_id();
                 tracing::info!(system = sys, "FCU heartbeat: vehicle system id learnt");

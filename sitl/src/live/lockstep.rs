@@ -46,11 +46,12 @@ impl Lockstep {
         true
     }
 
-    /// A wait ended without its answer (landing, a dead daemon): no more
-    /// waiting until a setpoint arrives again.
-    pub fn timed_out(&mut self) {
+    /// A wait ended without its answer. With no setpoint at all during it
+    /// (landing, a dead daemon) the stream has stopped: no more waiting
+    /// until a setpoint arrives again.
+    pub fn timed_out(&mut self, heard_any: bool) {
         self.timeouts += 1;
-        self.stopped = true;
+        self.stopped = !heard_any;
     }
 
     pub fn stream_live(&self) -> bool {
@@ -75,9 +76,11 @@ mod tests {
         assert!((l.latencies[0] - 1.0).abs() < 1e-9);
         l.setpoint(3, t0 + Duration::from_millis(2));
         assert_eq!(l.latencies.len(), 2);
-        l.timed_out();
+        l.timed_out(true);
+        assert!(l.stream_live(), "setpoints came during the wait");
+        l.timed_out(false);
         assert!(!l.stream_live());
         l.setpoint(9, t0);
-        assert!(l.stream_live() && l.setpoints == 3);
+        assert!(l.stream_live() && l.setpoints == 3 && l.timeouts == 2);
     }
 }

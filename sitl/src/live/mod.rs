@@ -252,8 +252,9 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         if a.lockstep && imu && streaming {
             // With a setpoint stream running, the plant waits for the
             // setpoint that answers this sample.
-            if !link.wait_answer(t, ms, LOCKSTEP_WAIT, &mut v, &mut ls, &stop)? {
-                ls.timed_out();
+            let before = ls.setpoints;
+            if !link.wait_answer(t, ms, LOCKSTEP_WAIT, &mut v, &mut ls, &stop)? && !stop() {
+                ls.timed_out(ls.setpoints > before);
             }
             // The answer arrived after the controller ran: use it this tick.
             rotors = v.control(t, 0.0);

@@ -112,7 +112,7 @@ impl Vehicle {
         );
         let s = &vehicle.servos;
         let servo = servo_physics(&cfg.servos, vehicle);
-        let mut me = Vehicle {
+        Vehicle {
             plant,
             fcu,
             board: Board::default(),
@@ -125,11 +125,11 @@ impl Vehicle {
             events: cfg.events.clone(),
             next_event: 0,
             loss: 1.0,
+            // Read at the top of every tick (`sense`), the first included:
+            // the seeded noise starts there.
             sensed: Sensed::default(),
             tau: [0.0; 2],
-        };
-        me.sense();
-        me
+        }
     }
 
     /// Read the sensors (the paper's noise on every signal) for this tick.
