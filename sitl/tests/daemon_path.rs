@@ -66,38 +66,10 @@ fn two_flights_with_one_seed_write_byte_identical_daemon_csvs() {
     assert!(a.daemon_csv != c.daemon_csv);
 }
 
+/// The demo's whole flight in memory, once: it meets the demo's target, and
+/// `sim` flying the same loop through the same FCU agrees with it.
 #[test]
-fn the_whole_demo_flight_in_memory_tracks_within_the_demo_target() {
-    let (sitl, cfg, tr) = setup();
-    let script = Script {
-        seed: sitl.noise.seed,
-        track_for: None,
-        events: true,
-        limit: 200.0,
-    };
-    let wall = std::time::Instant::now();
-    let run = fly(&sitl, &cfg, tr, &script).unwrap();
-    let wall = wall.elapsed().as_secs_f64();
-    let (pos, ori) = rms_after(&run.errors, 5.0);
-    eprintln!(
-        "in memory: {:.1} s flown in {wall:.2} s wall, position RMS {:.2} cm, orientation RMS {:.2}° after 5 s",
-        run.sim_seconds,
-        pos * 100.0,
-        ori.to_degrees()
-    );
-    // The demo's target (docs/performance.md): < 3 cm; it measures ~1.0 cm.
-    assert!(pos < 0.03, "position RMS {pos}");
-    assert!(
-        ori.to_degrees() < 2.0,
-        "orientation RMS {}",
-        ori.to_degrees()
-    );
-    assert_eq!(run.states.last(), Some(&State::Idle));
-    assert!(!run.states.contains(&State::Failsafe), "{:?}", run.states);
-}
-
-#[test]
-fn the_daemon_path_and_sim_through_the_fcu_track_alike() {
+fn the_demo_flight_in_memory_meets_its_target_and_agrees_with_sim_through_the_fcu() {
     use aeromanip_sitl::sim::closed_loop::{run, FcuModel, RunOptions};
     use aeromanip_sitl::sim::scenario::{Orientation, Scenario};
     let (sitl, cfg, tr) = setup();
@@ -107,8 +79,27 @@ fn the_daemon_path_and_sim_through_the_fcu_track_alike() {
         events: true,
         limit: 200.0,
     };
+    let wall = std::time::Instant::now();
     let daemon = fly(&sitl, &cfg, tr, &script).unwrap();
+    let wall = wall.elapsed().as_secs_f64();
     let (d_pos, d_ori) = rms_after(&daemon.errors, 5.0);
+    eprintln!(
+        "in memory: {:.1} s flown in {wall:.2} s wall",
+        daemon.sim_seconds
+    );
+    // The demo's target (docs/performance.md): < 3 cm; it measures ~1.0 cm.
+    assert!(d_pos < 0.03, "position RMS {d_pos}");
+    assert!(
+        d_ori.to_degrees() < 2.0,
+        "orientation RMS {}",
+        d_ori.to_degrees()
+    );
+    assert_eq!(daemon.states.last(), Some(&State::Idle));
+    assert!(
+        !daemon.states.contains(&State::Failsafe),
+        "{:?}",
+        daemon.states
+    );
     // `sim` on the same helix with the same events, flying the same loop
     // through the same FCU and servo models (starting in hover).
     let mut s = Scenario::load(

@@ -31,8 +31,6 @@ pub struct Vehicle {
     gravity: f64,
     events: Vec<Event>,
     next_event: usize,
-    /// The actuator factor in force (1: healthy).
-    pub loss: f64,
     /// The sensed state of the current tick (what the FCU estimates).
     sensed: Sensed,
     /// Joint torques of the servos this tick.
@@ -124,7 +122,6 @@ impl Vehicle {
             gravity: vehicle.environment.gravity,
             events: cfg.events.clone(),
             next_event: 0,
-            loss: 1.0,
             // Read at the top of every tick (`sense`), the first included:
             // the seeded noise starts there.
             sensed: Sensed::default(),
@@ -169,7 +166,7 @@ impl Vehicle {
         {
             let e = self.events[self.next_event];
             match e {
-                Event::ActuatorLoss { factor, .. } => self.set_loss(factor),
+                Event::ActuatorLoss { factor, .. } => self.plant.set_actuator_loss(factor),
                 Event::Pick { mass, .. } => self.plant.pick(mass),
                 Event::Release { .. } => self.plant.release(),
             }
@@ -178,13 +175,8 @@ impl Vehicle {
         }
         for inj in self.fcu.injected.drain(..).collect::<Vec<_>>() {
             let Injected::ActuatorLoss(f) = inj;
-            self.set_loss(f);
+            self.plant.set_actuator_loss(f);
         }
-    }
-
-    fn set_loss(&mut self, factor: f64) {
-        self.loss = factor;
-        self.plant.set_actuator_loss(factor);
     }
 
     /// The board's pulses through the servos' own loops, and the gripper.
@@ -278,7 +270,7 @@ impl Vehicle {
             s,
             ",{},{},{},{},{}",
             p.payload(),
-            self.loss,
+            p.actuator_loss(),
             self.fcu.armed as u8,
             self.fcu.mode.name(),
             p.contacts()
