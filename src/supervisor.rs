@@ -69,6 +69,8 @@ pub struct Status {
     pub armed: bool,
     pub offboard: bool,
     pub landed: bool,
+    /// The FCU says it is in the air (taking off, flying or landing).
+    pub in_air: bool,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -172,6 +174,12 @@ impl Supervisor {
                     (Accepted, Some(self.go(t, Landing, "land command")))
                 }
                 Landing => (Accepted, None),
+                // A vehicle flying without us (a restarted daemon, a pilot):
+                // the FCU's own landing brings it down.
+                Idle if s.armed && (s.in_air || !s.landed) => (
+                    Accepted,
+                    Some(self.go(t, Landing, "land command, FCU in the air")),
+                ),
                 Idle => deny("already on the ground"),
             },
             Command::Gripper(_) => {
@@ -232,6 +240,12 @@ impl Supervisor {
         }
     }
 
+    /// A take-off that cannot lift off gives up: back to IDLE (the session
+    /// disarms).
+    pub fn abort_takeoff(&mut self, t: f64, why: &str) -> Option<Transition> {
+        (self.state == State::TakingOff).then(|| self.go(t, State::Idle, why))
+    }
+
     /// Whether the take-off's climb may begin (the FCU follows our setpoints).
     pub fn in_control(&self) -> bool {
         self.airborne_control
@@ -253,7 +267,52 @@ mod tests {
             armed: false,
             offboard: false,
             landed: true,
+            in_air: false,
         }
+    }
+
+    #[test]
+    fn a_vehicle_found_in_the_air_is_landed_on_command_and_only_then() {
+        let mut s = Supervisor::default();
+        let on_ground = ok();
+        assert_eq!(
+            s.command(0.0, Command::Land, &on_ground).0,
+            Decision::Denied("already on the ground".into())
+        );
+        let flying = Status {
+            armed: true,
+            landed: false,
+            in_air: true,
+            ..ok()
+        };
+        // Nothing is done on our own: the FCU flies it (a pilot may be).
+        assert_eq!(s.update(1.0, &flying, Progress::default()), None);
+        assert_eq!(
+            s.command(1.0, Command::Takeoff, &flying).0,
+            Decision::Denied("FCU reports not landed".into())
+        );
+        let (d, tr) = s.command(2.0, Command::Land, &flying);
+        assert_eq!(d, Decision::Accepted);
+        assert_eq!(tr.map(|t| t.to), Some(State::Landing));
+        let down = Status {
+            armed: false,
+            ..ok()
+        };
+        let tr = s.update(20.0, &down, Progress::default()).unwrap();
+        assert_eq!((tr.from, tr.to), (State::Landing, State::Idle));
+    }
+
+    #[test]
+    fn only_a_take_off_can_be_abandoned() {
+        let mut s = Supervisor::default();
+        assert_eq!(s.abort_takeoff(0.0, "x"), None);
+        s.command(0.0, Command::Takeoff, &ok());
+        let tr = s.abort_takeoff(5.0, "no lift-off").unwrap();
+        assert_eq!(
+            (tr.from, tr.to, tr.why.as_str()),
+            (State::TakingOff, State::Idle, "no lift-off")
+        );
+        assert_eq!(s.abort_takeoff(6.0, "x"), None);
     }
 
     #[test]

@@ -96,6 +96,7 @@ impl ControlLoopParams {
                 nominal: NominalModel::from_config(c),
                 mixer: MixerParams::from_config(c),
                 actuation: Actuation::Paper,
+                max_tilt: c.limits.max_tilt,
             },
             setpoint: SetpointKind::Forces,
             ik_sigma: IkSigma::Controller,
@@ -193,6 +194,11 @@ impl ControlLoop {
     /// New PD gains from the next tick; the observers keep their state.
     pub fn retune(&mut self, g: &ControlGains) {
         self.controller.retune(g);
+    }
+
+    /// A new tilt limit from the next tick.
+    pub fn set_max_tilt(&mut self, max_tilt: f64) {
+        self.controller.set_max_tilt(max_tilt);
     }
 
     /// One tick: `dt` is the time since the previous tick, `ee` the

@@ -6,6 +6,7 @@ use super::nominal::NominalModel;
 use super::reference::Reference;
 use super::sigma_ref::{sigma_reference, SigmaForm};
 use super::thrust_curve::ThrustCurve;
+use super::thrust_limit::{Limited, ThrustLimit, MIN_LIFT_FRACTION};
 use super::{SIGMA_IN_Q, ZETA_IN_Q};
 use crate::config::ControlGains;
 use crate::kinematics::{idx, ConstraintError, Q8};
@@ -22,6 +23,8 @@ pub struct ControllerParams {
     pub nominal: NominalModel,
     pub mixer: MixerParams,
     pub actuation: Actuation,
+    /// The largest body tilt asked for, rad (limits.max_tilt_deg).
+    pub max_tilt: f64,
 }
 
 /// What the loops drive (docs/control.md, "Actuation modes").
@@ -79,6 +82,8 @@ pub struct ControlOutput {
     pub tau_applied: [f64; 8],
     /// Disturbance estimates τ̂dis, q order (the feed-forward when off).
     pub disturbance: [f64; 8],
+    /// What the thrust limit cut from the ζ loop's force.
+    pub limited: Limited,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -129,6 +134,18 @@ impl Controller {
         self.p.gains.kd_zeta = g.kd_zeta;
         self.p.gains.kp_sigma = g.kp_sigma;
         self.p.gains.kd_sigma = g.kd_sigma;
+    }
+
+    /// A new tilt limit from the next tick (LIM_TILT).
+    pub fn set_max_tilt(&mut self, max_tilt: f64) {
+        self.p.max_tilt = max_tilt;
+    }
+
+    fn thrust_limit(&self) -> ThrustLimit {
+        ThrustLimit {
+            max_tilt: self.p.max_tilt,
+            min_lift: MIN_LIFT_FRACTION * self.p.nominal.gravity * self.p.nominal.total_mass(),
+        }
     }
 
     /// Current disturbance estimates, q order.
@@ -191,12 +208,14 @@ impl Controller {
             let a = r.zeta_dd[k] + g.kp_zeta[k] * e + g.kd_zeta[k] * (r.zeta_d[k] - qd[i]);
             tau[i] = g.mn_zeta[k] * a + disturbance[i];
         }
-        // σb,r from the force the ζ loop wants (54), then the σ loop.
-        let sigma_r = sigma_reference(
-            &Vector3::new(tau[0], tau[1], tau[2]),
-            q[idx::PSI],
-            self.p.sigma_form,
-        )?;
+        // σb,r from the force the ζ loop wants (54), within what the
+        // rotors can give, then the σ loop.
+        let tau_demand = tau;
+        let (force, limited) = self
+            .thrust_limit()
+            .apply(Vector3::new(tau[0], tau[1], tau[2]));
+        tau[..3].copy_from_slice(force.as_slice());
+        let sigma_r = sigma_reference(&force, q[idx::PSI], self.p.sigma_form)?;
         for (k, &i) in SIGMA_IN_Q.iter().enumerate() {
             let e = sigma_r[k] - q[i];
             let a = r.sigma_dd[k] + g.kp_sigma[k] * e + g.kd_sigma[k] * (r.sigma_d[k] - qd[i]);
@@ -224,9 +243,10 @@ impl Controller {
             rates,
             saturated,
             sigma_r,
-            tau_demand: tau,
+            tau_demand,
             tau_applied,
             disturbance,
+            limited,
         })
     }
 
@@ -309,6 +329,7 @@ mod tests {
             nominal: NominalModel::from_config(&c),
             mixer: MixerParams::from_config(&c),
             actuation: Actuation::Paper,
+            max_tilt: c.limits.max_tilt,
         })
     }
 

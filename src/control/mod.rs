@@ -15,6 +15,7 @@ pub mod nominal;
 pub mod reference;
 pub mod sigma_ref;
 pub mod thrust_curve;
+pub mod thrust_limit;
 
 pub use control_loop::{
     ControlLoop, ControlLoopParams, IkSigma, LoopError, LoopOutput, Setpoint, SetpointKind,

@@ -5,6 +5,7 @@
 
 use super::fcu_view::FcuView;
 use super::follow::{takeoff_path, Follow};
+use super::liftoff::{self, Liftoff};
 use super::session::{FcuMode, FcuSession, Stream};
 use super::telemetry::{self, LoopTiming};
 use super::{log, to_fcu};
@@ -182,6 +183,7 @@ impl Companion {
                 custom_mode: v.custom_mode,
             }),
             landed: v.landed,
+            in_air: v.in_air,
         }
     }
 
@@ -238,6 +240,9 @@ impl Companion {
                 out.to_fcu.push(to_fcu::idle(self.fcu_system, v.sample_ms));
                 None
             }
+            Stream::Control if matches!(self.follow, Follow::Ground(_)) => {
+                self.lift_off(k, v, &m, out)
+            }
             Stream::Control => self.fly(k, &m, v.sample_ms, out),
         };
         self.step_servos(k.t, out);
@@ -260,6 +265,83 @@ impl Companion {
         };
         self.last_servo = t;
         out.servo = Some(self.servo.step(dt, self.joints_ref, self.gripper_closed));
+    }
+
+    /// One tick of the take-off's ground phase: level and a thrust ramp
+    /// until lift-off, then the loops from where the vehicle is.
+    fn lift_off(
+        &mut self,
+        k: &Tick,
+        v: &FcuView,
+        m: &Measurement,
+        out: &mut Outbox,
+    ) -> Option<(EeReference, LoopOutput)> {
+        let Follow::Ground(l) = &mut self.follow else {
+            return None;
+        };
+        let g = liftoff::Ground {
+            z: m.q[2],
+            vz: m.qd[2],
+            fcu_in_air: v.in_air,
+        };
+        match l.step(k.t, &g) {
+            liftoff::Step::Ground { throttle } => {
+                let sp = self.level(m.q[3], throttle);
+                if let Some(msg) = to_fcu::setpoint(self.fcu_system, v.sample_ms, &sp) {
+                    out.to_fcu.push(msg);
+                    out.flew = true;
+                }
+                None
+            }
+            liftoff::Step::LiftedOff => {
+                tracing::info!(z = m.q[2], vz = m.qd[2], fcu_in_air = v.in_air, "lift-off");
+                self.body_now = v.position;
+                self.follow = Follow::Takeoff {
+                    path: self.takeoff_path(),
+                    t0: None,
+                };
+                self.control = Some(ControlLoop::new(ControlLoopParams::for_fcu(
+                    &self.cfg,
+                    self.tick_rate(),
+                )));
+                self.fly(k, m, v.sample_ms, out)
+            }
+            liftoff::Step::GaveUp { throttle } => {
+                let why = format!("no lift-off at throttle {throttle:.2}");
+                tracing::warn!(throttle, "take-off abandoned: no lift-off");
+                if let Some(tr) = self.sup.abort_takeoff(k.t, &why) {
+                    self.on_transition(&tr, k.t, out);
+                }
+                None
+            }
+        }
+    }
+
+    /// Level at yaw `psi` with `throttle`, as the configured actuation flies it.
+    fn level(&self, psi: f64, throttle: f64) -> crate::control::Setpoint {
+        use crate::control::Setpoint;
+        match self.cfg.daemon.actuation {
+            crate::config::ActuationMode::Rates => Setpoint::Rates {
+                body_rates: Vector3::zeros(),
+                throttle,
+            },
+            crate::config::ActuationMode::Attitude => Setpoint::Attitude {
+                r: crate::rotation::euler_zyx_to_matrix(psi, 0.0, 0.0),
+                throttle,
+            },
+        }
+    }
+
+    /// The throttle the nominal model hovers at, through the configured
+    /// thrust curve.
+    fn hover_throttle(&self) -> f64 {
+        let d = &self.cfg.daemon;
+        let curve = crate::control::ThrustCurve {
+            max_thrust: d.thrust_max,
+            model_factor: d.thrust_model_factor,
+        };
+        let nominal = crate::control::NominalModel::from_config(&self.cfg);
+        curve.throttle(nominal.gravity * nominal.total_mass())
     }
 
     /// One tick in the air: the reference, the loop, the setpoint.
@@ -323,14 +405,8 @@ impl Companion {
         out.say(sev, &format!("{} -> {}: {}", tr.from, tr.to, tr.why));
         match tr.to {
             State::TakingOff => {
-                self.follow = Follow::Takeoff {
-                    path: self.takeoff_path(),
-                    t0: None,
-                };
-                self.control = Some(ControlLoop::new(ControlLoopParams::for_fcu(
-                    &self.cfg,
-                    self.tick_rate(),
-                )));
+                self.follow = Follow::Ground(Liftoff::new(self.hover_throttle()));
+                self.control = None;
             }
             State::Hovering => {
                 if let Some(ee) = self.last_ee {
@@ -393,6 +469,7 @@ impl Companion {
         }
         if let Some(c) = self.control.as_mut() {
             c.retune(&self.cfg.control);
+            c.set_max_tilt(self.cfg.limits.max_tilt);
         }
         self.servo.set_gripper(&self.cfg.servos.gripper);
         let i = self.cfg.daemon.trajectory_index;

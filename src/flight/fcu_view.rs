@@ -28,6 +28,9 @@ pub struct FcuView {
     pub mode: Px4Mode,
     pub custom_mode: u32,
     pub landed: bool,
+    /// EXTENDED_SYS_STATE says in the air, taking off or landing (false
+    /// until it says).
+    pub in_air: bool,
     /// World NWU.
     pub position: Vector3<f64>,
     pub velocity: Vector3<f64>,
@@ -54,6 +57,7 @@ impl FcuView {
             custom_mode: 0,
             // Unknown until EXTENDED_SYS_STATE says: no take-off before.
             landed: false,
+            in_air: false,
             position: Vector3::zeros(),
             velocity: Vector3::zeros(),
             euler: [0.0; 3],
@@ -103,7 +107,12 @@ impl FcuView {
                 self.mode = Px4Mode::from_custom_mode(d.custom_mode);
             }
             MavMessage::EXTENDED_SYS_STATE(d) => {
-                self.landed = d.landed_state == MavLandedState::MAV_LANDED_STATE_ON_GROUND;
+                use MavLandedState::*;
+                self.landed = d.landed_state == MAV_LANDED_STATE_ON_GROUND;
+                self.in_air = matches!(
+                    d.landed_state,
+                    MAV_LANDED_STATE_IN_AIR | MAV_LANDED_STATE_TAKEOFF | MAV_LANDED_STATE_LANDING
+                );
             }
             MavMessage::ATTITUDE(d) => {
                 self.euler = frames::euler_ned_frd_to_nwu_flu([

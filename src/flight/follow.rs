@@ -3,6 +3,7 @@
 //! no state machine of its own: the supervisor's transitions choose it
 //! (`Companion::on_transition`).
 
+use super::liftoff::Liftoff;
 use crate::trajectory::live_target::TargetPath;
 use crate::trajectory::{
     EeReference, OrientationPath, PositionPath, PositionWaypoints, Trajectory,
@@ -13,6 +14,8 @@ use nalgebra::Vector3;
 pub enum Follow {
     /// Nothing to fly (on the ground, landing, failsafe).
     Nothing,
+    /// The take-off's ground phase: level, thrust ramping, loops off.
+    Ground(Liftoff),
     /// The climb to the trajectory's start; its clock starts at the first
     /// tick in control.
     Takeoff { path: Trajectory, t0: Option<f64> },
@@ -35,7 +38,7 @@ impl Follow {
             Follow::Hold { at } => Some(*at),
             Follow::Track { t0 } => Some(trajectory.sample(t - *t0)),
             Follow::Live { path } => Some(path.sample(t)),
-            Follow::Nothing => None,
+            Follow::Nothing | Follow::Ground(_) => None,
         }
     }
 
@@ -51,14 +54,15 @@ impl Follow {
         }
     }
 
-    /// How far the take-off climb is, percent (0 before it starts; None
-    /// when not taking off).
+    /// How far the take-off is, percent: the ground phase 0..10, the climb
+    /// 10..99 (None when not taking off).
     pub fn takeoff_percent(&self, t: f64) -> Option<u8> {
         match self {
             Follow::Takeoff { path, t0: Some(t0) } => {
-                Some((100.0 * (t - t0) / path.duration()).clamp(0.0, 99.0) as u8)
+                Some((10.0 + 90.0 * (t - t0) / path.duration()).clamp(10.0, 99.0) as u8)
             }
-            Follow::Takeoff { .. } => Some(0),
+            Follow::Takeoff { .. } => Some(10),
+            Follow::Ground(l) => Some(l.percent(t)),
             _ => None,
         }
     }
@@ -138,10 +142,10 @@ mod tests {
             path: traj.clone(),
             t0: None,
         };
-        assert_eq!(f.takeoff_percent(5.0), Some(0));
+        assert_eq!(f.takeoff_percent(5.0), Some(10));
         assert!(!f.takeoff_done(100.0));
         f.sample(10.0, &traj);
-        assert_eq!(f.takeoff_percent(10.0 + traj.duration() / 2.0), Some(50));
+        assert_eq!(f.takeoff_percent(10.0 + traj.duration() / 2.0), Some(55));
         assert!(f.takeoff_done(10.0 + traj.duration()));
         assert_eq!(f.trajectory_time(11.0), None);
         let track = Follow::Track { t0: 3.0 };

@@ -6,7 +6,8 @@
 //!   loop, servos, the log row) and the effects of each transition.
 //! - [`session`]: the FCU handshake and landing requests per autopilot;
 //!   [`profile`]: each autopilot's mode numbers.
-//! - [`follow`]: what the loops follow in each state, the take-off climb.
+//! - [`follow`]: what the loops follow in each state, the take-off climb;
+//!   [`liftoff`]: the take-off's ground phase (spool-up, thrust ramp).
 //! - [`cmd`]: one file per command; [`targets`]: streamed targets.
 //! - [`fcu_view`]: FCU telemetry in the paper's frame; [`telemetry`]: the
 //!   companion's own; [`to_fcu`]: setpoints and commands to the FCU;
@@ -16,6 +17,7 @@ pub mod cmd;
 pub mod companion;
 pub mod fcu_view;
 pub mod follow;
+pub mod liftoff;
 pub mod log;
 pub mod profile;
 pub mod session;
