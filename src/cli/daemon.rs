@@ -46,6 +46,9 @@ pub struct RunArgs {
     /// Log directory instead of daemon.log_dir.
     #[arg(long)]
     pub log_dir: Option<PathBuf>,
+    /// What the FCU is sent instead of daemon.actuation: rates or attitude.
+    #[arg(long)]
+    pub actuation: Option<String>,
 }
 
 pub fn init_tracing() {
@@ -110,6 +113,13 @@ fn apply(cfg: &mut Config, a: &RunArgs) -> Result<()> {
     }
     if let Some(l) = &a.log_dir {
         d.log_dir = l.display().to_string();
+    }
+    if let Some(m) = &a.actuation {
+        d.actuation = match m.as_str() {
+            "rates" => aeromanip::config::ActuationMode::Rates,
+            "attitude" => aeromanip::config::ActuationMode::Attitude,
+            _ => bail!("--actuation {m:?}: expected rates or attitude"),
+        };
     }
     Ok(())
 }

@@ -45,7 +45,51 @@ pub struct FcuView {
     pub sample_time: f64,
     pub samples: u64,
     pub seen: BTreeMap<u32, Seen>,
+    /// The FCU's velocity made consistent with its position.
+    pub velocity_bias: VelocityBias,
     gravity: f64,
+}
+
+/// Below this frequency the velocity follows the position, rad/s: above the
+/// position loops' bandwidth (about 2 rad/s), so what they act on is
+/// consistent with what they hold; above it the FCU's velocity (less
+/// noisy than a differentiated position) carries the detail.
+pub const VELOCITY_BIAS_BANDWIDTH: f64 = 4.0;
+/// The largest correction believed, m/s per axis.
+pub const VELOCITY_BIAS_MAX: f64 = 1.0;
+
+/// The slow difference between the FCU's velocity estimate and the rate of
+/// change of its own position estimate.
+///
+/// Why: PX4's EKF (SIH) reported vz = +0.2 m/s for seconds while its z rose
+/// 0.015 m/s, and vx, vy wandering ±0.3 m/s at about 0.5 Hz while x, y
+/// stood still. A PD on such a velocity settles at kd·bias/kp off the
+/// target (0.13 m in z with the rate-mode gains), and the disturbance
+/// observers cannot see it (a measurement bias is not a force). The
+/// difference, low passed, is that bias; velocity + bias follows the
+/// position (a complementary filter).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct VelocityBias {
+    pub bias: Vector3<f64>,
+    last: Option<(f64, Vector3<f64>)>,
+}
+
+impl VelocityBias {
+    /// A LOCAL_POSITION_NED sample: the FCU's time (s), position, velocity.
+    pub fn update(&mut self, t: f64, p: Vector3<f64>, v: Vector3<f64>) {
+        if let Some((t0, p0)) = self.last {
+            let dt = t - t0;
+            if dt > 0.0 && dt < 0.5 {
+                let k = (VELOCITY_BIAS_BANDWIDTH * dt).min(1.0);
+                let rate = (p - p0) / dt;
+                self.bias += k * (rate - v - self.bias);
+                self.bias = self
+                    .bias
+                    .map(|b| b.clamp(-VELOCITY_BIAS_MAX, VELOCITY_BIAS_MAX));
+            }
+        }
+        self.last = Some((t, p));
+    }
 }
 
 impl FcuView {
@@ -67,6 +111,7 @@ impl FcuView {
             sample_time: 0.0,
             samples: 0,
             seen: BTreeMap::new(),
+            velocity_bias: VelocityBias::default(),
             gravity,
         }
     }
@@ -132,11 +177,14 @@ impl FcuView {
                     f64::from(d.y),
                     f64::from(d.z),
                 ));
-                self.velocity = frames::world_ned_to_nwu(&Vector3::new(
+                let v = frames::world_ned_to_nwu(&Vector3::new(
                     f64::from(d.vx),
                     f64::from(d.vy),
                     f64::from(d.vz),
                 ));
+                let t = f64::from(d.time_boot_ms) * 1e-3;
+                self.velocity_bias.update(t, self.position, v);
+                self.velocity = v + self.velocity_bias.bias;
             }
             MavMessage::HIGHRES_IMU(d) => {
                 let f = frames::body_frd_to_flu(&Vector3::new(
@@ -174,6 +222,65 @@ impl FcuView {
             qd: Q8::from([v.x, v.y, v.z, eta_d.x, eta_d.y, eta_d.z, 0.0, 0.0]),
             accel: self.accel,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_velocity_that_disagrees_with_the_position_is_corrected_slowly() {
+        let mut b = VelocityBias::default();
+        // Hovering still, the velocity estimate says 0.2 m/s up.
+        let v = Vector3::new(0.0, 0.0, 0.2);
+        let mut t = 0.0;
+        while t < 2.0 {
+            b.update(t, Vector3::zeros(), v);
+            t += 0.008;
+        }
+        // After one time constant most, not all, of it is learnt…
+        let mut b = VelocityBias::default();
+        let mut t = 0.0;
+        while t < 1.0 / VELOCITY_BIAS_BANDWIDTH {
+            b.update(t, Vector3::zeros(), v);
+            t += 0.008;
+        }
+        assert!(
+            b.bias.z < -0.2 * 0.5 && b.bias.z > -0.2 * 0.8,
+            "{:?}",
+            b.bias
+        );
+        while t < 20.0 {
+            b.update(t, Vector3::zeros(), v);
+            t += 0.008;
+        }
+        // …and in the end all of it.
+        assert!((b.bias.z + 0.2).abs() < 1e-3, "{:?}", b.bias);
+        assert_eq!((b.bias.x, b.bias.y), (0.0, 0.0));
+    }
+
+    #[test]
+    fn a_consistent_velocity_is_left_alone_and_gaps_are_not_rates() {
+        let mut b = VelocityBias::default();
+        let v = Vector3::new(0.3, -0.1, 0.05);
+        for k in 0..2000 {
+            let t = k as f64 * 0.01;
+            b.update(t, v * t, v);
+        }
+        assert!(b.bias.norm() < 1e-9, "{:?}", b.bias);
+        // A 2 s gap then a jump in position (an EKF reset) is not a velocity.
+        b.update(22.0, Vector3::new(5.0, 5.0, 5.0), v);
+        assert!(b.bias.norm() < 1e-9);
+        // A wild disagreement is believed only up to the bound.
+        for k in 0..100_000 {
+            b.update(
+                22.0 + k as f64 * 0.01,
+                Vector3::new(5.0, 5.0, 5.0),
+                Vector3::new(3.0, 0.0, 0.0),
+            );
+        }
+        assert!((b.bias.x + VELOCITY_BIAS_MAX).abs() < 1e-12);
     }
 }
 

@@ -20,10 +20,16 @@ pub const RAMP: f64 = 1.5;
 pub const OVERRAMP_RATE: f64 = 0.2;
 /// …up to this multiple of it.
 pub const MAX_OVER_HOVER: f64 = 1.5;
-/// Measured rise above the ground height that means airborne, m.
-pub const RISE: f64 = 0.04;
-/// Climb rate that means airborne, m/s.
-pub const CLIMB: f64 = 0.15;
+/// Measured rise above the ground height that means airborne, m: above
+/// what PX4's EKF wanders on the ground in the seconds of the ramp (0.08 m
+/// measured, with a velocity bias of 0.05–0.2 m/s).
+pub const RISE: f64 = 0.12;
+/// Climb rate that, with half that rise, means airborne, m/s.
+pub const CLIMB: f64 = 0.3;
+/// Below this fraction of the hover throttle the vehicle cannot be in the
+/// air: a rise then is the estimate drifting (PX4's EKF on the ground), and
+/// the FCU's land detector is not trusted yet.
+pub const MIN_LIFT_THROTTLE: f64 = 0.8;
 /// No lift-off this long after the ramp reached its top: give up, s.
 pub const GIVE_UP_AFTER_TOP: f64 = 3.0;
 
@@ -42,7 +48,8 @@ pub struct Ground {
     pub z: f64,
     /// Measured vertical velocity, m/s.
     pub vz: f64,
-    /// The FCU's landed state says in the air (false if unknown).
+    /// The FCU's landed state says in the air (false if unknown); counts
+    /// only with a measured rise.
     pub fcu_in_air: bool,
 }
 
@@ -113,10 +120,13 @@ impl Liftoff {
             }
             Phase::Ramp => {
                 let throttle = self.ramp_throttle(s);
-                let rose = g.z - ground_z >= RISE;
-                let climbing = g.vz >= CLIMB && g.z - ground_z >= RISE / 2.0;
-                let fcu_says = g.fcu_in_air && s >= RAMP;
-                if rose || climbing || fcu_says {
+                let can_fly = throttle >= MIN_LIFT_THROTTLE * self.hover_throttle;
+                // The FCU's land detector alone is not enough: PX4 reports
+                // "in air" while a vehicle tips on one leg.
+                let rise = g.z - ground_z;
+                let some_rise = rise >= RISE / 2.0;
+                let lifted = rise >= RISE || some_rise && (g.vz >= CLIMB || g.fcu_in_air);
+                if can_fly && lifted {
                     self.phase = Phase::Airborne;
                     Step::LiftedOff
                 } else if s >= self.top() + GIVE_UP_AFTER_TOP {
@@ -209,7 +219,12 @@ mod tests {
         run(&mut l, 0.0, SPOOL_UP, |t| still(0.2 + 0.03 * t / SPOOL_UP));
         let steps = run(&mut l, SPOOL_UP + 0.01, 1.5, |_| still(0.23 + 0.03));
         assert!(steps.iter().all(|(_, s)| matches!(s, Step::Ground { .. })));
-        assert_eq!(l.step(1.6, &still(0.23 + RISE + 0.001)), Step::LiftedOff);
+        // A rise while the thrust is too low to lift is drift too.
+        assert!(matches!(
+            l.step(0.6, &still(0.23 + RISE + 0.001)),
+            Step::Ground { .. }
+        ));
+        assert_eq!(l.step(2.0, &still(0.23 + RISE + 0.001)), Step::LiftedOff);
         assert_eq!(l.phase(), Phase::Airborne);
     }
 
@@ -222,7 +237,11 @@ mod tests {
             vz: CLIMB,
             fcu_in_air: false,
         };
-        assert_eq!(l.step(1.0, &climbing), Step::LiftedOff);
+        // Not before the thrust could lift it…
+        let early = SPOOL_UP + MIN_LIFT_THROTTLE * RAMP - 0.05;
+        assert!(matches!(l.step(early, &climbing), Step::Ground { .. }));
+        // …then it is.
+        assert_eq!(l.step(early + 0.1, &climbing), Step::LiftedOff);
 
         let mut l = Liftoff::new(H);
         run(&mut l, 0.0, SPOOL_UP, |_| still(0.0));
@@ -230,10 +249,23 @@ mod tests {
             fcu_in_air: true,
             ..still(0.0)
         };
-        // Before the ramp reached hover the FCU's land detector is not
-        // trusted (it can flicker as the motors spin up).
-        assert!(matches!(l.step(SPOOL_UP + 0.5, &said), Step::Ground { .. }));
-        assert_eq!(l.step(SPOOL_UP + RAMP, &said), Step::LiftedOff);
+        // The FCU's word alone is not a lift-off (PX4 says "in air" while
+        // the vehicle tips on a leg)…
+        assert!(matches!(
+            l.step(SPOOL_UP + RAMP, &said),
+            Step::Ground { .. }
+        ));
+        // …nor with a rise before the ramp could lift the vehicle…
+        let said_rising = Ground {
+            z: RISE / 2.0,
+            ..said
+        };
+        assert!(matches!(
+            l.step(SPOOL_UP + 0.5, &said_rising),
+            Step::Ground { .. }
+        ));
+        // …but with a rise at a thrust that can lift, it is.
+        assert_eq!(l.step(SPOOL_UP + RAMP, &said_rising), Step::LiftedOff);
     }
 
     #[test]

@@ -26,10 +26,10 @@ def free_port() -> int:
 
 
 class Proc:
-    def __init__(self, args, log: Path):
+    def __init__(self, args, log: Path, cwd=REPO, env=None):
         self.log_path = log
         self.log = open(log, "wb")
-        self.p = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT, cwd=REPO)
+        self.p = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT, cwd=cwd, env=env)
 
     def stop(self, sig=signal.SIGTERM, timeout=10.0):
         if self.p.poll() is None:

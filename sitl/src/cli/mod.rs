@@ -5,6 +5,7 @@ mod run;
 mod sampling;
 mod score;
 mod sim;
+mod ssc32;
 mod sweep;
 
 use clap::{Parser, Subcommand};
@@ -34,6 +35,8 @@ enum Cmd {
     Sampling(sampling::Args),
     /// Score a live flight: ground truth against the daemon's references.
     Score(score::Args),
+    /// Only the emulated SSC-32 on a pty (the daemon flying another FCU).
+    Ssc32(ssc32::Args),
 }
 
 /// Failures that are the input's fault exit with 2, the run's with 1.
@@ -57,6 +60,7 @@ pub fn main() -> i32 {
         Cmd::Sweep(a) => sweep::run(a),
         Cmd::Sampling(a) => sampling::run(a),
         Cmd::Score(a) => score::run(a),
+        Cmd::Ssc32(a) => ssc32::run(a),
     };
     match r {
         Ok(()) => 0,

@@ -153,11 +153,17 @@ pub struct RunArgs {
 
 static STOP: AtomicBool = AtomicBool::new(false);
 
+/// A stop signal has arrived.
+pub fn stopping() -> bool {
+    STOP.load(Ordering::SeqCst)
+}
+
 extern "C" fn on_signal(_: libc::c_int) {
     STOP.store(true, Ordering::SeqCst);
 }
 
-fn install_signals() {
+/// SIGINT/SIGTERM end the run at the next step.
+pub fn install_signals() {
     // SAFETY: the handler only stores to an atomic.
     unsafe {
         libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
