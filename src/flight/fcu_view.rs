@@ -225,6 +225,11 @@ impl FcuView {
     }
 }
 
+pub fn msg_id(msg: &MavMessage) -> u32 {
+    use mavlink::Message;
+    msg.message_id()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -282,9 +287,4 @@ mod tests {
         }
         assert!((b.bias.x + VELOCITY_BIAS_MAX).abs() < 1e-12);
     }
-}
-
-pub fn msg_id(msg: &MavMessage) -> u32 {
-    use mavlink::Message;
-    msg.message_id()
 }
