@@ -174,6 +174,8 @@ impl Supervisor {
                     (Accepted, Some(self.go(t, Landing, "land command")))
                 }
                 Landing => (Accepted, None),
+                // Whether it flies is the FCU's word: not heard yet, ask again.
+                Idle if !s.fcu_link => (TemporarilyRejected("no FCU heartbeat".into()), None),
                 // A vehicle flying without us (a restarted daemon, a pilot):
                 // the FCU's own landing brings it down.
                 Idle if s.armed && (s.in_air || !s.landed) => (
@@ -279,6 +281,15 @@ mod tests {
             s.command(0.0, Command::Land, &on_ground).0,
             Decision::Denied("already on the ground".into())
         );
+        // Before the FCU has been heard nobody knows: ask again.
+        let unheard = Status {
+            fcu_link: false,
+            ..ok()
+        };
+        assert!(matches!(
+            s.command(0.0, Command::Land, &unheard).0,
+            Decision::TemporarilyRejected(_)
+        ));
         let flying = Status {
             armed: true,
             landed: false,

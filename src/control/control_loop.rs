@@ -97,6 +97,7 @@ impl ControlLoopParams {
                 mixer: MixerParams::from_config(c),
                 actuation: Actuation::Paper,
                 max_tilt: c.limits.max_tilt,
+                min_lift_fraction: super::thrust_limit::MIN_LIFT_FRACTION,
             },
             setpoint: SetpointKind::Forces,
             ik_sigma: IkSigma::Controller,
@@ -196,9 +197,10 @@ impl ControlLoop {
         self.controller.retune(g);
     }
 
-    /// A new tilt limit from the next tick.
-    pub fn set_max_tilt(&mut self, max_tilt: f64) {
-        self.controller.set_max_tilt(max_tilt);
+    /// New thrust limits from the next tick (see `Controller`).
+    pub fn set_thrust_limits(&mut self, max_tilt: f64, min_lift_fraction: f64) {
+        self.controller
+            .set_thrust_limits(max_tilt, min_lift_fraction);
     }
 
     /// One tick: `dt` is the time since the previous tick, `ee` the

@@ -13,6 +13,11 @@ use crate::kinematics::{idx, ConstraintError, Q8};
 use crate::rotation::wrap_pi;
 use nalgebra::Vector3;
 
+/// The z observer's estimate stays within this range of the nominal weight.
+pub const DOB_WEIGHT_RANGE: (f64, f64) = (0.5, 1.5);
+/// The x and y observers' estimates stay within this fraction of it.
+pub const DOB_SIDE_FRACTION: f64 = 0.3;
+
 #[derive(Debug, Clone)]
 pub struct ControllerParams {
     pub gains: ControlGains,
@@ -25,6 +30,8 @@ pub struct ControllerParams {
     pub actuation: Actuation,
     /// The largest body tilt asked for, rad (limits.max_tilt_deg).
     pub max_tilt: f64,
+    /// The least vertical force, as a fraction of the nominal weight.
+    pub min_lift_fraction: f64,
 }
 
 /// What the loops drive (docs/control.md, "Actuation modes").
@@ -136,15 +143,34 @@ impl Controller {
         self.p.gains.kd_sigma = g.kd_sigma;
     }
 
-    /// A new tilt limit from the next tick (LIM_TILT).
-    pub fn set_max_tilt(&mut self, max_tilt: f64) {
+    /// New thrust limits from the next tick: the tilt (LIM_TILT) and the
+    /// least lift as a fraction of the weight.
+    pub fn set_thrust_limits(&mut self, max_tilt: f64, min_lift_fraction: f64) {
         self.p.max_tilt = max_tilt;
+        self.p.min_lift_fraction = min_lift_fraction;
+    }
+
+    /// The translational estimates within a plausible disturbance: the
+    /// weight within ±50 % (a wrong thrust curve, a payload), sideways at
+    /// most 30 % of it. Why: accelerometer spikes (a landing gear leaving
+    /// the ground, PX4 SIH's contact) once drove the z estimate from 10 to
+    /// 2.2 N in 0.8 s after a lift-off, the throttle to 0.13, and the
+    /// vehicle back onto the ground.
+    fn bound_translation(&mut self) {
+        let w = self.p.nominal.gravity * self.p.nominal.total_mass();
+        let side = DOB_SIDE_FRACTION * w;
+        self.accel_dob[0].bound(-side, side);
+        self.accel_dob[1].bound(-side, side);
+        let (lo, hi) = DOB_WEIGHT_RANGE;
+        self.accel_dob[2].bound(lo * w, hi * w);
     }
 
     fn thrust_limit(&self) -> ThrustLimit {
         ThrustLimit {
             max_tilt: self.p.max_tilt,
-            min_lift: MIN_LIFT_FRACTION * self.p.nominal.gravity * self.p.nominal.total_mass(),
+            min_lift: self.p.min_lift_fraction
+                * self.p.nominal.gravity
+                * self.p.nominal.total_mass(),
         }
     }
 
@@ -186,6 +212,7 @@ impl Controller {
                 for (k, dob) in self.accel_dob.iter_mut().enumerate() {
                     dob.update(prev[k], m.accel[k], dt);
                 }
+                self.bound_translation();
                 for (k, dob) in self.vel_dob.iter_mut().enumerate() {
                     dob.update(prev[3 + k], qd[3 + k], dt);
                 }
@@ -330,6 +357,7 @@ mod tests {
             mixer: MixerParams::from_config(&c),
             actuation: Actuation::Paper,
             max_tilt: c.limits.max_tilt,
+            min_lift_fraction: MIN_LIFT_FRACTION,
         })
     }
 
@@ -421,5 +449,53 @@ mod tests {
             (without - expected).abs() < 2e-3,
             "without: {without} vs {expected}"
         );
+    }
+
+    #[test]
+    fn accelerometer_spikes_cannot_drive_the_observers_past_a_plausible_disturbance() {
+        let mut c = controller(true);
+        let (mut m, r) = hover();
+        let weight = 9.81 * 1.197;
+        // A second of the IMU reading 7 m/s² up and 20 m/s² sideways (a
+        // bouncing contact) with the vehicle held.
+        m.accel = Vector3::new(20.0, -20.0, 7.0);
+        for _ in 0..1000 {
+            c.step(1e-3, &m, &r).unwrap();
+        }
+        let e = c.estimates();
+        assert!((e[idx::Z] - 0.5 * weight).abs() < 1e-9, "{e:?}");
+        assert!((e[idx::X] + 0.3 * weight).abs() < 1e-9, "{e:?}");
+        assert!((e[idx::Y] - 0.3 * weight).abs() < 1e-9, "{e:?}");
+    }
+
+    #[test]
+    fn a_demand_for_downward_thrust_is_flown_as_the_minimum_lift() {
+        let mut c = controller(true);
+        let (m, mut r) = hover();
+        // 3 m below: the PD wants far less than nothing from the rotors.
+        r.zeta[2] = -2.0;
+        let out = c.step(1e-3, &m, &r).unwrap();
+        assert!(out.limited.lift && out.tau_demand[idx::Z] < 0.0);
+        let thrust: f64 = out.u[..4].iter().sum();
+        assert!(thrust > 0.0, "{thrust}");
+        assert!(out.sigma_r.iter().all(|s| s.is_finite()));
+    }
+
+    #[test]
+    fn the_commanded_tilt_never_exceeds_the_limit() {
+        let mut c = controller(true);
+        let (m, mut r) = hover();
+        r.zeta[0] = 30.0; // far ahead: the PD wants a steep pitch
+        let out = c.step(1e-3, &m, &r).unwrap();
+        let limit = Config::embedded().limits.max_tilt;
+        assert!(out.limited.tilt);
+        assert!(
+            (out.sigma_r[0] - limit).abs() < 1e-9,
+            "{:?} vs {limit}",
+            out.sigma_r
+        );
+        c.set_thrust_limits(0.1, MIN_LIFT_FRACTION);
+        let out = c.step(1e-3, &m, &r).unwrap();
+        assert!((out.sigma_r[0] - 0.1).abs() < 1e-9, "{:?}", out.sigma_r);
     }
 }

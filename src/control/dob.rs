@@ -44,6 +44,11 @@ impl AccelerationDob {
     pub fn estimate(&self) -> f64 {
         self.estimate
     }
+
+    /// Keep the estimate within what the disturbance can physically be.
+    pub fn bound(&mut self, lo: f64, hi: f64) {
+        self.estimate = self.estimate.clamp(lo, hi);
+    }
 }
 
 /// Velocity-based DOb (rotations, joints): τ̂ = Q[τ + g·Mn·v] − g·Mn·v, which

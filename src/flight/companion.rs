@@ -78,6 +78,8 @@ pub struct Companion {
     /// The FCU's system id and body position, as last observed.
     pub(super) fcu_system: u8,
     body_now: Vector3<f64>,
+    /// The body's height at the last lift-off.
+    liftoff_z: Option<f64>,
     on_ground: bool,
     last_servo: f64,
     last_log: f64,
@@ -110,6 +112,7 @@ impl Companion {
             targets: Default::default(),
             fcu_system: 1,
             body_now: Vector3::zeros(),
+            liftoff_z: None,
             on_ground: false,
             last_servo: f64::NEG_INFINITY,
             last_log: f64::NEG_INFINITY,
@@ -281,8 +284,7 @@ impl Companion {
         };
         let g = liftoff::Ground {
             z: m.q[2],
-            vz: m.qd[2],
-            fcu_in_air: v.in_air,
+            az: m.accel.z,
         };
         match l.step(k.t, &g) {
             liftoff::Step::Ground { throttle } => {
@@ -294,8 +296,15 @@ impl Companion {
                 None
             }
             liftoff::Step::LiftedOff => {
-                tracing::info!(z = m.q[2], vz = m.qd[2], fcu_in_air = v.in_air, "lift-off");
+                tracing::info!(
+                    z = m.q[2],
+                    vz = m.qd[2],
+                    imu_climb = l.imu_climb(),
+                    fcu_in_air = v.in_air,
+                    "lift-off"
+                );
                 self.body_now = v.position;
+                self.liftoff_z = Some(m.q[2]);
                 self.follow = Follow::Takeoff {
                     path: self.takeoff_path(),
                     t0: None,
@@ -315,6 +324,19 @@ impl Companion {
                 None
             }
         }
+    }
+
+    /// (max tilt, least lift fraction) for this tick: gentle while the
+    /// take-off climb is near the ground, the configured ones otherwise.
+    fn thrust_limits(&self, z: f64) -> (f64, f64) {
+        let near = match (&self.follow, self.liftoff_z) {
+            (Follow::Takeoff { .. }, Some(z0)) => liftoff::near_ground_limits(z - z0),
+            _ => None,
+        };
+        near.unwrap_or((
+            self.cfg.limits.max_tilt,
+            crate::control::thrust_limit::MIN_LIFT_FRACTION,
+        ))
     }
 
     /// Level at yaw `psi` with `throttle`, as the configured actuation flies it.
@@ -354,7 +376,9 @@ impl Companion {
     ) -> Option<(EeReference, LoopOutput)> {
         let ee = self.follow.sample(k.t, &self.trajectory)?;
         self.last_ee = Some(ee);
+        let limits = self.thrust_limits(m.q[2]);
         let lp = self.control.as_mut()?;
+        lp.set_thrust_limits(limits.0, limits.1);
         match lp.step(k.dt, &ee, m) {
             Ok(o) => {
                 if o.ik_fallback && lp.fallbacks().is_power_of_two() {
@@ -469,7 +493,6 @@ impl Companion {
         }
         if let Some(c) = self.control.as_mut() {
             c.retune(&self.cfg.control);
-            c.set_max_tilt(self.cfg.limits.max_tilt);
         }
         self.servo.set_gripper(&self.cfg.servos.gripper);
         let i = self.cfg.daemon.trajectory_index;

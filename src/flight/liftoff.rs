@@ -20,18 +20,38 @@ pub const RAMP: f64 = 1.5;
 pub const OVERRAMP_RATE: f64 = 0.2;
 /// …up to this multiple of it.
 pub const MAX_OVER_HOVER: f64 = 1.5;
-/// Measured rise above the ground height that means airborne, m: above
-/// what PX4's EKF wanders on the ground in the seconds of the ramp (0.08 m
-/// measured, with a velocity bias of 0.05–0.2 m/s).
-pub const RISE: f64 = 0.12;
-/// Climb rate that, with half that rise, means airborne, m/s.
-pub const CLIMB: f64 = 0.3;
+/// The climb rate integrated from the accelerometer, from when the thrust
+/// could lift, that means airborne, m/s (about 3 cm up). Why the accelerometer: resting
+/// on the ground it reads exactly g whatever the thrust (the ground takes
+/// the rest), so its integral stays near zero until the vehicle really
+/// accelerates upward; PX4's EKF height wandered 0.08 m and its velocity
+/// 0.05–0.2 m/s on the ground during the ramp, and its land detector said
+/// "in air" while the vehicle tipped on a leg.
+pub const IMU_CLIMB: f64 = 0.25;
+/// A rise that is airborne whatever the accelerometer says, m.
+pub const CLEAR_RISE: f64 = 0.3;
 /// Below this fraction of the hover throttle the vehicle cannot be in the
 /// air: a rise then is the estimate drifting (PX4's EKF on the ground), and
 /// the FCU's land detector is not trusted yet.
 pub const MIN_LIFT_THROTTLE: f64 = 0.8;
 /// No lift-off this long after the ramp reached its top: give up, s.
 pub const GIVE_UP_AFTER_TOP: f64 = 3.0;
+
+/// Until the climb is this far above the lift-off height, m…
+pub const CLEARANCE: f64 = 0.25;
+/// …the loops may tilt the body at most this much, rad (5°)…
+pub const NEAR_GROUND_TILT: f64 = 0.087;
+/// …and not cut the lift below this fraction of the weight. Why: a vertical
+/// loop that brakes a brisk lift-off put the vehicle back on the ground
+/// (PX4 SIH, throttle 0.26), where the horizontal loops, unable to move it,
+/// tipped it to the tilt limit (35°) on one leg.
+pub const NEAR_GROUND_LIFT: f64 = 0.9;
+
+/// The thrust limits for the climb at `height` above the lift-off point:
+/// (max tilt, least lift fraction), or None once clear of the ground.
+pub fn near_ground_limits(height: f64) -> Option<(f64, f64)> {
+    (height < CLEARANCE).then_some((NEAR_GROUND_TILT, NEAR_GROUND_LIFT))
+}
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Phase {
@@ -46,11 +66,8 @@ pub enum Phase {
 pub struct Ground {
     /// Measured height (world z up), m.
     pub z: f64,
-    /// Measured vertical velocity, m/s.
-    pub vz: f64,
-    /// The FCU's landed state says in the air (false if unknown); counts
-    /// only with a measured rise.
-    pub fcu_in_air: bool,
+    /// Measured vertical acceleration, gravity removed (world z up), m/s².
+    pub az: f64,
 }
 
 /// What to fly this tick.
@@ -70,6 +87,9 @@ pub struct Liftoff {
     phase: Phase,
     since: Option<f64>,
     ground_z: Option<f64>,
+    /// ∫ az dt since the thrust could lift, m/s.
+    imu_climb: f64,
+    last_t: Option<f64>,
 }
 
 impl Liftoff {
@@ -80,11 +100,18 @@ impl Liftoff {
             phase: Phase::SpoolUp,
             since: None,
             ground_z: None,
+            imu_climb: 0.0,
+            last_t: None,
         }
     }
 
     pub fn phase(&self) -> Phase {
         self.phase
+    }
+
+    /// The climb rate integrated from the accelerometer in the ramp, m/s.
+    pub fn imu_climb(&self) -> f64 {
+        self.imu_climb
     }
 
     /// The throttle of the ramp `s` seconds after the spool-up.
@@ -108,6 +135,8 @@ impl Liftoff {
         let since = *self.since.get_or_insert(t);
         let ground_z = *self.ground_z.get_or_insert(g.z);
         let s = t - since;
+        let dt = self.last_t.map_or(0.0, |l| (t - l).clamp(0.0, 0.1));
+        self.last_t = Some(t);
         match self.phase {
             Phase::SpoolUp => {
                 // The ground height is the one measured while nothing lifts.
@@ -121,11 +150,10 @@ impl Liftoff {
             Phase::Ramp => {
                 let throttle = self.ramp_throttle(s);
                 let can_fly = throttle >= MIN_LIFT_THROTTLE * self.hover_throttle;
-                // The FCU's land detector alone is not enough: PX4 reports
-                // "in air" while a vehicle tips on one leg.
-                let rise = g.z - ground_z;
-                let some_rise = rise >= RISE / 2.0;
-                let lifted = rise >= RISE || some_rise && (g.vz >= CLIMB || g.fcu_in_air);
+                if can_fly {
+                    self.imu_climb += g.az * dt;
+                }
+                let lifted = self.imu_climb >= IMU_CLIMB || g.z - ground_z >= CLEAR_RISE;
                 if can_fly && lifted {
                     self.phase = Phase::Airborne;
                     Step::LiftedOff
@@ -158,11 +186,7 @@ mod tests {
     const H: f64 = 0.4;
 
     fn still(z: f64) -> Ground {
-        Ground {
-            z,
-            vz: 0.0,
-            fcu_in_air: false,
-        }
+        Ground { z, az: 0.0 }
     }
 
     /// Steps at 100 Hz from `t0` while `g(t)` says; returns the steps.
@@ -212,60 +236,61 @@ mod tests {
     }
 
     #[test]
-    fn drift_on_the_ground_is_not_a_lift_off_but_a_rise_is() {
+    fn an_estimate_drifting_on_the_ground_is_not_a_lift_off() {
         let mut l = Liftoff::new(H);
-        // The estimate wanders 3 cm during the spool-up: the ground height
-        // is the last one before the ramp.
+        // The estimate wanders 3 cm during the spool-up (the ground height
+        // is the last one before the ramp), then 20 cm up in the ramp while
+        // the accelerometer, resting, reads nothing.
         run(&mut l, 0.0, SPOOL_UP, |t| still(0.2 + 0.03 * t / SPOOL_UP));
-        let steps = run(&mut l, SPOOL_UP + 0.01, 1.5, |_| still(0.23 + 0.03));
+        let steps = run(&mut l, SPOOL_UP + 0.01, 4.0, |t| {
+            still(0.23 + 0.2 * (t - SPOOL_UP) / 3.5)
+        });
         assert!(steps.iter().all(|(_, s)| matches!(s, Step::Ground { .. })));
-        // A rise while the thrust is too low to lift is drift too.
-        assert!(matches!(
-            l.step(0.6, &still(0.23 + RISE + 0.001)),
-            Step::Ground { .. }
-        ));
-        assert_eq!(l.step(2.0, &still(0.23 + RISE + 0.001)), Step::LiftedOff);
+        assert!(l.imu_climb().abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_real_climb_lifts_off_once_the_accelerometer_has_felt_it() {
+        let mut l = Liftoff::new(H);
+        run(&mut l, 0.0, SPOOL_UP, |_| still(0.0));
+        // Lifting at 1 m/s² from t1, when the thrust can lift.
+        let t1 = SPOOL_UP + RAMP;
+        let climb = |t: f64| {
+            let s = (t - t1).max(0.0);
+            Ground {
+                z: 0.5 * s * s,
+                az: if t >= t1 { 1.0 } else { 0.0 },
+            }
+        };
+        let steps = run(&mut l, SPOOL_UP + 0.01, t1 + 2.0, climb);
+        let (t, _) = steps
+            .iter()
+            .find(|(_, s)| *s == Step::LiftedOff)
+            .expect("lifts off");
+        // 0.25 m/s integrated: 0.25 s at 1 m/s² (3 cm up).
+        let expected = t1 + IMU_CLIMB;
+        assert!((t - expected).abs() < 0.03, "{t} vs {expected}");
         assert_eq!(l.phase(), Phase::Airborne);
     }
 
     #[test]
-    fn a_climb_rate_or_the_fcus_word_after_the_ramp_also_lifts_off() {
+    fn a_rise_before_the_thrust_could_lift_is_not_a_lift_off_but_a_clear_one_is() {
         let mut l = Liftoff::new(H);
         run(&mut l, 0.0, SPOOL_UP, |_| still(0.0));
-        let climbing = Ground {
-            z: RISE / 2.0,
-            vz: CLIMB,
-            fcu_in_air: false,
-        };
-        // Not before the thrust could lift it…
-        let early = SPOOL_UP + MIN_LIFT_THROTTLE * RAMP - 0.05;
-        assert!(matches!(l.step(early, &climbing), Step::Ground { .. }));
-        // …then it is.
-        assert_eq!(l.step(early + 0.1, &climbing), Step::LiftedOff);
-
+        // Jolts before the thrust could lift are not even counted.
+        let bump = Ground { z: 0.4, az: 50.0 };
+        let early = SPOOL_UP + MIN_LIFT_THROTTLE * RAMP - 0.1;
+        run(&mut l, SPOOL_UP + 0.01, early, |_| bump);
+        assert_eq!(l.imu_climb(), 0.0);
+        assert_eq!(l.phase(), Phase::Ramp);
+        // Once it could lift, a rise of CLEAR_RISE is airborne on its own.
         let mut l = Liftoff::new(H);
         run(&mut l, 0.0, SPOOL_UP, |_| still(0.0));
-        let said = Ground {
-            fcu_in_air: true,
-            ..still(0.0)
+        let high = Ground {
+            z: CLEAR_RISE,
+            az: 0.0,
         };
-        // The FCU's word alone is not a lift-off (PX4 says "in air" while
-        // the vehicle tips on a leg)…
-        assert!(matches!(
-            l.step(SPOOL_UP + RAMP, &said),
-            Step::Ground { .. }
-        ));
-        // …nor with a rise before the ramp could lift the vehicle…
-        let said_rising = Ground {
-            z: RISE / 2.0,
-            ..said
-        };
-        assert!(matches!(
-            l.step(SPOOL_UP + 0.5, &said_rising),
-            Step::Ground { .. }
-        ));
-        // …but with a rise at a thrust that can lift, it is.
-        assert_eq!(l.step(SPOOL_UP + RAMP, &said_rising), Step::LiftedOff);
+        assert_eq!(l.step(SPOOL_UP + RAMP, &high), Step::LiftedOff);
     }
 
     #[test]
@@ -294,6 +319,19 @@ mod tests {
             Step::Ground { throttle } => *throttle <= MAX_OVER_HOVER * H + 1e-12,
             _ => true,
         }));
+    }
+
+    #[test]
+    fn the_climb_is_gentle_only_near_the_ground() {
+        assert_eq!(
+            near_ground_limits(0.0),
+            Some((NEAR_GROUND_TILT, NEAR_GROUND_LIFT))
+        );
+        assert_eq!(
+            near_ground_limits(-0.1),
+            Some((NEAR_GROUND_TILT, NEAR_GROUND_LIFT))
+        );
+        assert_eq!(near_ground_limits(CLEARANCE), None);
     }
 
     #[test]

@@ -198,14 +198,135 @@ def land(rig, w):
     rig.wait_state("IDLE", 10)
 
 
+def wait_tracking_seconds(rig, w, seconds):
+    # MISSION_START waits for the hover to settle at the start (DENIED with
+    # the distance until then): asked again, as a user would.
+    end = time.monotonic() + 15
+    while True:
+        ack, texts = rig.command(M.MAV_CMD_MISSION_START)
+        if ack.result == M.MAV_RESULT_ACCEPTED or time.monotonic() > end:
+            break
+        w.pump(0.5)
+    assert ack.result == M.MAV_RESULT_ACCEPTED, (ack.result, texts)
+    w.max_tilt = 0.0
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        w.pump(0.2)
+        assert rig.state(1.0) == STATES["TRACKING"], "left TRACKING"
+
+
+def kill_daemon_and_watch(rig, w, seconds=3.0):
+    """kill -9 the daemon; PX4's worst tilt over the next `seconds` and the
+    mode it is in after."""
+    rig.daemon.p.send_signal(signal.SIGKILL)
+    rig.daemon.p.wait(5)
+    w.max_tilt = 0.0
+    w.pump(seconds)
+    return w.max_tilt
+
+
+def adopt_and_land(rig, w):
+    """A new daemon finds the vehicle in the air and lands it on NAV_LAND."""
+    rig.daemon.stop()
+    rig.start_daemon()
+    recv(rig.gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191, "the restarted companion")
+    assert w.armed and w.z is not None and w.z > 0.5, "PX4 still in the air, holding"
+    end = time.monotonic() + 20
+    while True:
+        ack, texts = rig.command(M.MAV_CMD_NAV_LAND)
+        if ack.result != M.MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() > end:
+            break
+        w.pump(0.5)
+    assert ack.result in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_IN_PROGRESS), (ack.result, texts)
+    w.until(lambda w: w.armed is False, 45, "PX4 landed and disarmed")
+    rig.wait_state("IDLE", 10)
+
+
+CYCLES = int(__import__("os").environ.get("AEROMANIP_PX4_CYCLES", "10"))
+
+
 def test_takeoff_hover_land_cycles_arm_into_offboard_and_stay_level(px4_rig):
     rig = px4_rig().start()
     w = Witness(rig.witness)
     tilts = []
-    for cycle in range(3):
+    for cycle in range(CYCLES):
         takeoff_and_hover(rig, w)
-        tilts.append(w.max_tilt)
-        assert w.max_tilt < 15.0, f"cycle {cycle}: tilt {w.max_tilt:.1f}°"
+        tilts.append(round(w.max_tilt, 1))
+        assert w.max_tilt < 15.0, f"cycle {cycle}: tilt {w.max_tilt:.1f}°; before: {tilts}"
         land(rig, w)
     rms, n = ee_rms(rig.tmp / "daemon1" / "daemon.csv")
-    print(f"PX4 cycles: tilts {[round(t, 1) for t in tilts]} deg; hover EE RMS {rms * 100:.2f} cm over {n} rows")
+    print(f"PX4 {CYCLES} cycles: take-off tilts {tilts} deg; hover EE RMS {rms * 100:.2f} cm over {n} rows")
+    # The second and later take-offs armed straight into OFFBOARD (PX4 goes
+    # back to it after landing): each still had its ground phase.
+    log = rig.daemon.text()
+    assert log.count("lift-off") == CYCLES, log.count("lift-off")
+    assert rms < HOVER_EE_RMS, rms
+
+
+# What the daemon achieves against PX4 SIH today (docs/performance.md); the
+# issue's targets are 3 cm hover and 5 cm helix.
+HOVER_EE_RMS = 0.12
+HELIX_EE_RMS = 0.15
+
+
+def test_helix_then_kill9_is_caught_by_px4_and_a_restarted_daemon_lands_it(px4_rig):
+    rig = px4_rig().start()
+    w = Witness(rig.witness)
+    takeoff_and_hover(rig, w, hover_for=2.0)
+    wait_tracking_seconds(rig, w, 15.0)
+    helix_tilt = w.max_tilt
+    rms, n = ee_rms(rig.tmp / "daemon1" / "daemon.csv", states=("TRACKING",), after=1.0)
+    tilt = kill_daemon_and_watch(rig, w)
+    print(f"PX4 helix: EE RMS {rms * 100:.2f} cm over {n} rows, tilt {helix_tilt:.1f}°; "
+          f"after kill -9: worst tilt {tilt:.1f}° in 3 s")
+    assert tilt < 30.0
+    assert rms < HELIX_EE_RMS, rms
+    adopt_and_land(rig, w)
+
+
+def test_kill9_in_hover_then_a_restarted_daemon_adopts_and_lands(px4_rig):
+    rig = px4_rig().start()
+    w = Witness(rig.witness)
+    takeoff_and_hover(rig, w, hover_for=3.0)
+    tilt = kill_daemon_and_watch(rig, w)
+    print(f"PX4 hover: after kill -9 worst tilt {tilt:.1f}° in 3 s")
+    assert tilt < 30.0
+    adopt_and_land(rig, w)
+
+
+def test_attitude_mode_flies_point_to_point_and_lands(px4_rig):
+    rig = px4_rig().start(["--actuation", "attitude"])
+    w = Witness(rig.witness)
+    # The point-to-point (index 1), chosen on the ground: the take-off
+    # climbs to its start.
+    ack, texts = rig.command(M.MAV_CMD_USER_1, (1, 0, 0, 0, 0, 0, 0))
+    assert ack.result in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_IN_PROGRESS), (ack.result, texts)
+    recv(rig.gcs, "COMMAND_ACK", 10, lambda m: m.command == M.MAV_CMD_USER_1 and m.result == M.MAV_RESULT_ACCEPTED,
+         "the trajectory selected")
+    takeoff_and_hover(rig, w, hover_for=2.0)
+    assert w.max_tilt < 15.0, w.max_tilt
+    wait_tracking_seconds(rig, w, 1.0)
+    recv(rig.gcs, "STATUSTEXT", 60, lambda m: "trajectory complete" in m.text, "the end of the point-to-point")
+    rms, n = ee_rms(rig.tmp / "daemon1" / "daemon.csv", states=("TRACKING",), after=0.5)
+    print(f"PX4 attitude mode, point-to-point: EE RMS {rms * 100:.2f} cm over {n} rows, tilt {w.max_tilt:.1f}°")
+    assert rms < HELIX_EE_RMS, rms
+    land(rig, w)
+
+
+def test_px4_killed_in_flight_is_detected_and_readopted_after_restart(px4_rig):
+    rig = px4_rig().start()
+    w = Witness(rig.witness)
+    takeoff_and_hover(rig, w, hover_for=1.0)
+    rig.px4.kill()
+    killed = time.monotonic()
+    recv(rig.gcs, "STATUSTEXT", 5, lambda m: "FCU link lost" in m.text, "the companion's report")
+    detected = time.monotonic() - killed
+    assert detected < 1.0, detected
+    assert rig.state() == STATES["FAILSAFE"]
+    # PX4 comes back (on the ground: SIH restarts there); the companion
+    # adopts it and can take off again.
+    rig.px4.start()
+    rig.wait_state("IDLE", 30)
+    takeoff_and_hover(rig, w, hover_for=1.0)
+    print(f"PX4 killed: detected in {detected:.2f} s; re-adopted and flew again")
+    land(rig, w)
