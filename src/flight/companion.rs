@@ -288,7 +288,7 @@ impl Companion {
         };
         match l.step(k.t, &g) {
             liftoff::Step::Ground { throttle } => {
-                let sp = self.level(m.q[3], throttle);
+                let sp = self.level(m, throttle);
                 if let Some(msg) = to_fcu::setpoint(self.fcu_system, v.sample_ms, &sp) {
                     out.to_fcu.push(msg);
                     out.flew = true;
@@ -339,14 +339,22 @@ impl Companion {
         ))
     }
 
-    /// Level at yaw `psi` with `throttle`, as the configured actuation flies it.
-    fn level(&self, psi: f64, throttle: f64) -> crate::control::Setpoint {
+    /// Level at the measured yaw with `throttle`, as the configured
+    /// actuation flies it. Rate mode levels with a proportional attitude
+    /// loop: zero body rates alone hold no attitude, and the arm's weight
+    /// off the centre rolled the emulated vehicle over during a ramp.
+    fn level(&self, m: &Measurement, throttle: f64) -> crate::control::Setpoint {
         use crate::control::Setpoint;
+        let (psi, theta, phi) = (m.q[3], m.q[4], m.q[5]);
         match self.cfg.daemon.actuation {
-            crate::config::ActuationMode::Rates => Setpoint::Rates {
-                body_rates: Vector3::zeros(),
-                throttle,
-            },
+            crate::config::ActuationMode::Rates => {
+                let max = self.cfg.daemon.max_body_rate;
+                let w = Vector3::new(-phi, -theta, 0.0) * liftoff::LEVEL_GAIN;
+                Setpoint::Rates {
+                    body_rates: w.map(|x| x.clamp(-max, max)),
+                    throttle,
+                }
+            }
             crate::config::ActuationMode::Attitude => Setpoint::Attitude {
                 r: crate::rotation::euler_zyx_to_matrix(psi, 0.0, 0.0),
                 throttle,

@@ -37,6 +37,10 @@ pub const MIN_LIFT_THROTTLE: f64 = 0.8;
 /// No lift-off this long after the ramp reached its top: give up, s.
 pub const GIVE_UP_AFTER_TOP: f64 = 3.0;
 
+/// Rate mode's levelling on the ground: body rate per radian of tilt, 1/s
+/// (PX4's MC_ROLL_P is 6.5; slower here, the ground holds the rest).
+pub const LEVEL_GAIN: f64 = 4.0;
+
 /// Until the climb is this far above the lift-off height, m…
 pub const CLEARANCE: f64 = 0.25;
 /// …the loops may tilt the body at most this much, rad (5°)…

@@ -220,8 +220,9 @@ pub fn fly(
         }
     }
     bail!(
-        "the flight did not end within {} s (states {states:?})",
-        script.limit
+        "the flight did not end within {} s (states {states:?}; the FCU: {:?})",
+        script.limit,
+        rig.vehicle.fcu.journal
     )
 }
 
