@@ -6,7 +6,7 @@ use super::nominal::NominalModel;
 use super::reference::Reference;
 use super::sigma_ref::{sigma_reference, SigmaForm};
 use super::thrust_curve::ThrustCurve;
-use super::thrust_limit::{Limited, ThrustLimit, MIN_LIFT_FRACTION};
+use super::thrust_limit::{Limited, ThrustLimit};
 use super::{SIGMA_IN_Q, ZETA_IN_Q};
 use crate::config::ControlGains;
 use crate::kinematics::{idx, ConstraintError, Q8};
@@ -346,6 +346,7 @@ fn check_finite(what: &'static str, v: &[f64]) -> Result<(), ControlError> {
 mod tests {
     use super::*;
     use crate::config::Config;
+    use crate::control::thrust_limit::MIN_LIFT_FRACTION;
 
     fn controller(use_dob: bool) -> Controller {
         let c = Config::embedded();
