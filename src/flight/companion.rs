@@ -85,6 +85,9 @@ pub struct Companion {
     last_log: f64,
     /// The FCU stream rate changed: the shell asks the FCU again.
     pub telemetry_changed: bool,
+    /// The FCU's failsafe parameters, checked once per connection.
+    param_check: super::fcu_params::ParamCheck,
+    fcu_link: bool,
 }
 
 impl Companion {
@@ -117,6 +120,8 @@ impl Companion {
             last_servo: f64::NEG_INFINITY,
             last_log: f64::NEG_INFINITY,
             telemetry_changed: false,
+            param_check: Default::default(),
+            fcu_link: false,
         }
     }
 
@@ -213,6 +218,7 @@ impl Companion {
     /// session's stream, the loops, the servos and the log.
     pub fn tick(&mut self, k: &Tick, v: &FcuView, st: &Status, out: &mut Outbox) {
         self.targets_housekeeping(k.now, out);
+        self.check_fcu_params(k.now, v, st.fcu_link, out);
         let progress = Progress {
             takeoff_done: self.follow.takeoff_done(k.t),
             trajectory_done: self
@@ -253,6 +259,34 @@ impl Companion {
             self.last_log = k.t;
             let traj_t = self.follow.trajectory_time(k.t).unwrap_or(-1.0);
             out.log = Some(log::row(k.t, state, traj_t, &m, flown.as_ref()));
+        }
+    }
+
+    /// Ask for the FCU's failsafe parameters and report them, once per
+    /// connection (an FCU that comes back may have been reconfigured).
+    fn check_fcu_params(&mut self, now: f64, v: &FcuView, link: bool, out: &mut Outbox) {
+        if link && !self.fcu_link {
+            self.param_check = Default::default();
+        }
+        self.fcu_link = link;
+        if !link {
+            return;
+        }
+        let (ask, found) = self
+            .param_check
+            .step(now, self.cfg.daemon.profile, &v.params);
+        for name in ask {
+            out.to_fcu.push(to_fcu::param_read(self.fcu_system, name));
+        }
+        for f in found {
+            let text = f.text();
+            if f.is_warning() {
+                tracing::warn!(%text, "FCU failsafe parameter");
+                out.say(MavSeverity::MAV_SEVERITY_WARNING, &f.short_text());
+            } else {
+                tracing::info!(%text, "FCU failsafe parameter");
+                out.say(MavSeverity::MAV_SEVERITY_INFO, &f.short_text());
+            }
         }
     }
 

@@ -47,6 +47,8 @@ pub struct FcuView {
     pub seen: BTreeMap<u32, Seen>,
     /// The FCU's velocity made consistent with its position.
     pub velocity_bias: VelocityBias,
+    /// The FCU's parameters it has told us (PARAM_VALUE), by name.
+    pub params: BTreeMap<String, f32>,
     gravity: f64,
 }
 
@@ -112,6 +114,7 @@ impl FcuView {
             samples: 0,
             seen: BTreeMap::new(),
             velocity_bias: VelocityBias::default(),
+            params: BTreeMap::new(),
             gravity,
         }
     }
@@ -150,6 +153,12 @@ impl FcuView {
                     .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                 self.custom_mode = d.custom_mode;
                 self.mode = Px4Mode::from_custom_mode(d.custom_mode);
+            }
+            MavMessage::PARAM_VALUE(d) => {
+                if let Ok(name) = d.param_id.to_str() {
+                    self.params
+                        .insert(name.to_string(), param_number(d.param_value, d.param_type));
+                }
             }
             MavMessage::EXTENDED_SYS_STATE(d) => {
                 use MavLandedState::*;
@@ -225,6 +234,27 @@ impl FcuView {
     }
 }
 
+/// A PARAM_VALUE's number. PX4 sends integers bytewise (the int's bits in
+/// the float: 5 arrives as 7e-45), ArduPilot as a cast (5.0); a bytewise
+/// small integer is a denormal or a NaN as a float, a cast one never is.
+pub fn param_number(v: f32, t: MavParamType) -> f32 {
+    use MavParamType::*;
+    let signed = matches!(
+        t,
+        MAV_PARAM_TYPE_INT8 | MAV_PARAM_TYPE_INT16 | MAV_PARAM_TYPE_INT32
+    );
+    let unsigned = matches!(
+        t,
+        MAV_PARAM_TYPE_UINT8 | MAV_PARAM_TYPE_UINT16 | MAV_PARAM_TYPE_UINT32
+    );
+    let bytewise = v.is_nan() || (v != 0.0 && v.abs() < f32::MIN_POSITIVE);
+    match (signed, unsigned, bytewise) {
+        (true, _, true) => v.to_bits() as i32 as f32,
+        (_, true, true) => v.to_bits() as f32,
+        _ => v,
+    }
+}
+
 pub fn msg_id(msg: &MavMessage) -> u32 {
     use mavlink::Message;
     msg.message_id()
@@ -263,6 +293,20 @@ mod tests {
         // …and in the end all of it.
         assert!((b.bias.z + 0.2).abs() < 1e-3, "{:?}", b.bias);
         assert_eq!((b.bias.x, b.bias.y), (0.0, 0.0));
+    }
+
+    #[test]
+    fn integer_parameters_read_the_same_from_px4_and_ardupilot() {
+        use MavParamType::*;
+        let px4 = |i: i32| f32::from_bits(i as u32);
+        assert_eq!(param_number(px4(5), MAV_PARAM_TYPE_INT32), 5.0);
+        assert_eq!(param_number(px4(-1), MAV_PARAM_TYPE_INT32), -1.0);
+        assert_eq!(param_number(px4(0), MAV_PARAM_TYPE_INT32), 0.0);
+        assert_eq!(param_number(px4(200), MAV_PARAM_TYPE_UINT8), 200.0);
+        // ArduPilot's cast, and reals, pass through.
+        assert_eq!(param_number(5.0, MAV_PARAM_TYPE_INT32), 5.0);
+        assert_eq!(param_number(-1.0, MAV_PARAM_TYPE_INT8), -1.0);
+        assert_eq!(param_number(0.3, MAV_PARAM_TYPE_REAL32), 0.3);
     }
 
     #[test]

@@ -9,12 +9,14 @@
 //! - [`follow`]: what the loops follow in each state, the take-off climb;
 //!   [`liftoff`]: the take-off's ground phase (spool-up, thrust ramp).
 //! - [`cmd`]: one file per command; [`targets`]: streamed targets.
-//! - [`fcu_view`]: FCU telemetry in the paper's frame; [`telemetry`]: the
+//! - [`fcu_params`]: the FCU parameters checked at connect (what it does
+//!   when we stop); [`fcu_view`]: FCU telemetry in the paper's frame; [`telemetry`]: the
 //!   companion's own; [`to_fcu`]: setpoints and commands to the FCU;
 //!   [`log`]: daemon.csv rows; [`tick_clock`]: the control clock.
 
 pub mod cmd;
 pub mod companion;
+pub mod fcu_params;
 pub mod fcu_view;
 pub mod follow;
 pub mod liftoff;

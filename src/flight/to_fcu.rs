@@ -28,6 +28,16 @@ pub fn command(target: u8, command: MavCmd, p: [f32; 7]) -> MavMessage {
     })
 }
 
+/// PARAM_REQUEST_READ of one of the FCU's parameters, by name.
+pub fn param_read(target: u8, name: &str) -> MavMessage {
+    MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: target,
+        target_component: AUTOPILOT_COMPONENT,
+        param_id: name.into(),
+    })
+}
+
 pub fn request(target: u8, r: &FcuRequest) -> MavMessage {
     match r {
         FcuRequest::Arm => command(

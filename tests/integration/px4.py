@@ -101,7 +101,7 @@ class Px4:
     def __init__(self, sitl_dir: Path, work: Path, params=None):
         self.sitl_dir = sitl_dir
         self.work = work
-        self.params = dict(PELICAN_SIH, **SAFE_OFFBOARD_LOSS, **(params or {}))
+        self.params = {**PELICAN_SIH, **SAFE_OFFBOARD_LOSS, **(params or {})}
         self.instance = Instance()
         self.n = self.instance.n
         self.onboard_port = 14540 + self.n

@@ -41,9 +41,9 @@ class Px4Rig:
         self.px4.start()
         self.ssc32, self.servo = px4mod.start_ssc32(self.tmp, BIN)
         self.witness = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.px4.gcs_port}", source_system=254)
-        self.start_daemon(daemon_extra)
         self.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.gcs_port}", source_system=255,
                                               source_component=190)
+        self.start_daemon(daemon_extra)
         self.sys = self.px4.n + 1
         recv(self.gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191 and m.get_srcSystem() == self.sys,
              "the companion's heartbeat with PX4's system id")
@@ -245,8 +245,28 @@ def adopt_and_land(rig, w):
 CYCLES = int(__import__("os").environ.get("AEROMANIP_PX4_CYCLES", "10"))
 
 
+def companion_texts(rig, want, timeout):
+    """The companion's STATUSTEXTs until every string of `want` is among them."""
+    seen = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not all(any(x in t for t in seen) for x in want):
+        m = rig.gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=0.5)
+        if m is not None and m.get_srcComponent() == 191:
+            seen.append(m.text)
+    assert all(any(x in t for t in seen) for x in want), (want, seen)
+    return seen
+
+
+def test_unsafe_px4_failsafe_parameters_are_reported_at_connect(px4_rig):
+    # PX4's own defaults: 1 s of the last setpoint, then Position mode.
+    rig = px4_rig({"COM_OF_LOSS_T": "1.0", "COM_OBL_RC_ACT": "0"}).start()
+    seen = companion_texts(rig, ["COM_OF_LOSS_T=1 unsafe", "COM_OBL_RC_ACT=0 unsafe"], 20)
+    print(f"PX4 defaults reported: {[t for t in seen if 'unsafe' in t]}")
+
+
 def test_takeoff_hover_land_cycles_arm_into_offboard_and_stay_level(px4_rig):
     rig = px4_rig().start()
+    companion_texts(rig, ["COM_OF_LOSS_T=0.3", "COM_OBL_RC_ACT=5 ok"], 20)
     w = Witness(rig.witness)
     tilts = []
     for cycle in range(CYCLES):
