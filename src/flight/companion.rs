@@ -360,17 +360,21 @@ impl Companion {
         }
     }
 
-    /// (max tilt, least lift fraction) for this tick: gentle while the
-    /// take-off climb is near the ground, the configured ones otherwise.
+    /// (max tilt, least lift fraction) for this tick: gentle in the
+    /// take-off climb (gentlest near the ground), the configured ones
+    /// otherwise.
     fn thrust_limits(&self, z: f64) -> (f64, f64) {
-        let near = match (&self.follow, self.liftoff_z) {
-            (Follow::Takeoff { .. }, Some(z0)) => liftoff::near_ground_limits(z - z0),
-            _ => None,
-        };
-        near.unwrap_or((
+        let own = (
             self.cfg.limits.max_tilt,
             crate::control::thrust_limit::MIN_LIFT_FRACTION,
-        ))
+        );
+        match (&self.follow, self.liftoff_z) {
+            (Follow::Takeoff { .. }, Some(z0)) => {
+                let (tilt, lift) = liftoff::climb_limits(z - z0);
+                (tilt.min(own.0), lift.unwrap_or(own.1))
+            }
+            _ => own,
+        }
     }
 
     /// Level at the measured yaw with `throttle`, as the configured

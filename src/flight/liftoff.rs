@@ -51,10 +51,19 @@ pub const NEAR_GROUND_TILT: f64 = 0.087;
 /// tipped it to the tilt limit (35°) on one leg.
 pub const NEAR_GROUND_LIFT: f64 = 0.9;
 
-/// The thrust limits for the climb at `height` above the lift-off point:
-/// (max tilt, least lift fraction), or None once clear of the ground.
-pub fn near_ground_limits(height: f64) -> Option<(f64, f64)> {
-    (height < CLEARANCE).then_some((NEAR_GROUND_TILT, NEAR_GROUND_LIFT))
+/// The rest of the climb tilts at most this much, rad (10°): it is mostly
+/// vertical, and PX4's estimate wandering 5–10 cm under a fresh position
+/// loop took single climbs to 15° with the 35° flight limit.
+pub const CLIMB_TILT: f64 = 0.175;
+
+/// The thrust limits for the take-off climb at `height` above the lift-off
+/// point: (max tilt, least lift fraction; None: the flight's own).
+pub fn climb_limits(height: f64) -> (f64, Option<f64>) {
+    if height < CLEARANCE {
+        (NEAR_GROUND_TILT, Some(NEAR_GROUND_LIFT))
+    } else {
+        (CLIMB_TILT, None)
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -326,16 +335,12 @@ mod tests {
     }
 
     #[test]
-    fn the_climb_is_gentle_only_near_the_ground() {
-        assert_eq!(
-            near_ground_limits(0.0),
-            Some((NEAR_GROUND_TILT, NEAR_GROUND_LIFT))
-        );
-        assert_eq!(
-            near_ground_limits(-0.1),
-            Some((NEAR_GROUND_TILT, NEAR_GROUND_LIFT))
-        );
-        assert_eq!(near_ground_limits(CLEARANCE), None);
+    fn the_climb_is_gentlest_near_the_ground() {
+        let near = (NEAR_GROUND_TILT, Some(NEAR_GROUND_LIFT));
+        assert_eq!(climb_limits(0.0), near);
+        assert_eq!(climb_limits(-0.1), near);
+        assert_eq!(climb_limits(CLEARANCE), (CLIMB_TILT, None));
+        const { assert!(NEAR_GROUND_TILT < CLIMB_TILT) };
     }
 
     #[test]

@@ -101,7 +101,9 @@ class Px4:
     def __init__(self, sitl_dir: Path, work: Path, params=None):
         self.sitl_dir = sitl_dir
         self.work = work
-        self.params = {**PELICAN_SIH, **SAFE_OFFBOARD_LOSS, **(params or {})}
+        # AEROMANIP_PX4_PARAMS="NAME=value,..." adds PX4 parameters (experiments).
+        extra = dict(kv.split("=", 1) for kv in os.environ.get("AEROMANIP_PX4_PARAMS", "").split(",") if kv)
+        self.params = {**PELICAN_SIH, **SAFE_OFFBOARD_LOSS, **extra, **(params or {})}
         self.instance = Instance()
         self.n = self.instance.n
         self.onboard_port = 14540 + self.n

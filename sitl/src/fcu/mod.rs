@@ -67,6 +67,12 @@ pub struct Fcu {
     last_stream: f64,
     air_time: f64,
     ground_time: f64,
+    /// When armed, and whether it has flown since.
+    armed_at: f64,
+    flew: bool,
+    /// The mode AUTO.LAND was entered from: PX4 goes back to it after the
+    /// landing's disarm (OFFBOARD included).
+    before_land: Option<Px4Mode>,
     intervals: BTreeMap<u32, (Option<f64>, f64)>,
     /// STATUSTEXTs to send, oldest first.
     pub outbox: Vec<MavMessage>,
@@ -74,6 +80,13 @@ pub struct Fcu {
     pub journal: Vec<(f64, String)>,
     pub injected: Vec<Injected>,
 }
+
+/// On the ground and still this long is landed, s.
+pub const LAND_DETECT: f64 = 0.5;
+/// PX4's COM_DISARM_LAND (after the landing is detected) and
+/// COM_DISARM_PRFLT defaults, s.
+pub const DISARM_LAND: f64 = 2.0;
+pub const DISARM_PREFLIGHT: f64 = 10.0;
 
 fn ack(command: MavCmd, result: MavResult, to: (u8, u8)) -> MavMessage {
     MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
@@ -112,6 +125,9 @@ impl Fcu {
             last_stream: f64::NEG_INFINITY,
             air_time: 0.0,
             ground_time: 0.0,
+            armed_at: 0.0,
+            flew: false,
+            before_land: None,
             intervals: STREAMS.iter().map(|&(id, iv)| (id, (iv, 0.0))).collect(),
             outbox: Vec::new(),
             journal: Vec::new(),
@@ -136,7 +152,34 @@ impl Fcu {
             self.hold = s.p;
             self.hold_yaw = control::yaw_of(&s.r);
         }
+        if m == Px4Mode::AutoLand && self.mode != Px4Mode::AutoLand {
+            self.before_land = Some(self.mode);
+        }
         self.mode = m;
+    }
+
+    /// PX4's automatic disarms: COM_DISARM_LAND (2 s on the ground after a
+    /// flight, in any mode) and COM_DISARM_PRFLT (10 s armed without taking
+    /// off). After a landing PX4 goes back to the mode it landed from.
+    fn auto_disarm(&mut self, t: f64) {
+        if !(self.armed && self.landed) {
+            return;
+        }
+        let why = if self.flew && self.ground_time >= LAND_DETECT + DISARM_LAND {
+            "Landing detected, disarmed"
+        } else if !self.flew && t - self.armed_at >= DISARM_PREFLIGHT {
+            "Disarmed: no takeoff"
+        } else {
+            return;
+        };
+        self.armed = false;
+        self.journal.push((t, "disarmed".into()));
+        self.say(t, MavSeverity::MAV_SEVERITY_INFO, why.into());
+        if let (Px4Mode::AutoLand, Some(m)) = (self.mode, self.before_land.take()) {
+            self.journal
+                .push((t, format!("mode {} -> {}", self.mode.name(), m.name())));
+            self.mode = m;
+        }
     }
 
     /// A setpoint stream of at least 2 Hz has run for a second.
@@ -224,6 +267,8 @@ impl Fcu {
                         (MAV_RESULT_DENIED, Some("Arming denied: not landed".into()))
                     } else {
                         self.armed = true;
+                        self.armed_at = t;
+                        self.flew = false;
                         self.ctl.reset();
                         self.journal.push((t, "armed".into()));
                         (
@@ -352,18 +397,14 @@ impl Fcu {
             self.landed = false;
             self.journal.push((t, "in air".into()));
         }
-        if !self.landed && self.ground_time > 0.5 {
+        if !self.landed && self.ground_time > LAND_DETECT {
             self.landed = true;
             self.journal.push((t, "landed".into()));
-            if self.mode == Px4Mode::AutoLand && self.armed {
-                self.armed = false;
-                self.say(
-                    t,
-                    MavSeverity::MAV_SEVERITY_INFO,
-                    "Landing detected, disarmed".into(),
-                );
-            }
         }
+        if self.armed && !self.landed {
+            self.flew = true;
+        }
+        self.auto_disarm(t);
         if !self.armed {
             return [0.0; 4];
         }
@@ -537,6 +578,67 @@ mod tests {
             panic!("no rate setpoint")
         };
         assert!((w - Vector3::new(0.1, -0.2, -0.3)).norm() < 1e-6, "{w}");
+    }
+
+    fn arm(f: &mut Fcu, t: f64) {
+        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: 1.0,
+            param2: 0.0,
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            target_system: 1,
+            target_component: 1,
+            confirmation: 0,
+        });
+        f.handle(t, (255, 190), &msg, &still());
+        assert!(f.armed);
+    }
+
+    #[test]
+    fn like_px4_it_disarms_after_landing_and_goes_back_to_offboard() {
+        let mut f = fcu();
+        arm(&mut f, 0.0);
+        f.mode = Px4Mode::Offboard;
+        f.loss_timeout = 100.0; // one setpoint stands for a stream here
+        let sp = target(
+            [1.0, 0.0, 0.0, 0.0],
+            [0.0; 3],
+            AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+        );
+        f.handle(0.0, (255, 190), &sp, &still());
+        let dt = 0.01;
+        // Fly a second, land in AUTO.LAND, stand on the ground.
+        for k in 0..100 {
+            f.control(k as f64 * dt, dt, &still(), 0);
+        }
+        assert!(!f.landed);
+        f.set_mode(1.0, Px4Mode::AutoLand, &still());
+        let mut t = 1.0;
+        while f.armed && t < 10.0 {
+            f.control(t, dt, &still(), 4);
+            t += dt;
+        }
+        // 0.5 s to detect the landing, then COM_DISARM_LAND.
+        assert!((t - (1.0 + 0.5 + DISARM_LAND)).abs() < 0.05, "{t}");
+        assert_eq!(f.mode, Px4Mode::Offboard, "back to the mode it landed from");
+    }
+
+    #[test]
+    fn like_px4_it_disarms_when_armed_and_never_taking_off() {
+        let mut f = fcu();
+        arm(&mut f, 0.0);
+        let dt = 0.01;
+        let mut t = 0.0;
+        while f.armed && t < 20.0 {
+            f.control(t, dt, &still(), 4);
+            t += dt;
+        }
+        assert!((t - DISARM_PREFLIGHT).abs() < 0.05, "{t}");
+        assert_eq!(f.mode, Px4Mode::Position);
     }
 
     #[test]
