@@ -17,7 +17,7 @@ pub const ASK_EVERY: f64 = 2.0;
 pub const TRIES: u32 = 5;
 
 /// A parameter checked, and what values are safe.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy)]
 pub struct Check {
     pub name: &'static str,
     pub ok: fn(f32) -> bool,

@@ -42,8 +42,11 @@ def test_commands_in_the_wrong_state_are_refused_with_the_right_ack(rig_factory)
     ack, texts = command(gcs, M.MAV_CMD_MISSION_START)
     assert ack.result == M.MAV_RESULT_DENIED
     assert any("take off first" in t for t in texts), texts
-    ack, _ = command(gcs, M.MAV_CMD_NAV_LAND)
-    assert ack.result == M.MAV_RESULT_DENIED
+    # Landing in IDLE: "ask again" until the FCU has been heard (it might be
+    # flying without us), then refused on the ground.
+    land = wait_for(lambda: (lambda a: a if a.result != M.MAV_RESULT_TEMPORARILY_REJECTED else None)(
+        command(gcs, M.MAV_CMD_NAV_LAND)[0]), 20, "the FCU heard")
+    assert land.result == M.MAV_RESULT_DENIED
     ack, _ = command(gcs, M.MAV_CMD_DO_PAUSE_CONTINUE, (0, 0, 0, 0, 0, 0, 0))
     assert ack.result == M.MAV_RESULT_DENIED
     ack, _ = command(gcs, M.MAV_CMD_DO_SET_ROI)
