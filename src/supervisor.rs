@@ -242,10 +242,12 @@ impl Supervisor {
         }
     }
 
-    /// A take-off that cannot lift off gives up: back to IDLE (the session
-    /// disarms).
+    /// A take-off that cannot lift off gives up: LANDING, so the FCU's own
+    /// landing takes the thrust off and disarms (a single disarm can be
+    /// refused by an FCU that thinks it is flying, and the last setpoint,
+    /// the ramp's top, would fly on until its offboard-loss timeout).
     pub fn abort_takeoff(&mut self, t: f64, why: &str) -> Option<Transition> {
-        (self.state == State::TakingOff).then(|| self.go(t, State::Idle, why))
+        (self.state == State::TakingOff).then(|| self.go(t, State::Landing, why))
     }
 
     /// Whether the take-off's climb may begin (the FCU follows our setpoints).
@@ -321,7 +323,7 @@ mod tests {
         let tr = s.abort_takeoff(5.0, "no lift-off").unwrap();
         assert_eq!(
             (tr.from, tr.to, tr.why.as_str()),
-            (State::TakingOff, State::Idle, "no lift-off")
+            (State::TakingOff, State::Landing, "no lift-off")
         );
         assert_eq!(s.abort_takeoff(6.0, "x"), None);
     }

@@ -165,12 +165,19 @@ impl Controller {
         self.accel_dob[2].bound(lo * w, hi * w);
     }
 
+    /// The least lift is a fraction of the weight as the z observer now
+    /// sees it (the nominal one without observers): with a thrust curve
+    /// off by tens of percent, a floor on the nominal weight could keep the
+    /// vehicle from hovering or descending.
     fn thrust_limit(&self) -> ThrustLimit {
+        let weight = if self.p.use_dob {
+            self.accel_dob[2].estimate()
+        } else {
+            self.p.nominal.gravity * self.p.nominal.total_mass()
+        };
         ThrustLimit {
             max_tilt: self.p.max_tilt,
-            min_lift: self.p.min_lift_fraction
-                * self.p.nominal.gravity
-                * self.p.nominal.total_mass(),
+            min_lift: self.p.min_lift_fraction * weight,
         }
     }
 

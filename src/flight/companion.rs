@@ -6,7 +6,8 @@
 use super::fcu_view::FcuView;
 use super::follow::{takeoff_path, Follow};
 use super::liftoff::{self, Liftoff};
-use super::session::{FcuMode, FcuSession, Stream};
+use super::profile;
+use super::session::{FcuMode, FcuRequest, FcuSession, Stream};
 use super::telemetry::{self, LoopTiming};
 use super::{log, to_fcu};
 use crate::config::{Config, TickSource};
@@ -232,6 +233,7 @@ impl Companion {
         if !k.fresh {
             return;
         }
+        self.check_impact(k, &self.measurement(v), st, out);
         let state = self.sup.state();
         let fcu = FcuMode {
             armed: v.armed,
@@ -388,14 +390,24 @@ impl Companion {
             crate::config::ActuationMode::Rates => {
                 let max = self.cfg.daemon.max_body_rate;
                 let w = Vector3::new(-phi, -theta, 0.0) * liftoff::LEVEL_GAIN;
+                // A non-finite attitude (never from a sane FCU) levels nothing.
+                let w = if w.iter().all(|x| x.is_finite()) {
+                    w.map(|x| x.clamp(-max, max))
+                } else {
+                    Vector3::zeros()
+                };
                 Setpoint::Rates {
-                    body_rates: w.map(|x| x.clamp(-max, max)),
-                    throttle,
+                    body_rates: w,
+                    throttle: if throttle.is_finite() { throttle } else { 0.0 },
                 }
             }
             crate::config::ActuationMode::Attitude => Setpoint::Attitude {
-                r: crate::rotation::euler_zyx_to_matrix(psi, 0.0, 0.0),
-                throttle,
+                r: crate::rotation::euler_zyx_to_matrix(
+                    if psi.is_finite() { psi } else { 0.0 },
+                    0.0,
+                    0.0,
+                ),
+                throttle: if throttle.is_finite() { throttle } else { 0.0 },
             },
         }
     }
@@ -457,9 +469,43 @@ impl Companion {
         }
     }
 
+    /// A fault of ours (the loop cannot go on): FAILSAFE, and the FCU told
+    /// to hold (or land, with FS_ACTION = 1) rather than fly our last
+    /// setpoint until its offboard-loss timeout.
     pub(super) fn fault(&mut self, t: f64, why: &str, out: &mut Outbox) {
         if let Some(tr) = self.sup.fault(t, why) {
             self.on_transition(&tr, t, out);
+            if self.cfg.daemon.failsafe_action == 0 {
+                let hold = FcuRequest::SetMode(profile::hold(self.cfg.daemon.profile));
+                out.to_fcu.push(to_fcu::request(self.fcu_system, &hold));
+            }
+        }
+    }
+
+    /// An impact in flight: land (the FCU's own landing), do not fight.
+    fn check_impact(&mut self, k: &Tick, m: &Measurement, st: &Status, out: &mut Outbox) {
+        // Leaving the ground jolts the accelerometer too (PX4 SIH: 3.7 g
+        // 0.07 s after a lift-off): not in the climb's first CLEARANCE.
+        let leaving = match (&self.follow, self.liftoff_z) {
+            (Follow::Takeoff { .. }, Some(z0)) => m.q[2] - z0 < liftoff::CLEARANCE,
+            _ => false,
+        };
+        let flying = self.sup.in_control()
+            && !leaving
+            && !matches!(self.follow, Follow::Ground(_) | Follow::Nothing);
+        if !flying {
+            return;
+        }
+        let Some(f) = super::impact::impact(&m.accel, self.cfg.environment.gravity) else {
+            return;
+        };
+        tracing::warn!(specific_force = f, "impact: landing");
+        out.say(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!("impact, {f:.0} m/s2: landing"),
+        );
+        if let (_, Some(tr)) = self.sup.command(k.t, crate::supervisor::Command::Land, st) {
+            self.on_transition(&tr, k.t, out);
         }
     }
 

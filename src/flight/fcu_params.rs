@@ -107,6 +107,9 @@ impl Finding {
 pub struct ParamCheck {
     asked: BTreeMap<&'static str, (u32, f64)>,
     done: BTreeMap<&'static str, Finding>,
+    /// When this connection's check began: older answers are another
+    /// connection's (the FCU may have been reconfigured since).
+    began: Option<f64>,
 }
 
 impl ParamCheck {
@@ -116,14 +119,19 @@ impl ParamCheck {
         &mut self,
         t: f64,
         profile: Profile,
-        answers: &BTreeMap<String, f32>,
+        answers: &BTreeMap<String, (f32, f64)>,
     ) -> (Vec<&'static str>, Vec<Finding>) {
         let (mut ask, mut found) = (Vec::new(), Vec::new());
+        let began = *self.began.get_or_insert(t);
         for c in checks(profile) {
             if self.done.contains_key(c.name) {
                 continue;
             }
-            let finding = match answers.get(c.name) {
+            let fresh = answers
+                .get(c.name)
+                .filter(|(_, at)| *at >= began)
+                .map(|(v, _)| v);
+            let finding = match fresh {
                 Some(&value) if (c.ok)(value) => Some(Finding::Ok {
                     name: c.name,
                     value,
@@ -165,8 +173,19 @@ impl ParamCheck {
 mod tests {
     use super::*;
 
-    fn answers(kv: &[(&str, f32)]) -> BTreeMap<String, f32> {
-        kv.iter().map(|(k, v)| (k.to_string(), *v)).collect()
+    /// Answers that arrived at t = 0.5.
+    fn answers(kv: &[(&str, f32)]) -> BTreeMap<String, (f32, f64)> {
+        kv.iter().map(|(k, v)| (k.to_string(), (*v, 0.5))).collect()
+    }
+
+    #[test]
+    fn answers_from_before_the_connection_are_not_taken() {
+        let mut c = ParamCheck::default();
+        // A new connection at t = 1: the values heard at 0.5 are the old one's.
+        let old = answers(&[("COM_OF_LOSS_T", 1.0), ("COM_OBL_RC_ACT", 0.0)]);
+        let (ask, found) = c.step(1.0, Profile::Px4, &old);
+        assert_eq!(ask.len(), 2);
+        assert!(found.is_empty());
     }
 
     #[test]

@@ -47,8 +47,9 @@ pub struct FcuView {
     pub seen: BTreeMap<u32, Seen>,
     /// The FCU's velocity made consistent with its position.
     pub velocity_bias: VelocityBias,
-    /// The FCU's parameters it has told us (PARAM_VALUE), by name.
-    pub params: BTreeMap<String, f32>,
+    /// The FCU's parameters it has told us (PARAM_VALUE), by name: the
+    /// value and when it arrived (the caller's clock).
+    pub params: BTreeMap<String, (f32, f64)>,
     gravity: f64,
 }
 
@@ -59,6 +60,11 @@ pub struct FcuView {
 pub const VELOCITY_BIAS_BANDWIDTH: f64 = 4.0;
 /// The largest correction believed, m/s per axis.
 pub const VELOCITY_BIAS_MAX: f64 = 1.0;
+/// A sample whose position moved this much more than its velocity says is
+/// a jump (an estimator reset), not a bias, m. (A threshold on the rate
+/// instead would reject a noisy position's ordinary samples: 5 mm of noise
+/// at 250 Hz is 1.8 m/s of rate.)
+pub const POSITION_JUMP: f64 = 0.1;
 
 /// The slow difference between the FCU's velocity estimate and the rate of
 /// change of its own position estimate.
@@ -79,11 +85,16 @@ pub struct VelocityBias {
 impl VelocityBias {
     /// A LOCAL_POSITION_NED sample: the FCU's time (s), position, velocity.
     pub fn update(&mut self, t: f64, p: Vector3<f64>, v: Vector3<f64>) {
+        if !(p.iter().chain(v.iter()).all(|x| x.is_finite()) && t.is_finite()) {
+            return;
+        }
         if let Some((t0, p0)) = self.last {
             let dt = t - t0;
-            if dt > 0.0 && dt < 0.5 {
+            let rate = (p - p0) / dt;
+            // A jump (an estimator reset) is not a velocity.
+            let plausible = ((p - p0) - v * dt).amax() < POSITION_JUMP;
+            if dt > 0.0 && dt < 0.5 && plausible {
                 let k = (VELOCITY_BIAS_BANDWIDTH * dt).min(1.0);
-                let rate = (p - p0) / dt;
                 self.bias += k * (rate - v - self.bias);
                 self.bias = self
                     .bias
@@ -156,8 +167,8 @@ impl FcuView {
             }
             MavMessage::PARAM_VALUE(d) => {
                 if let Ok(name) = d.param_id.to_str() {
-                    self.params
-                        .insert(name.to_string(), param_number(d.param_value, d.param_type));
+                    let v = param_number(d.param_value, d.param_type);
+                    self.params.insert(name.to_string(), (v, now));
                 }
             }
             MavMessage::EXTENDED_SYS_STATE(d) => {
@@ -321,14 +332,19 @@ mod tests {
         // A 2 s gap then a jump in position (an EKF reset) is not a velocity.
         b.update(22.0, Vector3::new(5.0, 5.0, 5.0), v);
         assert!(b.bias.norm() < 1e-9);
-        // A wild disagreement is believed only up to the bound.
+        // A reset's jump within the window is skipped too, and so are NaNs.
+        b.update(22.01, Vector3::new(5.5, 5.0, 5.0), v);
+        b.update(22.02, Vector3::new(f64::NAN, 5.0, 5.0), v);
+        assert!(b.bias.norm() < 1e-9, "{:?}", b.bias);
+        // A steady disagreement is believed only up to the bound.
+        let mut b = VelocityBias::default();
         for k in 0..100_000 {
             b.update(
-                22.0 + k as f64 * 0.01,
-                Vector3::new(5.0, 5.0, 5.0),
-                Vector3::new(3.0, 0.0, 0.0),
+                k as f64 * 0.01,
+                Vector3::zeros(),
+                Vector3::new(1.5, 0.0, 0.0),
             );
         }
-        assert!((b.bias.x + VELOCITY_BIAS_MAX).abs() < 1e-12);
+        assert!((b.bias.x + VELOCITY_BIAS_MAX).abs() < 1e-12, "{:?}", b.bias);
     }
 }

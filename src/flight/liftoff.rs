@@ -100,8 +100,12 @@ pub struct Liftoff {
     phase: Phase,
     since: Option<f64>,
     ground_z: Option<f64>,
-    /// ∫ az dt since the thrust could lift, m/s.
+    /// ∫ (az − bias) dt since the thrust could lift, m/s.
     imu_climb: f64,
+    /// The accelerometer's mean at rest (the spool-up): its bias and any
+    /// error in the configured g, which over the ramp's seconds would
+    /// integrate into a false climb.
+    rest: (f64, u32),
     last_t: Option<f64>,
 }
 
@@ -114,12 +118,20 @@ impl Liftoff {
             since: None,
             ground_z: None,
             imu_climb: 0.0,
+            rest: (0.0, 0),
             last_t: None,
         }
     }
 
     pub fn phase(&self) -> Phase {
         self.phase
+    }
+
+    fn rest_bias(&self) -> f64 {
+        match self.rest {
+            (_, 0) => 0.0,
+            (sum, n) => sum / f64::from(n),
+        }
     }
 
     /// The climb rate integrated from the accelerometer in the ramp, m/s.
@@ -152,8 +164,12 @@ impl Liftoff {
         self.last_t = Some(t);
         match self.phase {
             Phase::SpoolUp => {
-                // The ground height is the one measured while nothing lifts.
+                // The ground height and the accelerometer at rest are the
+                // ones measured while nothing lifts.
                 self.ground_z = Some(g.z);
+                if g.az.is_finite() {
+                    self.rest = (self.rest.0 + g.az, self.rest.1 + 1);
+                }
                 if s >= SPOOL_UP {
                     self.phase = Phase::Ramp;
                     self.since = Some(t);
@@ -163,8 +179,8 @@ impl Liftoff {
             Phase::Ramp => {
                 let throttle = self.ramp_throttle(s);
                 let can_fly = throttle >= MIN_LIFT_THROTTLE * self.hover_throttle;
-                if can_fly {
-                    self.imu_climb += g.az * dt;
+                if can_fly && g.az.is_finite() {
+                    self.imu_climb += (g.az - self.rest_bias()) * dt;
                 }
                 let lifted = self.imu_climb >= IMU_CLIMB || g.z - ground_z >= CLEAR_RISE;
                 if can_fly && lifted {
@@ -260,6 +276,18 @@ mod tests {
         });
         assert!(steps.iter().all(|(_, s)| matches!(s, Step::Ground { .. })));
         assert!(l.imu_climb().abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_accelerometer_bias_at_rest_is_not_a_climb() {
+        // 0.1 m/s² of bias (or of error in g): over the ramp's seconds it
+        // would integrate past IMU_CLIMB; measured at rest, it does not.
+        let biased = |z: f64| Ground { z, az: 0.1 };
+        let mut l = Liftoff::new(H);
+        run(&mut l, 0.0, SPOOL_UP, |_| biased(0.0));
+        let steps = run(&mut l, SPOOL_UP + 0.01, 7.0, |_| biased(0.0));
+        assert!(steps.iter().all(|(_, s)| matches!(s, Step::Ground { .. })));
+        assert!(l.imu_climb().abs() < 1e-9, "{}", l.imu_climb());
     }
 
     #[test]

@@ -7,6 +7,7 @@
 //! - [`session`]: the FCU handshake and landing requests per autopilot;
 //!   [`profile`]: each autopilot's mode numbers.
 //! - [`follow`]: what the loops follow in each state, the take-off climb;
+//!   [`impact`]: an impact in flight, from the accelerometer;
 //!   [`liftoff`]: the take-off's ground phase (spool-up, thrust ramp).
 //! - [`cmd`]: one file per command; [`targets`]: streamed targets.
 //! - [`fcu_params`]: the FCU parameters checked at connect (what it does
@@ -19,6 +20,7 @@ pub mod companion;
 pub mod fcu_params;
 pub mod fcu_view;
 pub mod follow;
+pub mod impact;
 pub mod liftoff;
 pub mod log;
 pub mod profile;

@@ -64,6 +64,17 @@ pub fn land(p: Profile) -> ModeRequest {
     }
 }
 
+/// Where a fault of the companion's hands the vehicle back: PX4's
+/// AUTO.LOITER (holds position; otherwise PX4 flies the last setpoint for
+/// COM_OF_LOSS_T first); ArduPilot's LAND (in GUIDED_NOGPS there is no
+/// position to hold).
+pub fn hold(p: Profile) -> ModeRequest {
+    match p {
+        Profile::Px4 => ModeRequest::px4(Px4Mode::AutoLoiter),
+        Profile::Ardupilot => ModeRequest::ardupilot(ardupilot::LAND),
+    }
+}
+
 /// Whether the heartbeat's custom mode is the offboard (guided) mode.
 pub fn is_offboard(p: Profile, custom_mode: u32) -> bool {
     match p {

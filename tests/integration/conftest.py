@@ -26,20 +26,28 @@ def free_port() -> int:
 
 
 class Proc:
-    def __init__(self, args, log: Path, cwd=REPO, env=None):
+    def __init__(self, args, log: Path, cwd=REPO, env=None, new_session=False):
         self.log_path = log
         self.log = open(log, "wb")
-        self.p = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT, cwd=cwd, env=env)
+        self.p = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT, cwd=cwd, env=env,
+                                  start_new_session=new_session)
 
-    def stop(self, sig=signal.SIGTERM, timeout=10.0):
-        if self.p.poll() is None:
-            self.p.send_signal(sig)
+    def stop(self, sig=signal.SIGTERM, timeout=10.0, group=False):
+        """`group`: the whole process group (a process started in its own session)."""
+        def send(s):
+            try:
+                os.killpg(self.p.pid, s) if group else self.p.send_signal(s)
+            except ProcessLookupError:
+                pass
+        if self.p.poll() is None or group:
+            send(sig)
             try:
                 self.p.wait(timeout)
             except subprocess.TimeoutExpired:
-                self.p.kill()
+                send(signal.SIGKILL)
                 self.p.wait(5)
-        self.log.close()
+        if not self.log.closed:
+            self.log.close()
         return self.p.returncode
 
     def text(self) -> str:

@@ -64,7 +64,8 @@ def runnable(build: Path, cache: Path) -> Path:
     shutil.rmtree(tmp, ignore_errors=True)
     shutil.copytree(build, tmp, symlinks=True)
     for p in tmp.rglob("*"):
-        p.chmod(p.stat().st_mode | 0o200)
+        if not p.is_symlink():
+            p.chmod(p.stat().st_mode | 0o200)
     for p in bins:
         link = tmp / "bin" / p.name
         if not link.is_symlink() and link.stat().st_size < 16:
@@ -129,8 +130,9 @@ class Px4:
             env[f"PX4_PARAM_{k}"] = v
         (self.work / "etc").unlink(missing_ok=True)
         log = self.work / f"px4-{int(time.monotonic() * 1000)}.out"
+        # Its own session: PX4's start-up shell and module clients go with it.
         self.proc = Proc([str(self.sitl_dir / "bin" / "px4"), "-d", "-i", str(self.n), "-w", str(self.work), str(root)],
-                         log, cwd=self.work, env=env)
+                         log, cwd=self.work, env=env, new_session=True)
         wait_for(lambda: "Ready for takeoff" in self.proc.text() or self.proc.p.poll() is not None,
                  timeout, "PX4 'Ready for takeoff'")
         assert self.proc.p.poll() is None, f"PX4 exited:\n{self.proc.text()[-2000:]}"
@@ -138,11 +140,11 @@ class Px4:
 
     def kill(self):
         if self.proc is not None:
-            self.proc.stop(sig=9)
+            self.proc.stop(sig=9, group=True)
 
     def stop(self):
         if self.proc is not None:
-            self.proc.stop()
+            self.proc.stop(group=True)
             self.proc = None
 
     def close(self):

@@ -58,7 +58,14 @@ class Px4Rig:
         return self.daemon
 
     def command(self, cmd, params=(0,) * 7, **kw):
+        # While the test watched PX4's own link, this socket filled up; a
+        # full receive buffer would drop the answer: read the backlog first.
+        self.drain()
         return command(self.gcs, cmd, params, target_system=self.sys, **kw)
+
+    def drain(self):
+        while self.gcs.recv_match(blocking=False) is not None:
+            pass
 
     def state(self, timeout=2.0):
         """The companion's supervisor state, from its heartbeat's custom mode
@@ -228,6 +235,9 @@ def kill_daemon_and_watch(rig, w, seconds=3.0):
 def adopt_and_land(rig, w):
     """A new daemon finds the vehicle in the air and lands it on NAV_LAND."""
     rig.daemon.stop()
+    # What the killed daemon sent is still queued: drain it, so that the
+    # heartbeat below (and the reply address) is the new daemon's.
+    rig.drain()
     rig.start_daemon()
     recv(rig.gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191, "the restarted companion")
     assert w.armed and w.z is not None and w.z > 0.5, "PX4 still in the air, holding"
