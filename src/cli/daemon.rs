@@ -302,7 +302,15 @@ async fn fly_demo(cfg: Config, opts: Options) -> Result<()> {
             Box::new(|s| s.fcu_system.is_some() && s.servo_alive),
         )
         .await?;
-        let r = h.command(MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0; 7]).await;
+        // "Ask again" until the streams the loops need arrive at rate.
+        let asked = Instant::now();
+        let r = loop {
+            let r = h.command(MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0; 7]).await;
+            if r != MavResult::MAV_RESULT_TEMPORARILY_REJECTED || asked.elapsed().as_secs() > 10 {
+                break r;
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
         anyhow::ensure!(
             r == MavResult::MAV_RESULT_ACCEPTED,
             "takeoff refused: {r:?}"

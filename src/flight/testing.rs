@@ -33,7 +33,7 @@ pub fn view_at(now: f64, landed: bool, armed: bool, custom_mode: u32) -> FcuView
             Seen {
                 count: 1,
                 last: now,
-                rate: 0.0,
+                rate: 250.0,
             },
         );
     }

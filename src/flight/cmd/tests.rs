@@ -51,6 +51,29 @@ fn texts(out: &Outbox) -> Vec<String> {
 const P0: [f32; 7] = [0.0; 7];
 
 #[test]
+fn takeoff_waits_for_the_streams_the_loops_need() {
+    let mut c = companion(Config::embedded());
+    let mut v = view_at(1.0, true, false, 0);
+    v.seen.get_mut(&32).unwrap().rate = 12.0;
+    let status = c.observe(&v, 1.0, true);
+    let now = Now {
+        t: 1.0,
+        status,
+        view: &v,
+        time_boot_ms: 1000,
+        timing: LoopTiming::default(),
+    };
+    let mut out = Outbox::default();
+    let r = c.command(&long(MavCmd::MAV_CMD_NAV_TAKEOFF, P0), &now, &mut out);
+    assert_eq!(r.result, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+    assert_eq!(
+        texts(&out),
+        vec!["NAV_TAKEOFF rejected: LOCAL_POSITION 12 Hz < 50"]
+    );
+    assert_eq!(c.state(), crate::supervisor::State::Idle);
+}
+
+#[test]
 fn takeoff_needs_the_fcu_on_the_ground_and_answers_in_progress() {
     let mut c = companion(Config::embedded());
     let (r, out) = run(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, false, false);
