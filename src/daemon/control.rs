@@ -264,7 +264,12 @@ impl ControlTask {
     /// silent (on the companion's clock: the FCU's may have stopped).
     fn request_streams(&mut self, v: &FcuView, st: &Status, now: f64, out: &mut Outbox) {
         let Some(sys) = v.system_id else { return };
-        let again = now - self.last_stream_request > STREAM_REQUEST_EVERY && !st.fcu_link;
+        // Again while the link is down, or while a stream the loops need
+        // arrives below the minimum: an FCU that rebooted (PX4 SITL
+        // restarted) is back at its default rates (30 Hz position).
+        let short = to_fcu::starved(v).is_some();
+        let again =
+            now - self.last_stream_request > STREAM_REQUEST_EVERY && (!st.fcu_link || short);
         if !self.streams_requested || again {
             self.streams_requested = true;
             self.last_stream_request = now;

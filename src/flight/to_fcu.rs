@@ -28,6 +28,27 @@ pub fn command(target: u8, command: MavCmd, p: [f32; 7]) -> MavMessage {
     })
 }
 
+/// The delivered rate below which the loops are not fed well enough to fly,
+/// Hz (PX4 SITL delivers about 215 ATTITUDE, 120 LOCAL_POSITION_NED and 230
+/// HIGHRES_IMU of the 250 asked; the loops are discretised for 250).
+pub const MIN_TELEMETRY_HZ: f64 = 50.0;
+
+/// The streams the loops need, with names short enough for a STATUSTEXT.
+const NEEDED: [(u32, &str); 3] = [
+    (30, "ATTITUDE"),
+    (32, "LOCAL_POSITION"),
+    (105, "HIGHRES_IMU"),
+];
+
+/// The first needed stream delivered below the minimum, said (a take-off
+/// waits for it; the streams are asked for again).
+pub fn starved(v: &super::FcuView) -> Option<String> {
+    NEEDED.iter().find_map(|&(id, name)| {
+        let rate = v.seen.get(&id).map_or(0.0, |s| s.rate);
+        (rate < MIN_TELEMETRY_HZ).then(|| format!("{name} {rate:.0} Hz < {MIN_TELEMETRY_HZ:.0}"))
+    })
+}
+
 /// PARAM_REQUEST_READ of one of the FCU's parameters, by name.
 pub fn param_read(target: u8, name: &str) -> MavMessage {
     MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {

@@ -24,12 +24,16 @@ fn long(command: MavCmd, p: [f32; 7]) -> COMMAND_LONG_DATA {
 
 /// Run one command at t = 1 s with the FCU as `view_at` makes it.
 fn run(c: &mut Companion, cmd: MavCmd, p: [f32; 7], landed: bool, armed: bool) -> (Reply, Outbox) {
-    let v = view_at(1.0, landed, armed, 0);
-    let status = c.observe(&v, 1.0, true);
+    run_with(c, cmd, p, &view_at(1.0, landed, armed, 0))
+}
+
+/// Run one command at t = 1 s with the FCU as `v` says.
+fn run_with(c: &mut Companion, cmd: MavCmd, p: [f32; 7], v: &FcuView) -> (Reply, Outbox) {
+    let status = c.observe(v, 1.0, true);
     let now = Now {
         t: 1.0,
         status,
-        view: &v,
+        view: v,
         time_boot_ms: 1000,
         timing: LoopTiming::default(),
     };
@@ -55,16 +59,7 @@ fn takeoff_waits_for_the_streams_the_loops_need() {
     let mut c = companion(Config::embedded());
     let mut v = view_at(1.0, true, false, 0);
     v.seen.get_mut(&32).unwrap().rate = 12.0;
-    let status = c.observe(&v, 1.0, true);
-    let now = Now {
-        t: 1.0,
-        status,
-        view: &v,
-        time_boot_ms: 1000,
-        timing: LoopTiming::default(),
-    };
-    let mut out = Outbox::default();
-    let r = c.command(&long(MavCmd::MAV_CMD_NAV_TAKEOFF, P0), &now, &mut out);
+    let (r, out) = run_with(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, &v);
     assert_eq!(r.result, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
     assert_eq!(
         texts(&out),
