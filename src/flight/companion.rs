@@ -233,7 +233,8 @@ impl Companion {
         if !k.fresh {
             return;
         }
-        self.check_impact(k, &self.measurement(v), st, out);
+        let m = self.measurement(v);
+        self.check_impact(k, &m, st, out);
         let state = self.sup.state();
         let fcu = FcuMode {
             armed: v.armed,
@@ -244,7 +245,6 @@ impl Companion {
             tracing::info!(request = ?r, "asking the FCU");
             out.to_fcu.push(to_fcu::request(self.fcu_system, &r));
         }
-        let m = self.measurement(v);
         let flown = match stream {
             Stream::Nothing => None,
             Stream::Idle => {
