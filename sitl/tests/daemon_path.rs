@@ -132,7 +132,9 @@ fn the_demo_flight_in_memory_meets_its_target_and_agrees_with_sim_through_the_fc
         s_ori.to_degrees()
     );
     // Within noise: the two differ in their start (take-off against hover),
-    // the servo board's blending and the noise draws.
+    // the servo board's blending and the noise draws; and the daemon's
+    // position arrives at 120 Hz, as PX4's EKF delivers it, where `sim`
+    // measures every tick (orientation 0.67° → 0.69° with that).
     assert!((d_pos / s_pos - 1.0).abs() < 0.25, "{d_pos} vs {s_pos}");
-    assert!((d_ori / s_ori - 1.0).abs() < 0.25, "{d_ori} vs {s_ori}");
+    assert!((d_ori / s_ori - 1.0).abs() < 0.35, "{d_ori} vs {s_ori}");
 }

@@ -89,6 +89,9 @@ pub struct Companion {
     /// The FCU's failsafe parameters, checked once per connection.
     param_check: super::fcu_params::ParamCheck,
     fcu_link: bool,
+    /// An airborne FCU found with nobody in control was adopted (once per
+    /// connection and flight).
+    adopted: bool,
 }
 
 impl Companion {
@@ -123,6 +126,7 @@ impl Companion {
             telemetry_changed: false,
             param_check: Default::default(),
             fcu_link: false,
+            adopted: false,
         }
     }
 
@@ -220,6 +224,7 @@ impl Companion {
     pub fn tick(&mut self, k: &Tick, v: &FcuView, st: &Status, out: &mut Outbox) {
         self.targets_housekeeping(k.now, out);
         self.check_fcu_params(k.now, v, st.fcu_link, out);
+        self.adopt_airborne(v, st, out);
         let progress = Progress {
             takeoff_done: self.follow.takeoff_done(k.t),
             trajectory_done: self
@@ -289,6 +294,44 @@ impl Companion {
                 tracing::info!(%text, "FCU failsafe parameter");
                 out.say(MavSeverity::MAV_SEVERITY_INFO, &f.short_text());
             }
+        }
+    }
+
+    /// A vehicle found in the air with nobody in control (this daemon
+    /// restarted, or the FCU came back): if it is still in the offboard
+    /// mode it flies a dead companion's last setpoint, so it is asked to
+    /// hold; either way the ground station is told that NAV_LAND lands it.
+    fn adopt_airborne(&mut self, v: &FcuView, st: &Status, out: &mut Outbox) {
+        if !(st.fcu_link && v.armed && v.in_air) {
+            self.adopted = false;
+            return;
+        }
+        if self.adopted || self.sup.state() != State::Idle {
+            return;
+        }
+        self.adopted = true;
+        let mode = v.mode.name();
+        if st.offboard {
+            let hold = profile::hold(self.cfg.daemon.profile);
+            tracing::warn!(
+                mode,
+                "FCU airborne in offboard with nobody in control: asking it to hold"
+            );
+            out.to_fcu
+                .push(to_fcu::request(self.fcu_system, &FcuRequest::SetMode(hold)));
+            out.say(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "FCU airborne, nobody in control: hold asked",
+            );
+        } else {
+            tracing::info!(
+                mode,
+                "FCU airborne under its own control: adopted; NAV_LAND lands it"
+            );
+            out.say(
+                MavSeverity::MAV_SEVERITY_INFO,
+                &format!("FCU airborne in {mode}: NAV_LAND lands"),
+            );
         }
     }
 
@@ -638,3 +681,6 @@ impl Companion {
         }
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,5 +1,5 @@
 //! The companion's session with the FCU: the stream-then-switch handshake
-//! (setpoints first, then arm, then the offboard mode), the landing request
+//! (setpoints first, then the offboard mode, then arm), the landing request
 //! and its retries, for each autopilot profile. Pure: time and what the FCU
 //! reports are arguments; it says what to send, the shell sends it.
 
@@ -116,10 +116,13 @@ impl FcuSession {
         if t - since <= STREAM_BEFORE_SWITCH || t - self.last_request <= RETRY {
             return (Stream::Idle, None);
         }
-        let req = if !fcu.armed {
-            FcuRequest::Arm
-        } else if !self.is_offboard(fcu) {
+        // The mode before arming: PX4 (no RC) refuses to arm in AUTO.LAND
+        // or POSCTL and ArduCopter in LAND, where a landing or a failsafe
+        // leaves them; both arm in their offboard mode with setpoints.
+        let req = if !self.is_offboard(fcu) {
             FcuRequest::SetMode(profile::offboard(self.profile))
+        } else if !fcu.armed {
+            FcuRequest::Arm
         } else {
             return (Stream::Idle, None);
         };

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 import os
 import signal
 import subprocess
@@ -55,12 +56,20 @@ def test_commands_in_the_wrong_state_are_refused_with_the_right_ack(rig_factory)
     ack, _ = command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0, 0, 0, 0, 0, 0), target_component=1)
     assert ack.result == M.MAV_RESULT_ACCEPTED
     assert ack.target_system == 255, "the FCU answers the GCS itself, not the companion"
-    # PX4's rule: no OFFBOARD without a setpoint stream (the daemon is idle).
-    ack, texts = command(gcs, M.MAV_CMD_DO_SET_MODE, (1, 6, 0, 0, 0, 0, 0), target_component=1)
-    assert ack.result == M.MAV_RESULT_DENIED
-    # The FCU's reason follows its ACK.
-    if not any("no setpoint stream" in t for t in texts):
-        recv(gcs, "STATUSTEXT", 5, lambda m: "no setpoint stream" in m.text, "the FCU's reason")
+    # PX4's rules (measured with PX4 SITL): on the ground OFFBOARD is taken
+    # before any setpoint stream, but arming then waits for one (the daemon
+    # is idle): TEMPORARILY_REJECTED. A mode without its custom-mode flag is
+    # ACCEPTED and changes nothing.
+    ack, _ = command(gcs, M.MAV_CMD_DO_SET_MODE, (1, 6, 0, 0, 0, 0, 0), target_component=1)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    ack, _ = command(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0), target_component=1)
+    assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED
+    ack, _ = command(gcs, M.MAV_CMD_DO_SET_MODE, (0, 4, 3, 0, 0, 0, 0), target_component=1)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    hb = recv(gcs, "HEARTBEAT", 5, lambda m: m.get_srcComponent() == 1 and m.custom_mode == 6 << 16)
+    assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    ack, _ = command(gcs, M.MAV_CMD_DO_SET_MODE, (1, 4, 3, 0, 0, 0, 0), target_component=1)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
     # COMMAND_INT reaches the companion too.
     gcs.mav.command_int_send(1, 191, 0, M.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0, 0)
     ack = recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_MISSION_START)
@@ -124,7 +133,7 @@ def test_sigkill_mid_flight_makes_the_fcu_leave_offboard_and_hold(rig_factory):
     try:
         hb = recv(fcu, "HEARTBEAT", 10, lambda m: m.get_srcComponent() == 1 and (m.custom_mode >> 16) & 0xFF != 6, "the FCU out of OFFBOARD")
         left = time.monotonic() - killed
-        assert (hb.custom_mode >> 16) & 0xFF == 3, "POSCTL (hold) is the configured action"
+        assert hb.custom_mode == (4 << 16 | 3 << 24), "Hold (AUTO.LOITER) is the configured action"
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, "still armed, holding"
         # COM_OF_LOSS_T is 1 s; heartbeats come at 1 Hz.
         assert left < 1.0 + 1.2, left
@@ -214,3 +223,51 @@ def test_timed_events_from_the_sitl_config_reach_the_plant(rig_factory, tmp_path
     r = subprocess.run([str(BIN / "aeromanip-sitl"), "run", "--config", str(path), "--duration", "0.1"],
                        capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 2 and "events[1]" in r.stderr, r.stderr
+
+
+# The emulated FCU's estimate drifting as PX4's EKF on SIH does (sitl/src/fcu/
+# estimate.rs): what made PX4 take-offs tip over before the ground phase.
+PX4_LIKE_ESTIMATE = """
+[fcu.estimate_drift]
+position_std_m = [0.05, 0.05, 0.2]
+velocity_bias_std = 0.1
+time_constant_s = 5.0
+"""
+
+
+def test_take_offs_on_a_px4_like_drifting_estimate_stay_level_and_land(rig_factory, tmp_path):
+    path = tmp_path / "sitl.toml"
+    path.write_text((REPO / "config" / "sitl.toml").read_text() + PX4_LIKE_ESTIMATE)
+    rig = rig_factory(lockstep=True)
+    rig.start_sitl(config=path)
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    cycles = 3
+    for cycle in range(cycles):
+        wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30,
+                 f"take-off {cycle} under way")
+        final = recv(gcs, "COMMAND_ACK", 120, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF
+                     and m.result != M.MAV_RESULT_IN_PROGRESS, f"take-off {cycle}'s result")
+        assert final.result == M.MAV_RESULT_ACCEPTED, (cycle, final)
+        ack, _ = command(gcs, M.MAV_CMD_NAV_LAND)
+        assert ack.result == M.MAV_RESULT_IN_PROGRESS, (cycle, ack)
+        final = recv(gcs, "COMMAND_ACK", 120, lambda m: m.command == M.MAV_CMD_NAV_LAND
+                     and m.result != M.MAV_RESULT_IN_PROGRESS, f"landing {cycle}: landed and disarmed")
+        assert final.result == M.MAV_RESULT_ACCEPTED, (cycle, final)
+    assert rig.daemon.stop() == 0
+    rig.sitl.stop()
+    rows = list(csv.DictReader(open(tmp_path / "sitl" / "truth.csv")))
+    tilts, flights, armed = [], 0, False
+    for r in rows:
+        a = r["armed"] == "1"
+        if a and not armed:
+            flights += 1
+            tilts.append(0.0)
+        if a:
+            tilt = math.degrees(math.acos(math.cos(float(r["theta"])) * math.cos(float(r["phi"]))))
+            tilts[-1] = max(tilts[-1], tilt)
+        armed = a
+    print(f"drifting estimate: {flights} flights, worst tilt per flight {[round(t, 1) for t in tilts]} deg")
+    assert flights == cycles, flights
+    assert max(tilts) < 15.0, tilts

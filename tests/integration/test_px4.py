@@ -114,6 +114,16 @@ class Witness:
         self.armed = None
         self.landed_state = None
         self.z = None
+        self.ekf = None
+        self.truth0 = None
+        # (EKF − SIH truth) NED samples: how far PX4's own estimate is off.
+        self.errors = []
+        # SIH's ground truth (PX4's GROUND_TRUTH stream, HIL_STATE_QUATERNION);
+        # PX4's address is known once something came from it.
+        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+        if hb is not None:
+            conn.mav.command_long_send(hb.get_srcSystem(), 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 115, 1e5,
+                                       0, 0, 0, 0, 0)
 
     def pump(self, duration):
         end = time.monotonic() + duration
@@ -131,6 +141,26 @@ class Witness:
                 self.landed_state = m.landed_state
             elif t == "LOCAL_POSITION_NED":
                 self.z = -m.z
+                self.ekf = (m.x, m.y, m.z)
+            elif t == "HIL_STATE_QUATERNION" and self.ekf is not None:
+                self.truth0 = self.truth0 or (m.lat, m.lon, m.alt)
+                la, lo, al = self.truth0
+                north = (m.lat - la) * 1e-7 * 111319.5
+                east = (m.lon - lo) * 1e-7 * 111319.5 * math.cos(math.radians(la * 1e-7))
+                down = -(m.alt - al) * 1e-3
+                self.errors.append(tuple(e - x for e, x in zip(self.ekf, (north, east, down))))
+
+    def estimate_error(self):
+        """PX4's estimate against SIH's truth (m): horizontal RMS, vertical
+        RMS and worst vertical, about their first difference (the EKF's
+        origin is not where the truth starts)."""
+        if len(self.errors) < 10:
+            return None
+        e0 = self.errors[0]
+        d = [tuple(a - b for a, b in zip(e, e0)) for e in self.errors]
+        h = math.sqrt(sum(x * x + y * y for x, y, _ in d) / len(d))
+        v = math.sqrt(sum(z * z for _, _, z in d) / len(d))
+        return round(h, 3), round(v, 3), round(max(abs(z) for _, _, z in d), 3)
 
     def until(self, pred, timeout, what):
         end = time.monotonic() + timeout
@@ -252,13 +282,11 @@ def adopt_and_land(rig, w):
     rig.wait_state("IDLE", 10)
 
 
-# The issue asks for 10. Four pass every time; the fifth, about 105 s after
-# PX4's boot, ended in an impact (an IMU sample of -30.5 m/s²) with PX4's
-# estimate at 1.16 m while its ground height had wandered 0.4-0.8 m between
-# take-offs (lift-offs at EKF z 0.57, 0.14, 0.70, -0.02, 0.37): the
-# trajectory's heights are PX4's local frame, which drifts. Anchoring the
-# trajectory at the take-off point is the fix not yet made (issue 11's note).
-CYCLES = int(__import__("os").environ.get("AEROMANIP_PX4_CYCLES", "4"))
+# Ten, as the issue asks. Runs before 2026-12-19 failed the fifth: an impact
+# with PX4's estimate at 1.16 m. PX4's EKF on SIH is off from SIH's truth by
+# up to 1.3 m in height (the witness prints it): a 1 m hover can meet the
+# ground it thinks is a metre below; the impact check then lands.
+CYCLES = int(__import__("os").environ.get("AEROMANIP_PX4_CYCLES", "10"))
 
 
 def companion_texts(rig, want, timeout):
@@ -291,7 +319,8 @@ def test_takeoff_hover_land_cycles_arm_into_offboard_and_stay_level(px4_rig):
         assert w.max_tilt < 15.0, f"cycle {cycle}: tilt {w.max_tilt:.1f}°; before: {tilts}"
         land(rig, w)
     rms, n = ee_rms(rig.tmp / "daemon1" / "daemon.csv")
-    print(f"PX4 {CYCLES} cycles: take-off tilts {tilts} deg; hover EE RMS {rms * 100:.2f} cm over {n} rows")
+    print(f"PX4 {CYCLES} cycles: take-off tilts {tilts} deg; hover EE RMS {rms * 100:.2f} cm over {n} rows; "
+          f"PX4's estimate vs SIH truth (horizontal RMS, vertical RMS, worst vertical, m): {w.estimate_error()}")
     # The second and later take-offs armed straight into OFFBOARD (PX4 goes
     # back to it after landing): each still had its ground phase.
     log = rig.daemon.text()
@@ -314,7 +343,7 @@ def test_helix_then_kill9_is_caught_by_px4_and_a_restarted_daemon_lands_it(px4_r
     rms, n = ee_rms(rig.tmp / "daemon1" / "daemon.csv", states=("TRACKING",), after=1.0)
     tilt = kill_daemon_and_watch(rig, w)
     print(f"PX4 helix: EE RMS {rms * 100:.2f} cm over {n} rows, tilt {helix_tilt:.1f}°; "
-          f"after kill -9: worst tilt {tilt:.1f}° in 3 s")
+          f"after kill -9: worst tilt {tilt:.1f}° in 3 s; estimate vs truth {w.estimate_error()}")
     assert tilt < 30.0
     assert rms < HELIX_EE_RMS, rms
     adopt_and_land(rig, w)

@@ -3,33 +3,28 @@
 //! The MAVLink sockets are in [`crate::live`]; this is the logic.
 
 pub mod control;
+pub mod estimate;
 pub mod px4_mode;
+pub mod setpoint;
 
-use crate::ned;
 use aeromanip::mav::{status_text, AUTOPILOT_COMPONENT};
 use control::{FcuController, FcuState};
 use mavlink::dialects::common::*;
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 
 pub use px4_mode::Px4Mode;
+use setpoint::setpoint_of;
+pub use setpoint::Setpoint;
 
 /// What PX4 does when the offboard stream stops (COM_OBL_RC_ACT).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LossAction {
-    /// POSCTL: hold where it is.
+    /// Hold (COM_OBL_RC_ACT 5, AUTO.LOITER): hold where it is.
     Hold,
     Land,
-}
-
-#[derive(Debug, Clone)]
-pub enum Setpoint {
-    /// Body rates (FLU) and throttle.
-    Rates { w: Vector3<f64>, throttle: f64 },
-    /// Attitude (world NWU from body FLU) and throttle.
-    Attitude { r: Matrix3<f64>, throttle: f64 },
 }
 
 /// Telemetry the FCU can stream, with PX4-like default intervals (s; None off).
@@ -42,6 +37,16 @@ pub const STREAMS: [(u32, Option<f64>); 7] = [
     (32, Some(0.033)), // LOCAL_POSITION_NED
     (105, None),       // HIGHRES_IMU
 ];
+
+/// The shortest interval PX4 SITL delivered when asked for 250 Hz (s):
+/// LOCAL_POSITION_NED comes from the EKF at about 110-120 Hz, however much
+/// faster it is asked for (ATTITUDE reached 175-220 Hz, HIGHRES_IMU 230).
+fn fastest(id: u32) -> f64 {
+    match id {
+        32 => 1.0 / 120.0,
+        _ => 1e-3,
+    }
+}
 
 /// Something the plant must do because of a command.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -115,7 +120,7 @@ impl Fcu {
             injected_loss,
             ctl,
             gravity,
-            mode: Px4Mode::Position,
+            mode: Px4Mode::AutoLoiter,
             armed: false,
             landed: true,
             hold: Vector3::zeros(),
@@ -148,7 +153,7 @@ impl Fcu {
                 format!("mode {} -> {}", self.mode.name(), m.name()),
             );
         }
-        if m == Px4Mode::Position || m == Px4Mode::AutoLand {
+        if m.holds() || m == Px4Mode::AutoLand {
             self.hold = s.p;
             self.hold_yaw = control::yaw_of(&s.r);
         }
@@ -205,50 +210,60 @@ impl Fcu {
         };
         match msg {
             MavMessage::SET_ATTITUDE_TARGET(d) if ours(d.target_system, d.target_component) => {
+                // A message PX4 takes as no setpoint does not feed the stream.
+                let Some(sp) = setpoint_of(d) else {
+                    return vec![];
+                };
                 if t - self.last_stream > 0.5 {
                     self.stream_start = Some(t);
                 }
                 self.last_stream = t;
-                let throttle = f64::from(d.thrust).clamp(0.0, 1.0);
-                let sp = if d
-                    .type_mask
-                    .contains(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
-                {
-                    let frd = Vector3::new(
-                        f64::from(d.body_roll_rate),
-                        f64::from(d.body_pitch_rate),
-                        f64::from(d.body_yaw_rate),
-                    );
-                    Setpoint::Rates {
-                        w: ned::frd_to_flu(&frd),
-                        throttle,
-                    }
-                } else {
-                    Setpoint::Attitude {
-                        r: ned::attitude_from_ned_frd_quaternion(d.q.map(f64::from)),
-                        throttle,
-                    }
-                };
                 self.setpoint = Some((t, sp));
                 vec![]
             }
             MavMessage::COMMAND_LONG(c) if ours(c.target_system, c.target_component) => {
-                let to = (from.0, from.1);
-                let (result, extra) = self.command(t, c, s);
-                let mut out = vec![ack(c.command, result, to)];
-                if let Some(text) = extra {
-                    let sev = if result == MavResult::MAV_RESULT_ACCEPTED {
-                        MavSeverity::MAV_SEVERITY_INFO
-                    } else {
-                        MavSeverity::MAV_SEVERITY_WARNING
-                    };
-                    self.journal.push((t, text.clone()));
-                    out.push(status_text(sev, &text));
-                }
-                out
+                self.reply(t, from, c, s)
+            }
+            // PX4 takes these commands as COMMAND_INT too.
+            MavMessage::COMMAND_INT(c) if ours(c.target_system, c.target_component) => {
+                let c = COMMAND_LONG_DATA {
+                    param1: c.param1,
+                    param2: c.param2,
+                    param3: c.param3,
+                    param4: c.param4,
+                    param5: c.x as f32,
+                    param6: c.y as f32,
+                    param7: c.z,
+                    command: c.command,
+                    target_system: c.target_system,
+                    target_component: c.target_component,
+                    confirmation: 0,
+                };
+                self.reply(t, from, &c, s)
             }
             _ => vec![],
         }
+    }
+
+    fn reply(
+        &mut self,
+        t: f64,
+        from: (u8, u8),
+        c: &COMMAND_LONG_DATA,
+        s: &FcuState,
+    ) -> Vec<MavMessage> {
+        let (result, extra) = self.command(t, c, s);
+        let mut out = vec![ack(c.command, result, from)];
+        if let Some(text) = extra {
+            let sev = if result == MavResult::MAV_RESULT_ACCEPTED {
+                MavSeverity::MAV_SEVERITY_INFO
+            } else {
+                MavSeverity::MAV_SEVERITY_WARNING
+            };
+            self.journal.push((t, text.clone()));
+            out.push(status_text(sev, &text));
+        }
+        out
     }
 
     fn command(
@@ -265,6 +280,10 @@ impl Fcu {
                         (MAV_RESULT_ACCEPTED, None)
                     } else if !self.landed {
                         (MAV_RESULT_DENIED, Some("Arming denied: not landed".into()))
+                    } else if let Some(why) = self.not_armable(t) {
+                        // PX4 says why in an event, not a STATUSTEXT.
+                        self.journal.push((t, why));
+                        (MAV_RESULT_TEMPORARILY_REJECTED, None)
                     } else {
                         self.armed = true;
                         self.armed_at = t;
@@ -290,35 +309,7 @@ impl Fcu {
                     )
                 }
             }
-            MavCmd::MAV_CMD_DO_SET_MODE => {
-                let m = Px4Mode::from_main_sub(c.param2, c.param3);
-                match m {
-                    Px4Mode::Offboard => {
-                        if self.stream_ok(t) {
-                            self.set_mode(t, m, s);
-                            (MAV_RESULT_ACCEPTED, None)
-                        } else {
-                            (
-                                MAV_RESULT_DENIED,
-                                Some("Offboard rejected: no setpoint stream".into()),
-                            )
-                        }
-                    }
-                    Px4Mode::Position | Px4Mode::AutoLand | Px4Mode::AutoLoiter => {
-                        let m = if m == Px4Mode::AutoLoiter {
-                            Px4Mode::Position
-                        } else {
-                            m
-                        };
-                        self.set_mode(t, m, s);
-                        (MAV_RESULT_ACCEPTED, None)
-                    }
-                    _ => (
-                        MAV_RESULT_UNSUPPORTED,
-                        Some(format!("Mode {} not emulated", m.name())),
-                    ),
-                }
-            }
+            MavCmd::MAV_CMD_DO_SET_MODE => self.set_mode_command(t, c, s),
             MavCmd::MAV_CMD_NAV_LAND => {
                 self.set_mode(t, Px4Mode::AutoLand, s);
                 (MAV_RESULT_ACCEPTED, None)
@@ -335,7 +326,7 @@ impl Fcu {
                 entry.0 = match c.param2 {
                     v if v < 0.0 => None,
                     0.0 => default,
-                    v => Some((f64::from(v) * 1e-6).max(1e-3)),
+                    v => Some((f64::from(v) * 1e-6).max(fastest(id))),
                 };
                 entry.1 = t;
                 (MAV_RESULT_ACCEPTED, None)
@@ -357,6 +348,52 @@ impl Fcu {
                 }
             }
             _ => (MAV_RESULT_UNSUPPORTED, None),
+        }
+    }
+
+    /// Why PX4 (no RC, no manual control) refuses to arm in the current
+    /// mode, if it does: measured with PX4 SITL, which arms in AUTO.LOITER
+    /// and in OFFBOARD with a setpoint stream, and answers
+    /// TEMPORARILY_REJECTED in AUTO.LAND, POSCTL and OFFBOARD without one.
+    fn not_armable(&self, t: f64) -> Option<String> {
+        match self.mode {
+            Px4Mode::AutoLoiter | Px4Mode::AutoTakeoff | Px4Mode::AutoMission => None,
+            Px4Mode::Offboard if self.stream_ok(t) => None,
+            Px4Mode::Offboard => Some("Arming denied: no offboard setpoints".into()),
+            m => Some(format!("Arming denied: {} not armable", m.name())),
+        }
+    }
+
+    /// MAV_CMD_DO_SET_MODE as PX4's commander takes it: the custom mode only
+    /// with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED in param1 (without it, and
+    /// for a NaN mode, ACCEPTED and nothing changes); OFFBOARD on the ground
+    /// even before a stream (arming then waits for one), in the air only
+    /// with one.
+    fn set_mode_command(
+        &mut self,
+        t: f64,
+        c: &COMMAND_LONG_DATA,
+        s: &FcuState,
+    ) -> (MavResult, Option<String>) {
+        use MavResult::*;
+        let custom = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits();
+        if !c.param1.is_finite() || (c.param1 as u8) & custom == 0 || !c.param2.is_finite() {
+            return (MAV_RESULT_ACCEPTED, None);
+        }
+        let m = Px4Mode::from_main_sub(c.param2, c.param3);
+        match m {
+            Px4Mode::Offboard if self.armed && !self.stream_ok(t) => (
+                MAV_RESULT_DENIED,
+                Some("Offboard rejected: no setpoint stream".into()),
+            ),
+            Px4Mode::Offboard | Px4Mode::Position | Px4Mode::AutoLand | Px4Mode::AutoLoiter => {
+                self.set_mode(t, m, s);
+                (MAV_RESULT_ACCEPTED, None)
+            }
+            _ => (
+                MAV_RESULT_UNSUPPORTED,
+                Some(format!("Mode {} not emulated", m.name())),
+            ),
         }
     }
 
@@ -411,7 +448,7 @@ impl Fcu {
         // Offboard loss.
         if self.mode == Px4Mode::Offboard && self.setpoint_age(t) > self.loss_timeout {
             let to = match self.loss_action {
-                LossAction::Hold => Px4Mode::Position,
+                LossAction::Hold => Px4Mode::AutoLoiter,
                 LossAction::Land => Px4Mode::AutoLand,
             };
             self.say(
@@ -488,6 +525,7 @@ impl Fcu {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ned;
     use aeromanip::control::ThrustCurve;
     use control::FcuGains;
     use nalgebra::Matrix3;
@@ -638,7 +676,26 @@ mod tests {
             t += dt;
         }
         assert!((t - DISARM_PREFLIGHT).abs() < 0.05, "{t}");
-        assert_eq!(f.mode, Px4Mode::Position);
+        assert_eq!(f.mode, Px4Mode::AutoLoiter);
+    }
+
+    fn set_mode(base: f32, main: f32, sub: f32) -> MavMessage {
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: base,
+            param2: main,
+            param3: sub,
+            command: MavCmd::MAV_CMD_DO_SET_MODE,
+            target_system: 1,
+            target_component: AUTOPILOT_COMPONENT,
+            ..Default::default()
+        })
+    }
+
+    fn result(out: &[MavMessage]) -> MavResult {
+        let MavMessage::COMMAND_ACK(a) = &out[0] else {
+            panic!("no COMMAND_ACK first: {out:?}")
+        };
+        a.result
     }
 
     #[test]
@@ -647,23 +704,9 @@ mod tests {
         let MavMessage::HEARTBEAT(h) = f.heartbeat() else {
             panic!()
         };
-        assert_eq!(h.custom_mode, 0x0003_0000); // POSCTL
-        let set_mode = |main: f32, sub: f32| {
-            MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                param1: 1.0,
-                param2: main,
-                param3: sub,
-                command: MavCmd::MAV_CMD_DO_SET_MODE,
-                target_system: 1,
-                target_component: AUTOPILOT_COMPONENT,
-                ..Default::default()
-            })
-        };
-        let out = f.handle(2.0, (255, 190), &set_mode(4.0, 6.0), &still());
-        let MavMessage::COMMAND_ACK(a) = &out[0] else {
-            panic!()
-        };
-        assert_eq!(a.result, MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(h.custom_mode, 0x0304_0000, "PX4 boots in AUTO.LOITER");
+        let out = f.handle(2.0, (255, 190), &set_mode(1.0, 4.0, 6.0), &still());
+        assert_eq!(result(&out), MavResult::MAV_RESULT_ACCEPTED);
         assert_eq!(f.mode, Px4Mode::AutoLand);
         let MavMessage::HEARTBEAT(h) = f.heartbeat() else {
             panic!()
@@ -672,25 +715,103 @@ mod tests {
         assert!(f
             .journal
             .iter()
-            .any(|(_, s)| s == "mode POSCTL -> AUTO.LAND"));
+            .any(|(_, s)| s == "mode AUTO.LOITER -> AUTO.LAND"));
         // AUTO.RTL is a real mode the FCU does not emulate.
-        let out = f.handle(3.0, (255, 190), &set_mode(4.0, 5.0), &still());
-        let MavMessage::COMMAND_ACK(a) = &out[0] else {
-            panic!()
-        };
-        assert_eq!(a.result, MavResult::MAV_RESULT_UNSUPPORTED);
+        let out = f.handle(3.0, (255, 190), &set_mode(1.0, 4.0, 5.0), &still());
+        assert_eq!(result(&out), MavResult::MAV_RESULT_UNSUPPORTED);
         assert!(f
             .journal
             .iter()
             .any(|(_, s)| s == "Mode AUTO.RTL not emulated"));
-        // OFFBOARD without a setpoint stream is refused.
-        let out = f.handle(4.0, (255, 190), &set_mode(6.0, 0.0), &still());
-        let MavMessage::COMMAND_ACK(a) = &out[0] else {
-            panic!()
-        };
-        assert_eq!(a.result, MavResult::MAV_RESULT_DENIED);
+    }
+
+    #[test]
+    fn like_px4_a_custom_mode_needs_its_flag_and_a_nan_mode_is_nothing() {
+        // PX4 SITL: ACCEPTED, and the mode stays (measured).
+        let mut f = fcu();
+        for msg in [
+            set_mode(0.0, 4.0, 6.0),
+            set_mode(1.0, f32::NAN, 0.0),
+            set_mode(f32::NAN, 4.0, 6.0),
+        ] {
+            let out = f.handle(1.0, (255, 190), &msg, &still());
+            assert_eq!(result(&out), MavResult::MAV_RESULT_ACCEPTED);
+            assert_eq!(f.mode, Px4Mode::AutoLoiter);
+        }
+    }
+
+    #[test]
+    fn like_px4_it_takes_commands_as_command_int_too() {
+        let mut f = fcu();
+        let msg = MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+            param1: 1.0,
+            param2: 4.0,
+            param3: 6.0,
+            command: MavCmd::MAV_CMD_DO_SET_MODE,
+            target_system: 1,
+            target_component: AUTOPILOT_COMPONENT,
+            ..Default::default()
+        });
+        let out = f.handle(1.0, (255, 190), &msg, &still());
+        assert_eq!(result(&out), MavResult::MAV_RESULT_ACCEPTED);
         assert_eq!(f.mode, Px4Mode::AutoLand);
     }
+
+    fn arm_result(f: &mut Fcu, t: f64) -> MavResult {
+        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: 1.0,
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        });
+        result(&f.handle(t, (255, 190), &msg, &still()))
+    }
+
+    #[test]
+    fn like_px4_it_arms_in_loiter_and_offboard_with_a_stream_only() {
+        use MavResult::*;
+        // PX4 SITL without RC (measured): AUTO.LAND and POSCTL refuse,
+        // OFFBOARD is selectable on the ground before a stream but arms
+        // only with one.
+        let mut f = fcu();
+        for (main, sub) in [(4.0, 6.0), (3.0, 0.0)] {
+            f.handle(1.0, (255, 190), &set_mode(1.0, main, sub), &still());
+            assert_eq!(
+                arm_result(&mut f, 1.0),
+                MAV_RESULT_TEMPORARILY_REJECTED,
+                "{:?}",
+                f.mode
+            );
+            assert!(!f.armed);
+        }
+        let out = f.handle(2.0, (255, 190), &set_mode(1.0, 6.0, 0.0), &still());
+        assert_eq!(result(&out), MAV_RESULT_ACCEPTED);
+        assert_eq!(f.mode, Px4Mode::Offboard);
+        assert_eq!(arm_result(&mut f, 2.0), MAV_RESULT_TEMPORARILY_REJECTED);
+        let sp = target(
+            [1.0, 0.0, 0.0, 0.0],
+            [0.0; 3],
+            AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+        );
+        let mut t = 2.0;
+        while t < 3.2 {
+            f.handle(t, (255, 190), &sp, &still());
+            t += 0.1;
+        }
+        assert_eq!(arm_result(&mut f, t), MAV_RESULT_ACCEPTED);
+        // Armed, a stream that stopped: OFFBOARD is refused again.
+        f.handle(t, (255, 190), &set_mode(1.0, 4.0, 3.0), &still());
+        let out = f.handle(t + 1.0, (255, 190), &set_mode(1.0, 6.0, 0.0), &still());
+        assert_eq!(result(&out), MAV_RESULT_DENIED);
+        let mut g = fcu();
+        assert_eq!(
+            arm_result(&mut g, 0.0),
+            MAV_RESULT_ACCEPTED,
+            "AUTO.LOITER arms"
+        );
+    }
+
     #[test]
     fn the_daemons_setpoints_arrive_as_it_meant_them() {
         // A cross-check, not a borrowing: the daemon's NED/FRD encoding

@@ -80,6 +80,10 @@ pub struct FcuSpec {
     /// The true thrust curve (the daemon is configured with a guess).
     pub thrust_curve: ThrustCurve,
     pub gains: FcuGains,
+    /// PX4-like estimate drift on the position and velocity it reports
+    /// (none by default: the paper's white noise only).
+    #[serde(default)]
+    pub estimate_drift: Option<crate::fcu::estimate::DriftSpec>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -234,7 +238,7 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         if stop() || a.duration.is_some_and(|d| t > d) {
             break;
         }
-        v.sense();
+        v.sense(dt);
         link.drain(t, &mut v, &mut ls);
         v.events(t, dt);
         let n = pty.read_available(&mut buf);

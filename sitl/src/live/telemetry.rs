@@ -63,6 +63,12 @@ impl Sensed {
         }
     }
 
+    /// The estimate's error beyond the white noise: position and velocity.
+    pub fn offset(&mut self, dp: Vector3<f64>, dv: Vector3<f64>) {
+        self.p += dp;
+        self.v += dv;
+    }
+
     pub fn estimate(&self) -> FcuState {
         FcuState {
             p: self.p,

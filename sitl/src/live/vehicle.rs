@@ -6,6 +6,7 @@
 use super::telemetry::{self, Sensed};
 use super::{FcuSpec, ServoSpec, SitlConfig};
 use crate::fcu::control::{FcuController, FcuState};
+use crate::fcu::estimate::Drift;
 use crate::fcu::{Fcu, Injected};
 use crate::plant::{Plant, PlantParams};
 use crate::sim::noise::Noise;
@@ -28,6 +29,7 @@ pub struct Vehicle {
     gripping: bool,
     payload_mass: f64,
     noise: Noise,
+    drift: Option<Drift>,
     gravity: f64,
     events: Vec<Event>,
     next_event: usize,
@@ -119,6 +121,7 @@ impl Vehicle {
             gripping: false,
             payload_mass: cfg.payload.mass,
             noise: Noise::new(cfg.noise.mean, cfg.noise.std, seed),
+            drift: cfg.fcu.estimate_drift.clone().map(|d| Drift::new(d, seed)),
             gravity: vehicle.environment.gravity,
             events: cfg.events.clone(),
             next_event: 0,
@@ -129,8 +132,9 @@ impl Vehicle {
         }
     }
 
-    /// Read the sensors (the paper's noise on every signal) for this tick.
-    pub fn sense(&mut self) {
+    /// Read the sensors (the paper's noise on every signal, and the
+    /// estimate's drift where configured) for this tick of `dt`.
+    pub fn sense(&mut self, dt: f64) {
         let p = &self.plant;
         let q = p.q();
         let truth = telemetry::Truth {
@@ -141,6 +145,10 @@ impl Vehicle {
             accel: p.accel(),
         };
         self.sensed = Sensed::from_truth(&truth, self.gravity, |x| self.noise.corrupt(x));
+        if let Some(d) = self.drift.as_mut() {
+            let (dp, dv) = d.step(dt);
+            self.sensed.offset(dp, dv);
+        }
     }
 
     /// The FCU's state estimate this tick.

@@ -152,7 +152,7 @@ pub fn fly(
     for k in 0..n {
         let t = k as f64 * dt;
         let v = &mut rig.vehicle;
-        v.sense();
+        v.sense(dt);
         v.events(t, dt);
         v.step_servos(t, dt);
         let mut rotors = v.control(t, dt);

@@ -19,7 +19,7 @@ fn disarmed() -> FcuMode {
 }
 
 #[test]
-fn take_off_streams_first_then_arms_then_switches_with_retries() {
+fn take_off_streams_first_then_switches_then_arms_with_retries() {
     for p in PROFILES {
         let mut s = FcuSession::new(p);
         let mut fcu = disarmed();
@@ -32,26 +32,26 @@ fn take_off_streams_first_then_arms_then_switches_with_retries() {
                 "{p:?} t={t}"
             );
         }
-        assert_eq!(
-            s.step(1.25, State::TakingOff, false, &fcu),
-            (Stream::Idle, Some(FcuRequest::Arm))
-        );
-        // Not again within the retry interval; again after it.
-        assert_eq!(s.step(2.0, State::TakingOff, false, &fcu).1, None);
-        assert_eq!(
-            s.step(2.3, State::TakingOff, false, &fcu).1,
-            Some(FcuRequest::Arm)
-        );
-        fcu.armed = true;
-        assert_eq!(s.step(3.0, State::TakingOff, false, &fcu).1, None);
-        let (stream, req) = s.step(3.31, State::TakingOff, false, &fcu);
+        let (stream, req) = s.step(1.25, State::TakingOff, false, &fcu);
         assert_eq!(stream, Stream::Idle);
         let Some(FcuRequest::SetMode(m)) = req else {
             panic!("{p:?}: {req:?}")
         };
         assert_eq!(m, profile::offboard(p));
+        // Not again within the retry interval; again after it.
+        assert_eq!(s.step(2.0, State::TakingOff, false, &fcu).1, None);
+        assert_eq!(
+            s.step(2.3, State::TakingOff, false, &fcu).1,
+            Some(FcuRequest::SetMode(m))
+        );
         fcu.custom_mode = mode_of(p, &m);
         assert!(s.is_offboard(&fcu));
+        assert_eq!(s.step(3.0, State::TakingOff, false, &fcu).1, None);
+        assert_eq!(
+            s.step(3.31, State::TakingOff, false, &fcu),
+            (Stream::Idle, Some(FcuRequest::Arm))
+        );
+        fcu.armed = true;
         // Armed and offboard: nothing more to ask; idle until the supervisor
         // says the FCU follows, then the loop's setpoints.
         assert_eq!(
@@ -136,20 +136,35 @@ fn failsafe_lands_only_when_configured_and_streams_nothing() {
 fn a_second_take_off_streams_again_before_asking() {
     let mut s = FcuSession::new(Profile::Px4);
     let fcu = disarmed();
+    let offboard = Some(FcuRequest::SetMode(profile::offboard(Profile::Px4)));
     s.entered(0.0, State::Idle, State::TakingOff, false);
     s.step(0.0, State::TakingOff, false, &fcu);
-    assert_eq!(
-        s.step(1.3, State::TakingOff, false, &fcu).1,
-        Some(FcuRequest::Arm)
-    );
+    assert_eq!(s.step(1.3, State::TakingOff, false, &fcu).1, offboard);
     s.step(2.0, State::Idle, false, &fcu);
     s.entered(50.0, State::Idle, State::TakingOff, false);
     assert_eq!(s.step(50.0, State::TakingOff, false, &fcu).1, None);
     assert_eq!(s.step(51.0, State::TakingOff, false, &fcu).1, None);
-    assert_eq!(
-        s.step(51.3, State::TakingOff, false, &fcu).1,
-        Some(FcuRequest::Arm)
-    );
+    assert_eq!(s.step(51.3, State::TakingOff, false, &fcu).1, offboard);
+}
+
+#[test]
+fn after_a_landing_in_px4s_land_mode_it_switches_before_arming() {
+    // PX4 without RC refuses to arm in AUTO.LAND (TEMPORARILY_REJECTED,
+    // measured with PX4 SITL): asking to arm first would never take off.
+    let mut s = FcuSession::new(Profile::Px4);
+    let fcu = FcuMode {
+        armed: false,
+        custom_mode: Px4Mode::AutoLand.custom_mode(),
+    };
+    s.entered(0.0, State::Idle, State::TakingOff, false);
+    s.step(0.0, State::TakingOff, false, &fcu);
+    for t in [1.3, 2.4, 3.5] {
+        let req = s.step(t, State::TakingOff, false, &fcu).1;
+        assert!(
+            matches!(req, Some(FcuRequest::SetMode(_))),
+            "t={t}: {req:?}"
+        );
+    }
 }
 
 #[test]

@@ -1,0 +1,99 @@
+//! The companion's own reactions, tick by tick, against hand-made FCU views.
+
+use super::*;
+use crate::flight::testing::{companion, view_at};
+use crate::mav::Px4Mode;
+
+fn tick(c: &mut Companion, v: &FcuView, t: f64) -> Outbox {
+    let st = c.observe(v, t, true);
+    let mut out = Outbox::default();
+    let k = Tick {
+        t,
+        dt: 0.004,
+        fresh: true,
+        now: t,
+    };
+    c.tick(&k, v, &st, &mut out);
+    out
+}
+
+fn set_modes(out: &Outbox) -> Vec<(f32, f32)> {
+    out.to_fcu
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::COMMAND_LONG(d)
+                if d.command == mavlink::dialects::common::MavCmd::MAV_CMD_DO_SET_MODE =>
+            {
+                Some((d.param2, d.param3))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
+fn texts(out: &Outbox) -> Vec<String> {
+    out.to_gcs
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::STATUSTEXT(s) => Some(s.text.to_str().unwrap_or("").to_string()),
+            _ => None,
+        })
+        .collect()
+}
+
+fn airborne(mode: Px4Mode) -> FcuView {
+    let mut v = view_at(1.0, false, true, mode.custom_mode());
+    v.mode = mode;
+    v.in_air = true;
+    v
+}
+
+#[test]
+fn an_airborne_fcu_in_offboard_with_nobody_in_control_is_asked_to_hold_once() {
+    let mut c = companion(Config::embedded());
+    let v = airborne(Px4Mode::Offboard);
+    let out = tick(&mut c, &v, 1.0);
+    assert_eq!(set_modes(&out), vec![(4.0, 3.0)], "PX4's AUTO.LOITER");
+    assert!(
+        texts(&out).iter().any(|t| t.contains("hold asked")),
+        "{:?}",
+        texts(&out)
+    );
+    assert_eq!(c.state(), State::Idle);
+    assert!(set_modes(&tick(&mut c, &v, 1.01)).is_empty(), "asked once");
+    // Landed and disarmed, then airborne again: a new adoption.
+    tick(&mut c, &view_at(2.0, true, false, 0), 2.0);
+    let v = airborne(Px4Mode::Offboard);
+    let mut v2 = v.clone();
+    for s in v2.seen.values_mut() {
+        s.last = 3.0;
+    }
+    assert_eq!(set_modes(&tick(&mut c, &v2, 3.0)), vec![(4.0, 3.0)]);
+}
+
+#[test]
+fn an_airborne_fcu_in_its_own_mode_is_left_to_it_and_reported() {
+    let mut c = companion(Config::embedded());
+    let out = tick(&mut c, &airborne(Px4Mode::AutoLoiter), 1.0);
+    assert!(set_modes(&out).is_empty(), "{:?}", set_modes(&out));
+    assert!(
+        texts(&out)
+            .iter()
+            .any(|t| t.contains("airborne in AUTO.LOITER") && t.contains("NAV_LAND")),
+        "{:?}",
+        texts(&out)
+    );
+}
+
+#[test]
+fn a_vehicle_on_the_ground_or_armed_only_is_not_adopted() {
+    let mut c = companion(Config::embedded());
+    for v in [
+        view_at(1.0, true, false, Px4Mode::Offboard.custom_mode()),
+        view_at(1.0, true, true, Px4Mode::Offboard.custom_mode()),
+    ] {
+        let out = tick(&mut c, &v, 1.0);
+        assert!(set_modes(&out).is_empty());
+        assert!(!texts(&out).iter().any(|t| t.contains("airborne")));
+    }
+}
