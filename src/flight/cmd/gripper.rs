@@ -1,13 +1,17 @@
 //! MAV_CMD_DO_GRIPPER: param2 1 closes (grab), 0 opens (release). Needs the
 //! servo controller answering.
 
-use super::{Now, Reply};
+use super::{one_of, Now, Reply};
 use crate::flight::companion::{Companion, Outbox};
 use crate::supervisor::Command;
 use mavlink::dialects::common::{MavResult, COMMAND_LONG_DATA};
 
 pub fn run(c: &mut Companion, cmd: &COMMAND_LONG_DATA, now: &Now, out: &mut Outbox) -> Reply {
-    let closed = cmd.param2 >= 0.5;
+    // GRIPPER_ACTION_RELEASE 0, GRIPPER_ACTION_GRAB 1.
+    let closed = match one_of(cmd, 2, &[(0.0, false), (1.0, true)], out) {
+        Ok(c) => c,
+        Err(r) => return r,
+    };
     let reply = c.supervise(cmd.command, Command::Gripper(closed), now, out);
     if reply.result == MavResult::MAV_RESULT_ACCEPTED {
         c.gripper_closed = closed;

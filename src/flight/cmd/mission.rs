@@ -1,7 +1,7 @@
 //! MAV_CMD_MISSION_START (fly the selected trajectory from its start) and
 //! MAV_CMD_DO_PAUSE_CONTINUE (param1 0: hold the pose, 1: go on).
 
-use super::{refuse, Now, Reply};
+use super::{one_of, refuse, Now, Reply};
 use crate::flight::companion::{Companion, Outbox};
 use crate::rotation::rotation_angle_between;
 use crate::supervisor::{Command, State};
@@ -24,12 +24,10 @@ pub fn pause_continue(
     now: &Now,
     out: &mut Outbox,
 ) -> Reply {
-    let sc = if cmd.param1 < 0.5 {
-        Command::Pause
-    } else {
-        Command::Resume
-    };
-    c.supervise(cmd.command, sc, now, out)
+    match one_of(cmd, 1, &[(0.0, Command::Pause), (1.0, Command::Resume)], out) {
+        Ok(sc) => c.supervise(cmd.command, sc, now, out),
+        Err(r) => r,
+    }
 }
 
 /// Why MISSION_START would jump: the vehicle was moved off the

@@ -120,6 +120,26 @@ pub fn refuse(command: MavCmd, result: MavResult, why: &str, out: &mut Outbox) -
     result.into()
 }
 
+/// An enumerated parameter (`index` 1–7): exactly one of `options`, else
+/// DENIED naming the parameter and what it takes (NaN and ±inf included:
+/// a release or a resume must never come from an unreadable value).
+pub fn one_of<T: Copy>(
+    cmd: &COMMAND_LONG_DATA,
+    index: usize,
+    options: &[(f32, T)],
+    out: &mut Outbox,
+) -> Result<T, Reply> {
+    let v = [
+        cmd.param1, cmd.param2, cmd.param3, cmd.param4, cmd.param5, cmd.param6, cmd.param7,
+    ][index - 1];
+    if let Some(&(_, t)) = options.iter().find(|(x, _)| *x == v) {
+        return Ok(t);
+    }
+    let allowed: Vec<String> = options.iter().map(|(x, _)| format!("{x}")).collect();
+    let why = format!("param{index} {v}: not {}", allowed.join("/"));
+    Err(refuse(cmd.command, MavResult::MAV_RESULT_DENIED, &why, out))
+}
+
 /// A command's name without the MAV_CMD_ prefix (STATUSTEXT holds 50 characters).
 pub fn short(c: MavCmd) -> String {
     let s = format!("{c:?}");

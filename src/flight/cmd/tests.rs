@@ -288,3 +288,44 @@ fn gripper_needs_the_servo_controller_and_unknown_commands_are_unsupported() {
     );
     assert_eq!(r.result, MavResult::MAV_RESULT_UNSUPPORTED);
 }
+
+#[test]
+fn enumerated_parameters_that_are_not_one_of_their_values_are_denied_and_change_nothing() {
+    // DO_GRIPPER's param2 NaN used to release and inf to grab;
+    // DO_PAUSE_CONTINUE's param1 NaN used to resume.
+    let mut c = companion(Config::embedded());
+    let (r, _) = run(
+        &mut c,
+        MavCmd::MAV_CMD_DO_GRIPPER,
+        [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        true,
+        false,
+    );
+    assert_eq!(r.result, MavResult::MAV_RESULT_ACCEPTED);
+    for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.5, 2.0, -1.0] {
+        let (r, out) = run(
+            &mut c,
+            MavCmd::MAV_CMD_DO_GRIPPER,
+            [1.0, bad, 0.0, 0.0, 0.0, 0.0, 0.0],
+            true,
+            false,
+        );
+        assert_eq!(r.result, MavResult::MAV_RESULT_DENIED, "{bad}");
+        assert!(c.gripper_closed, "{bad} released the gripper");
+        let t = texts(&out);
+        assert!(
+            t.iter().any(|t| t.contains(&format!("param2 {bad}: not 0/1"))),
+            "{t:?}"
+        );
+        let (r, out) = run(
+            &mut c,
+            MavCmd::MAV_CMD_DO_PAUSE_CONTINUE,
+            [bad, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            true,
+            false,
+        );
+        assert_eq!(r.result, MavResult::MAV_RESULT_DENIED, "{bad}");
+        assert!(texts(&out).iter().any(|t| t.contains("param1")), "{bad}");
+    }
+    assert_eq!(c.state(), State::Idle);
+}
