@@ -29,11 +29,8 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         _ => PathBuf::from("."),
     };
     std::fs::create_dir_all(&dir)?;
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "file".into());
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let pid = std::process::id().to_string();
+    let tmp = dir.join(temporary_name(path, &pid).unwrap_or_else(|| format!(".file.tmp-{pid}")));
     {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(bytes)?;
@@ -43,9 +40,55 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     std::fs::File::open(&dir)?.sync_all()
 }
 
-/// Apply a parameter file to a configuration at start. A missing file is
-/// no change; a damaged one is an error naming the file and line.
+/// The name of `path`'s temporary file for the process `pid`.
+fn temporary_name(path: &Path, pid: &str) -> Option<String> {
+    let name = path.file_name()?.to_string_lossy().into_owned();
+    Some(format!(".{name}.tmp-{pid}"))
+}
+
+/// Remove the temporary files that writes interrupted by a kill left
+/// beside `path` (`.<name>.tmp-<pid>`), except those of a process still
+/// running. Returns how many went.
+pub fn remove_stale_temporaries(path: &Path) -> usize {
+    let (Some(dir), Some(prefix)) = (path.parent(), temporary_name(path, "")) else {
+        return 0;
+    };
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name.strip_prefix(&prefix) else {
+            continue;
+        };
+        let alive = pid.parse::<u32>().is_ok() && Path::new("/proc").join(pid).exists();
+        if alive {
+            continue;
+        }
+        match std::fs::remove_file(e.path()) {
+            Ok(()) => {
+                removed += 1;
+                tracing::info!(file = %e.path().display(), "removed an interrupted write's temporary file");
+            }
+            Err(err) => {
+                tracing::warn!(file = %e.path().display(), %err, "cannot remove a stale temporary file")
+            }
+        }
+    }
+    removed
+}
+
+/// Apply a parameter file to a configuration at start (after removing
+/// interrupted writes' temporary files). A missing file is no change; a
+/// damaged one is an error naming the file and line.
 pub fn load(cfg: &mut Config, table: &ParamTable, path: &Path) -> Result<BTreeMap<String, f32>> {
+    remove_stale_temporaries(path);
     let text = match std::fs::read_to_string(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(BTreeMap::new()),
@@ -235,5 +278,33 @@ impl ParamService {
         // Always answered, with the value now in force.
         let _ = self.to_gcs.send(self.value_msg(i)).await;
         ok
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interrupted_writes_are_cleaned_at_start_and_a_live_writers_file_is_kept() {
+        let dir = std::env::temp_dir().join(format!("aeromanip-stale-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("aeromanip.params");
+        // A pid no process has (above Linux's largest pid_max).
+        let dead = dir.join(".aeromanip.params.tmp-4194399");
+        let garbage = dir.join(".aeromanip.params.tmp-notapid");
+        let mine = dir.join(format!(".aeromanip.params.tmp-{}", std::process::id()));
+        let other = dir.join(".other.tmp-4194399");
+        // (A write goes through this process's own temporary: first.)
+        write_atomically(&path, b"# parameters\n").unwrap();
+        for f in [&dead, &garbage, &mine, &other] {
+            std::fs::write(f, b"half a file").unwrap();
+        }
+        assert_eq!(remove_stale_temporaries(&path), 2);
+        assert!(!dead.exists() && !garbage.exists());
+        assert!(mine.exists(), "a running process's write is left alone");
+        assert!(other.exists(), "another file's temporaries are not ours");
+        assert!(path.exists());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

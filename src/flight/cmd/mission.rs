@@ -24,7 +24,12 @@ pub fn pause_continue(
     now: &Now,
     out: &mut Outbox,
 ) -> Reply {
-    match one_of(cmd, 1, &[(0.0, Command::Pause), (1.0, Command::Resume)], out) {
+    match one_of(
+        cmd,
+        1,
+        &[(0.0, Command::Pause), (1.0, Command::Resume)],
+        out,
+    ) {
         Ok(sc) => c.supervise(cmd.command, sc, now, out),
         Err(r) => r,
     }

@@ -314,7 +314,8 @@ fn enumerated_parameters_that_are_not_one_of_their_values_are_denied_and_change_
         assert!(c.gripper_closed, "{bad} released the gripper");
         let t = texts(&out);
         assert!(
-            t.iter().any(|t| t.contains(&format!("param2 {bad}: not 0/1"))),
+            t.iter()
+                .any(|t| t.contains(&format!("param2 {bad}: not 0/1"))),
             "{t:?}"
         );
         let (r, out) = run(
