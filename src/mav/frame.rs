@@ -149,7 +149,9 @@ pub fn encode_frame(header: MavHeader, msg: &MavMessage) -> RawFrame {
 /// What the splitter could not use, by kind.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
 pub struct FrameErrors {
-    /// Frames whose CRC failed (or whose message id this dialect lacks).
+    /// Bad frames: a stretch of bytes between good frames in which a frame
+    /// start failed its CRC (or had a message id this dialect lacks),
+    /// counted once however many resynchronisation attempts it took.
     pub bad_crc: u64,
     /// Bytes skipped while looking for a frame start.
     pub garbage_bytes: u64,
@@ -160,34 +162,49 @@ pub struct FrameErrors {
     pub unknown_flags: u64,
 }
 
+/// The whole length of the frame starting at `b[0]` (a start byte), once
+/// enough of its header is there to tell.
+fn frame_length(b: &[u8]) -> Option<usize> {
+    let len = usize::from(*b.get(1)?);
+    if b[0] == STX_V2 {
+        let signed = b.get(2)? & IFLAG_SIGNED != 0;
+        Some(V2_HEADER + len + 2 + if signed { SIGNATURE_LEN } else { 0 })
+    } else {
+        Some(V1_HEADER + len + 2)
+    }
+}
+
 /// Splits a byte stream (serial) or datagrams (UDP) into frames.
 #[derive(Debug, Default)]
 pub struct FrameSplitter {
     buf: Vec<u8>,
     pub frames: u64,
     pub errors: FrameErrors,
+    /// Inside a bad stretch (a CRC failed since the last good frame).
+    resyncing: bool,
 }
 
 impl FrameSplitter {
     /// Bytes of a stream: frames may span calls.
     pub fn push_stream(&mut self, bytes: &[u8]) -> Vec<RawFrame> {
         self.buf.extend_from_slice(bytes);
-        self.drain()
+        self.drain(false)
     }
 
     /// One datagram: frames never span datagrams, so a partial tail is dropped.
     pub fn push_datagram(&mut self, bytes: &[u8]) -> Vec<RawFrame> {
         self.buf.clear();
         self.buf.extend_from_slice(bytes);
-        let out = self.drain();
-        if !self.buf.is_empty() {
-            self.errors.truncated += 1;
-            self.buf.clear();
-        }
+        let out = self.drain(true);
+        self.buf.clear();
+        self.resyncing = false;
         out
     }
 
-    fn drain(&mut self) -> Vec<RawFrame> {
+    /// Frames from the buffer; `complete`: no more bytes will follow (a
+    /// datagram), so a frame start running past the end is no frame and the
+    /// search goes on after it (a real frame may follow a stray start byte).
+    fn drain(&mut self, complete: bool) -> Vec<RawFrame> {
         let mut out = Vec::new();
         let mut i = 0;
         let b = &self.buf;
@@ -203,22 +220,23 @@ impl FrameSplitter {
             };
             self.errors.garbage_bytes += (start - i) as u64;
             i = start;
-            if b.len() < i + 2 {
-                break;
-            }
-            let len = usize::from(b[i + 1]);
-            let (hdr, signed) = if b[i] == STX_V2 {
-                if b.len() < i + 3 {
-                    break;
+            let total = match frame_length(&b[i..]) {
+                Some(n) if b.len() >= i + n => n,
+                _ if !complete => break,
+                _ => {
+                    // Cut short, or a stray start byte: counted once per
+                    // stretch, and searched on from the next byte.
+                    if !self.resyncing {
+                        self.errors.truncated += 1;
+                        self.resyncing = true;
+                    }
+                    self.errors.garbage_bytes += 1;
+                    i += 1;
+                    continue;
                 }
-                (V2_HEADER, b[i + 2] & IFLAG_SIGNED != 0)
-            } else {
-                (V1_HEADER, false)
             };
-            let total = hdr + len + 2 + if signed { SIGNATURE_LEN } else { 0 };
-            if b.len() < i + total {
-                break;
-            }
+            let hdr = if b[i] == STX_V2 { V2_HEADER } else { V1_HEADER };
+            let len = usize::from(b[i + 1]);
             let f = &b[i..i + total];
             let msgid = if f[0] == STX_V2 {
                 u32::from_le_bytes([f[7], f[8], f[9], 0])
@@ -233,10 +251,14 @@ impl FrameSplitter {
                     out.push(RawFrame { bytes: f.to_vec() });
                     self.frames += 1;
                 }
+                self.resyncing = false;
                 i += total;
             } else {
                 // Not a frame after all: resynchronise one byte later.
-                self.errors.bad_crc += 1;
+                if !self.resyncing {
+                    self.errors.bad_crc += 1;
+                    self.resyncing = true;
+                }
                 self.errors.garbage_bytes += 1;
                 i += 1;
             }
@@ -319,6 +341,50 @@ mod tests {
         assert!(s.push_datagram(&good.bytes[..10]).is_empty());
         assert_eq!(s.errors.truncated, 1);
         assert_eq!(s.push_datagram(&good.bytes), vec![good]);
+    }
+
+    #[test]
+    fn bad_frames_are_counted_per_stretch_not_per_resync_attempt() {
+        // Fuzz-like datagrams full of start bytes: each one is one bad
+        // stretch (issue 13: 1.2 M "bad frames" from 120k datagrams).
+        let mut x: u32 = 12345;
+        let mut noise = |n: usize| -> Vec<u8> {
+            (0..n)
+                .map(|k| {
+                    x = x.wrapping_mul(1_103_515_245).wrapping_add(12_345);
+                    if k % 3 == 0 {
+                        STX_V2
+                    } else {
+                        (x >> 16) as u8
+                    }
+                })
+                .collect()
+        };
+        let mut s = FrameSplitter::default();
+        for _ in 0..100 {
+            s.push_datagram(&noise(300));
+        }
+        assert_eq!(s.errors.bad_crc + s.errors.truncated, 100, "{:?}", s.errors);
+        assert!(s.errors.garbage_bytes >= 100 * 290, "{:?}", s.errors);
+        // Two bad stretches with a good frame between them: two.
+        let good = encode_frame(h(3), &hb());
+        let mut d = noise(40);
+        d.extend(&good.bytes);
+        d.extend(noise(40));
+        d.extend(&good.bytes);
+        let mut s = FrameSplitter::default();
+        assert_eq!(s.push_datagram(&d), vec![good.clone(), good.clone()]);
+        assert_eq!(s.errors.bad_crc + s.errors.truncated, 2, "{:?}", s.errors);
+        // The same on a stream read in two parts, cut inside a stretch: a
+        // stray start byte's claimed length is waited for (more bytes may
+        // come), so the frames appear once that many bytes are in.
+        let mut s = FrameSplitter::default();
+        d.extend(vec![0u8; 600]);
+        let (a, b) = d.split_at(20);
+        let mut got = s.push_stream(a);
+        got.extend(s.push_stream(b));
+        assert_eq!(got, vec![good.clone(), good]);
+        assert_eq!(s.errors.bad_crc, 2, "{:?}", s.errors);
     }
 
     #[test]
