@@ -102,6 +102,62 @@ pub struct Links {
     pub params_tx: mpsc::Sender<ParamRequest>,
 }
 
+/// Asked to stop, the loop goes on until the FCU flies on its own: an FCU
+/// in the offboard mode in the air is asked for the failsafe action's mode
+/// (hold or land) every REQUEST_AGAIN, the ground stations told, and the
+/// loop keeps flying until the FCU reports that mode or LEAVE_WAIT passes.
+#[derive(Debug, Default)]
+struct Leaving {
+    since: Option<f64>,
+    asked: Option<f64>,
+}
+
+impl Leaving {
+    const LEAVE_WAIT: f64 = 3.0;
+    const REQUEST_AGAIN: f64 = 0.5;
+
+    /// Whether the loop may end now; adds the request to `out`.
+    fn step(
+        &mut self,
+        core: &Companion,
+        v: &FcuView,
+        sys: Option<u8>,
+        now: f64,
+        out: &mut Outbox,
+    ) -> bool {
+        let Some(since) = self.since else {
+            return false;
+        };
+        let Some(req) = core.leave_request(v) else {
+            if self.asked.is_some() {
+                tracing::info!(waited = now - since, "stopping: the FCU flies on its own");
+            }
+            return true;
+        };
+        if now - since > Self::LEAVE_WAIT {
+            tracing::warn!(waited = now - since, "stopping: the FCU never left the offboard mode; its offboard-loss failsafe will act");
+            return true;
+        }
+        if self.asked.is_none_or(|a| now - a >= Self::REQUEST_AGAIN) {
+            if self.asked.is_none() {
+                let what = if core.config().daemon.failsafe_action == 1 {
+                    "land"
+                } else {
+                    "hold"
+                };
+                tracing::warn!(request = ?req, "stopping in the air: asking the FCU to {what}");
+                out.say(
+                    mavlink::dialects::common::MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("companion stopping in flight: FCU asked to {what}"),
+                );
+            }
+            self.asked = Some(now);
+            out.to_fcu.push(to_fcu::request(sys.unwrap_or(1), &req));
+        }
+        false
+    }
+}
+
 pub struct ControlTask {
     core: Companion,
     shared: Arc<Shared>,
@@ -168,21 +224,28 @@ impl ControlTask {
         let mut timer = self.timer();
         let lockstep = self.core.config().daemon.tick == TickSource::Telemetry;
         let shared = self.shared.clone();
+        let mut leaving = Leaving::default();
         loop {
             tokio::select! {
                 _ = shared.sample.notified(), if lockstep => {}
                 _ = timer.tick(), if !lockstep => {}
                 _ = tokio::time::sleep(IDLE_WAKE), if lockstep => {}
-                _ = stop.changed() => break,
+                _ = stop.changed(), if leaving.since.is_none() => leaving.since = Some(shared.now()),
             }
             let started = Instant::now();
             let rate = self.core.config().daemon.rate_hz;
             // The view is held only while the core decides (no await): the
             // router waits at most one tick's computation.
-            let s = {
+            let (mut s, done) = {
                 let view = shared.view.lock().unwrap();
-                self.step(&view, shared.now(), lockstep, &mut cmds, &mut targets)
+                let mut s = self.step(&view, shared.now(), lockstep, &mut cmds, &mut targets);
+                let done = leaving.step(&self.core, &view, s.fcu_system, shared.now(), &mut s.out);
+                (s, done)
             };
+            if done {
+                self.send(std::mem::take(&mut s.out)).await;
+                break;
+            }
             if self.core.config().daemon.rate_hz != rate {
                 timer = self.timer();
                 tracing::info!(
@@ -197,7 +260,7 @@ impl ControlTask {
             }
             self.publish(&s.tick, s.fcu_system, &s.status, started, lockstep);
         }
-        // Shutdown: setpoints simply stop (never re-sent), the arm holds.
+        // Then setpoints simply stop (never re-sent), the arm holds.
         if let Some(hold) = self.core.servo_hold() {
             let _ = self.links.servo_tx.send(hold);
         }

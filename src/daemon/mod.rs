@@ -10,9 +10,12 @@
 //!   setpoints, servo targets, commands, streamed targets, telemetry.
 //! - the servo port: a thread, blocking serial I/O.
 //!
-//! SIGINT/SIGTERM (or the demo's stop) set the shutdown signal. Every task
-//! returns; the control task stops its setpoints, holds the arm and flushes
-//! its log; the router flushes the .tlogs and saves the signing clock.
+//! SIGINT/SIGTERM (or the demo's stop) ask the control task to stop. In the
+//! air with the FCU in the offboard mode it first asks the FCU for the
+//! failsafe action's mode (hold or land) and flies on until the FCU reports
+//! it (3 s at most); then it stops its setpoints, holds the arm, flushes its
+//! log and ends, and its end is the shutdown signal of every other task:
+//! the router flushes the .tlogs and saves the signing clock.
 
 pub mod commands;
 pub mod control;
@@ -235,12 +238,15 @@ pub async fn start(
             params_tx: params_for_control,
         },
     )?;
-    let control_task = tokio::spawn(ctl.run(cmd_rx, target_rx, shutdown_rx.clone()));
+    // The control task is asked to stop first (in the air it first hands
+    // the vehicle to the FCU); when it ends, everything else stops.
+    let (stop_control_tx, stop_control_rx) = watch::channel(false);
+    let control_task = tokio::spawn(ctl.run(cmd_rx, target_rx, stop_control_rx));
 
     let handle = Handle {
         commands: cmd_tx,
         state: state_rx,
-        shutdown: shutdown_tx.clone(),
+        shutdown: stop_control_tx,
         to_fcu: to_fcu_tx,
     };
     let stop_all = shutdown_tx.clone();

@@ -335,6 +335,30 @@ impl Companion {
         }
     }
 
+    /// What the FCU must be asked before the companion stops (SIGTERM,
+    /// SIGINT): while it is armed, not landed and in the offboard mode it
+    /// would fly our last setpoint until its offboard-loss timeout; the
+    /// configured failsafe action's mode (FS_ACTION: hold or land) instead.
+    /// None once there is nothing to ask (on the ground, or the FCU in a
+    /// mode of its own).
+    pub fn leave_request(&self, v: &FcuView) -> Option<FcuRequest> {
+        let fcu = FcuMode {
+            armed: v.armed,
+            custom_mode: v.custom_mode,
+        };
+        if !v.armed || v.landed || !self.session.is_offboard(&fcu) {
+            return None;
+        }
+        let p = self.cfg.daemon.profile;
+        Some(FcuRequest::SetMode(
+            if self.cfg.daemon.failsafe_action == 1 {
+                profile::land(p)
+            } else {
+                profile::hold(p)
+            },
+        ))
+    }
+
     /// Servos at their own rate; the start pose until there is a reference.
     fn step_servos(&mut self, t: f64, out: &mut Outbox) {
         if t - self.last_servo < 1.0 / self.cfg.daemon.servo_rate_hz {

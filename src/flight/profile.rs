@@ -84,6 +84,14 @@ pub fn is_offboard(p: Profile, custom_mode: u32) -> bool {
 }
 
 /// Whether the heartbeat's custom mode is the landing mode.
+/// Whether the heartbeat's custom mode is the one `req` asks for.
+pub fn is_mode(p: Profile, req: &ModeRequest, custom_mode: u32) -> bool {
+    match p {
+        Profile::Px4 => Px4Mode::from_main_sub(req.main, req.sub).custom_mode() == custom_mode,
+        Profile::Ardupilot => req.main as u32 == custom_mode,
+    }
+}
+
 pub fn is_landing(p: Profile, custom_mode: u32) -> bool {
     match p {
         Profile::Px4 => Px4Mode::from_custom_mode(custom_mode) == Px4Mode::AutoLand,

@@ -148,6 +148,34 @@ def test_sigkill_mid_flight_makes_the_fcu_leave_offboard_and_hold(rig_factory):
         fcu.close()
 
 
+def test_sigterm_in_flight_hands_the_vehicle_to_the_fcus_hold_before_exiting(rig_factory, tmp_path):
+    rig = rig_factory(lockstep=False)
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way")
+    recv(gcs, "COMMAND_ACK", 60, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and m.result == M.MAV_RESULT_ACCEPTED, "hovering")
+    t0 = time.monotonic()
+    assert rig.daemon.stop(signal.SIGTERM) == 0
+    took = time.monotonic() - t0
+    # Asked, flown on until the FCU reported its Hold (heartbeats at 1 Hz).
+    assert took < 4.0, took
+    recv(gcs, "STATUSTEXT", 5, lambda m: "stopping in flight: FCU asked to hold" in m.text, "the companion's word")
+    assert "the FCU flies on its own" in rig.daemon.text(), rig.daemon.text()[-2000:]
+    fcu = mavutil.mavlink_connection(f"udpin:127.0.0.1:{rig.fcu_port}", source_system=255)
+    try:
+        hb = recv(fcu, "HEARTBEAT", 5, lambda m: m.get_srcComponent() == 1)
+        assert hb.custom_mode == (4 << 16 | 3 << 24) and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, hb
+        assert recv(fcu, "LOCAL_POSITION_NED", 5).z < -0.5, "still in the air"
+    finally:
+        fcu.close()
+    rig.sitl.stop()
+    journal = [line for _, line in json.loads((tmp_path / "sitl" / "summary.json").read_text())["journal"]]
+    assert "mode OFFBOARD -> AUTO.LOITER" in journal, journal
+    assert not any("Offboard lost" in line for line in journal), "the offboard-loss failsafe had to act"
+
+
 def test_sigterm_ends_the_daemon_cleanly(rig_factory, tmp_path):
     rig = rig_factory()
     rig.start_sitl()

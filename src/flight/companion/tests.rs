@@ -97,3 +97,21 @@ fn a_vehicle_on_the_ground_or_armed_only_is_not_adopted() {
         assert!(!texts(&out).iter().any(|t| t.contains("airborne")));
     }
 }
+
+#[test]
+fn stopping_in_the_air_asks_for_the_failsafe_actions_mode_and_on_the_ground_nothing() {
+    use crate::flight::session::FcuRequest;
+    for (action, want) in [(0, (4.0, 3.0)), (1, (4.0, 6.0))] {
+        let mut cfg = Config::embedded();
+        cfg.daemon.failsafe_action = action;
+        let c = companion(cfg);
+        let Some(FcuRequest::SetMode(m)) = c.leave_request(&airborne(Px4Mode::Offboard)) else {
+            panic!("action {action}: nothing asked")
+        };
+        assert_eq!((m.main, m.sub), want, "action {action}");
+        // Already in a mode of its own, or on the ground: nothing to ask.
+        assert_eq!(c.leave_request(&airborne(Px4Mode::AutoLoiter)), None);
+        let ground = view_at(1.0, true, true, Px4Mode::Offboard.custom_mode());
+        assert_eq!(c.leave_request(&ground), None);
+    }
+}
