@@ -114,6 +114,7 @@ class Witness:
         self.armed = None
         self.landed_state = None
         self.z = None
+        self.custom_mode = None
         self.ekf = None
         self.truth0 = None
         # (EKF − SIH truth) NED samples: how far PX4's own estimate is off.
@@ -137,6 +138,7 @@ class Witness:
                 self.max_tilt = max(self.max_tilt, tilt)
             elif t == "HEARTBEAT" and m.get_srcComponent() == 1:
                 self.armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.custom_mode = m.custom_mode
             elif t == "EXTENDED_SYS_STATE":
                 self.landed_state = m.landed_state
             elif t == "LOCAL_POSITION_NED":
@@ -356,6 +358,26 @@ def test_kill9_in_hover_then_a_restarted_daemon_adopts_and_lands(px4_rig):
     tilt = kill_daemon_and_watch(rig, w)
     print(f"PX4 hover: after kill -9 worst tilt {tilt:.1f}° in 3 s")
     assert tilt < 30.0
+    adopt_and_land(rig, w)
+
+
+def test_sigterm_in_hover_hands_px4_to_its_hold_before_the_daemon_exits(px4_rig):
+    rig = px4_rig().start()
+    w = Witness(rig.witness)
+    takeoff_and_hover(rig, w, hover_for=2.0)
+    w.max_tilt = 0.0
+    t0 = time.monotonic()
+    assert rig.daemon.stop(signal.SIGTERM) == 0
+    took = time.monotonic() - t0
+    w.pump(3.0)
+    print(f"PX4 SIGTERM in hover: daemon gone in {took:.2f} s, PX4 mode {w.custom_mode:#010x}, "
+          f"worst tilt {w.max_tilt:.1f}° in 3 s")
+    # The daemon flew on until PX4 reported AUTO.LOITER itself (not PX4's
+    # offboard-loss failsafe after the setpoints stopped).
+    assert "the FCU flies on its own" in rig.daemon.text(), rig.daemon.text()[-2000:]
+    assert took < 4.0, took
+    assert w.custom_mode == (4 << 16 | 3 << 24) and w.armed and w.z > 0.5, (w.custom_mode, w.armed, w.z)
+    assert w.max_tilt < 15.0, w.max_tilt
     adopt_and_land(rig, w)
 
 

@@ -160,7 +160,19 @@ impl Fcu {
         if m == Px4Mode::AutoLand && self.mode != Px4Mode::AutoLand {
             self.before_land = Some(self.mode);
         }
+        let changed = m != self.mode;
         self.mode = m;
+        if changed {
+            self.announce();
+        }
+    }
+
+    /// PX4 sends a HEARTBEAT at once when its mode or arming changes (a
+    /// hand-over to Hold was seen by the companion 55 ms after it asked),
+    /// not only at its 1 Hz.
+    fn announce(&mut self) {
+        let hb = self.heartbeat();
+        self.outbox.push(hb);
     }
 
     /// PX4's automatic disarms: COM_DISARM_LAND (2 s on the ground after a
@@ -185,6 +197,7 @@ impl Fcu {
                 .push((t, format!("mode {} -> {}", self.mode.name(), m.name())));
             self.mode = m;
         }
+        self.announce();
     }
 
     /// A setpoint stream of at least 2 Hz has run for a second.
@@ -286,6 +299,7 @@ impl Fcu {
                         (MAV_RESULT_TEMPORARILY_REJECTED, None)
                     } else {
                         self.armed = true;
+                        self.announce();
                         self.armed_at = t;
                         self.flew = false;
                         self.ctl.reset();
@@ -297,6 +311,7 @@ impl Fcu {
                     }
                 } else if self.landed || (c.param2 - 21196.0).abs() < 0.5 {
                     self.armed = false;
+                    self.announce();
                     self.journal.push((t, "disarmed".into()));
                     (
                         MAV_RESULT_ACCEPTED,
@@ -723,6 +738,29 @@ mod tests {
             .journal
             .iter()
             .any(|(_, s)| s == "Mode AUTO.RTL not emulated"));
+    }
+
+    #[test]
+    fn like_px4_a_mode_or_arming_change_is_announced_by_a_heartbeat_at_once() {
+        let heartbeats = |f: &mut Fcu| {
+            f.outbox
+                .drain(..)
+                .filter_map(|m| match m {
+                    MavMessage::HEARTBEAT(h) => Some(h.custom_mode),
+                    _ => None,
+                })
+                .collect::<Vec<_>>()
+        };
+        let mut f = fcu();
+        f.handle(1.0, (255, 190), &set_mode(1.0, 4.0, 6.0), &still());
+        assert_eq!(heartbeats(&mut f), vec![0x0604_0000]);
+        // The same mode again: no change, no heartbeat.
+        f.handle(1.1, (255, 190), &set_mode(1.0, 4.0, 6.0), &still());
+        assert!(heartbeats(&mut f).is_empty());
+        f.handle(1.2, (255, 190), &set_mode(1.0, 4.0, 3.0), &still());
+        heartbeats(&mut f);
+        arm(&mut f, 2.0);
+        assert_eq!(heartbeats(&mut f), vec![0x0304_0000]);
     }
 
     #[test]
