@@ -448,6 +448,14 @@ impl Config {
         self.ik.initial_theta1 *= r;
     }
 
+    /// The daemon's keys checked again, after the command line changed
+    /// some: the same ranges as in a file.
+    pub fn check_daemon_keys(&self) -> Vec<Problem> {
+        let mut v = Checker::default();
+        self.check_daemon(&mut v);
+        v.problems
+    }
+
     /// Every physically impossible value (in file units, before conversion).
     fn validate(&self) -> Vec<Problem> {
         let mut v = Checker::default();
@@ -564,20 +572,36 @@ impl Config {
     /// The daemon: rates, links, limits of streamed targets, logs, signing.
     fn check_daemon(&self, v: &mut Checker) {
         let d = &self.daemon;
-        v.in_range_open_low("daemon.rate_hz", d.rate_hz, 0.0, 10_000.0);
-        v.in_range_open_low("daemon.telemetry_hz", d.telemetry_hz, 0.0, 1_000.0);
-        v.in_range_open_low("daemon.servo_rate_hz", d.servo_rate_hz, 0.0, 500.0);
-        v.positive("daemon.rate_bandwidth", d.rate_bandwidth);
-        v.positive("daemon.max_body_rate", d.max_body_rate);
-        v.positive("daemon.thrust_max", d.thrust_max);
-        v.in_range(
-            "daemon.thrust_model_factor",
-            d.thrust_model_factor,
-            0.0,
-            1.0,
-        );
-        v.positive("daemon.takeoff_speed", d.takeoff_speed);
-        v.positive("daemon.link_timeout", d.link_timeout);
+        // Keys that are MAVLink parameters too take the parameter's range:
+        // one declaration (crate::params) for the file, the command line
+        // and PARAM_SET.
+        let table = crate::params::ParamTable::new(d.trajectories.len() + 1);
+        for (key, param, x) in [
+            ("daemon.rate_hz", "LOOP_RATE_HZ", d.rate_hz),
+            ("daemon.telemetry_hz", "TEL_FCU_HZ", d.telemetry_hz),
+            ("daemon.gcs_telemetry_hz", "TEL_GCS_HZ", d.gcs_telemetry_hz),
+            ("daemon.link_timeout", "FS_LINK_TO", d.link_timeout),
+            (
+                "daemon.failsafe_action",
+                "FS_ACTION",
+                f64::from(d.failsafe_action),
+            ),
+            ("daemon.thrust_max", "THR_MAX", d.thrust_max),
+            (
+                "daemon.thrust_model_factor",
+                "THR_FACTOR",
+                d.thrust_model_factor,
+            ),
+            ("daemon.rate_bandwidth", "RATE_BW", d.rate_bandwidth),
+            ("daemon.max_body_rate", "RATE_MAX", d.max_body_rate),
+            ("daemon.takeoff_speed", "TKOFF_SPEED", d.takeoff_speed),
+            ("daemon.target_speed", "TGT_SPEED", d.target_speed),
+            ("daemon.target_accel", "TGT_ACCEL", d.target_accel),
+        ] {
+            v.parameter_range(&table, key, param, x);
+        }
+        // A rate below 1 Hz is a typo, and its period overflows timers.
+        v.in_range("daemon.servo_rate_hz", d.servo_rate_hz, 1.0, 500.0);
         v.positive("daemon.servo_baud", f64::from(d.servo_baud));
         let mut addrs = vec![("daemon.fcu".to_string(), d.fcu.clone())];
         for (i, g) in d.gcs.iter().enumerate() {
@@ -610,17 +634,10 @@ impl Config {
                 why: "needs at least one ground-station endpoint".into(),
             });
         }
-        v.in_range("daemon.gcs_stream_hz", d.gcs_stream_hz, 0.0, 1000.0);
-        v.in_range("daemon.gcs_telemetry_hz", d.gcs_telemetry_hz, 0.0, 100.0);
-        v.in_range("daemon.target_speed", d.target_speed, 0.01, 3.0);
-        v.in_range("daemon.target_accel", d.target_accel, 0.01, 10.0);
-        v.in_range(
-            "daemon.failsafe_action",
-            f64::from(d.failsafe_action),
-            0.0,
-            1.0,
-        );
-        v.in_range_open_low("daemon.tlog_max_mb", d.tlog_max_mb, 0.0, 1e6);
+        if d.gcs_stream_hz != 0.0 {
+            v.in_range("daemon.gcs_stream_hz", d.gcs_stream_hz, 0.1, 1000.0);
+        }
+        v.in_range("daemon.tlog_max_mb", d.tlog_max_mb, 0.01, 1e6);
         v.in_range("daemon.tlog_keep_mb", d.tlog_keep_mb, 0.0, 1e9);
         if d.tlog_keep_mb != 0.0 && d.tlog_keep_mb < d.tlog_max_mb {
             v.fail(
@@ -768,6 +785,16 @@ impl fmt::Display for Problem {
     }
 }
 
+/// A number as a person wrote it: 1e-20, not twenty zeros.
+fn compact(x: f64) -> String {
+    let a = x.abs();
+    if a != 0.0 && a.is_finite() && !(1e-4..1e9).contains(&a) {
+        format!("{x:e}")
+    } else {
+        format!("{x}")
+    }
+}
+
 #[derive(Default)]
 struct Checker {
     problems: Vec<Problem>,
@@ -778,7 +805,7 @@ impl Checker {
         self.problems.push(Problem {
             line: None,
             key: key.to_string(),
-            value: format!("{value}"),
+            value: compact(value),
             why,
         });
     }
@@ -802,6 +829,28 @@ impl Checker {
     fn in_range(&mut self, key: &str, x: f64, lo: f64, hi: f64) {
         if self.finite(key, x) && !(lo..=hi).contains(&x) {
             self.fail(key, x, format!("must lie in [{lo}, {hi}]"));
+        }
+    }
+    /// `x` within the range of the MAVLink parameter `param`.
+    fn parameter_range(
+        &mut self,
+        table: &crate::params::ParamTable,
+        key: &str,
+        param: &str,
+        x: f64,
+    ) {
+        let Some(d) = table.find(param).map(|i| &table.defs()[i]) else {
+            unreachable!("{param} is declared in crate::params");
+        };
+        if self.finite(key, x) && !(d.min..=d.max).contains(&x) {
+            self.fail(
+                key,
+                x,
+                format!(
+                    "must lie in [{}, {}] (the range of parameter {param})",
+                    d.min, d.max
+                ),
+            );
         }
     }
     fn in_range_open_low(&mut self, key: &str, x: f64, lo: f64, hi: f64) {
@@ -1042,6 +1091,30 @@ mod tests {
             "{err}"
         );
         assert!(with("tlog_keep_mb = 2048.0", "tlog_keep_mb = 0.0").is_ok());
+    }
+
+    #[test]
+    fn rates_and_timeouts_that_would_panic_or_mislead_are_refused_with_their_range() {
+        // Each once panicked (Duration::from_secs_f64) or was accepted.
+        for (key, bad, range) in [
+            ("rate_hz = 250.0", "rate_hz = 1e-20", "daemon.rate_hz = 1e-20: must lie in [50, 2000] (the range of parameter LOOP_RATE_HZ)"),
+            ("telemetry_hz = 250.0", "telemetry_hz = 1e-9", "daemon.telemetry_hz = 1e-9: must lie in [10, 1000] (the range of parameter TEL_FCU_HZ)"),
+            ("link_timeout = 0.5", "link_timeout = 1e30", "daemon.link_timeout = 1e30: must lie in [0.05, 10] (the range of parameter FS_LINK_TO)"),
+            ("servo_rate_hz = 50.0", "servo_rate_hz = 1e-20", "daemon.servo_rate_hz = 1e-20: must lie in [1, 500]"),
+            ("gcs_stream_hz = 20.0", "gcs_stream_hz = 1e-20", "daemon.gcs_stream_hz = 1e-20: must lie in [0.1, 1000]"),
+        ] {
+            let err = refused(key, bad);
+            assert!(err.contains(range), "{bad}: {err}");
+            assert!(err.contains("test.toml:"), "names the file and line: {err}");
+        }
+        assert!(
+            with("gcs_stream_hz = 20.0", "gcs_stream_hz = 0.0").is_ok(),
+            "0 is no limit"
+        );
+        // The file's range is the parameter's: the same declaration.
+        let t = crate::params::ParamTable::new(2);
+        let d = &t.defs()[t.find("LOOP_RATE_HZ").unwrap()];
+        assert_eq!((d.min, d.max), (50.0, 2000.0));
     }
 
     #[test]

@@ -257,3 +257,16 @@ fn the_embedded_configuration_works_outside_the_repository() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("gains/rate_mode.toml: cannot read"), "{err}");
 }
+
+#[test]
+fn run_refuses_out_of_range_rates_from_the_command_line_with_the_files_range() {
+    for (args, want) in [
+        (&["--rate", "1e-30"][..], "daemon.rate_hz = 1e-30: must lie in [50, 2000] (the range of parameter LOOP_RATE_HZ) (--rate)"),
+        (&["--telemetry-hz", "-1"][..], "daemon.telemetry_hz = -1: must lie in [10, 1000] (the range of parameter TEL_FCU_HZ) (--telemetry-hz)"),
+    ] {
+        let o = bin().arg("run").args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} started");
+        assert!(err.contains(want), "{args:?}: {err}");
+    }
+}

@@ -38,10 +38,10 @@ pub struct RunArgs {
     #[arg(long)]
     pub tick_on_telemetry: bool,
     /// Control rate (timer) instead of daemon.rate_hz.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub rate: Option<f64>,
     /// Telemetry rate asked of the FCU instead of daemon.telemetry_hz.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub telemetry_hz: Option<f64>,
     /// Log directory instead of daemon.log_dir.
     #[arg(long)]
@@ -100,15 +100,9 @@ fn apply(cfg: &mut Config, a: &RunArgs) -> Result<()> {
         d.tick = TickSource::Telemetry;
     }
     if let Some(r) = a.rate {
-        if !(r > 0.0 && r <= 10_000.0) {
-            bail!("--rate {r}: must lie in (0, 10000] Hz");
-        }
         d.rate_hz = r;
     }
     if let Some(r) = a.telemetry_hz {
-        if !(r > 0.0 && r <= 1000.0) {
-            bail!("--telemetry-hz {r}: must lie in (0, 1000] Hz");
-        }
         d.telemetry_hz = r;
     }
     if let Some(l) = &a.log_dir {
@@ -120,6 +114,15 @@ fn apply(cfg: &mut Config, a: &RunArgs) -> Result<()> {
             "attitude" => aeromanip::config::ActuationMode::Attitude,
             _ => bail!("--actuation {m:?}: expected rates or attitude"),
         };
+    }
+    // The same ranges as the configuration file's (and the parameters').
+    if let Some(p) = cfg.check_daemon_keys().first() {
+        let flag = match p.key.as_str() {
+            "daemon.rate_hz" => " (--rate)",
+            "daemon.telemetry_hz" => " (--telemetry-hz)",
+            _ => "",
+        };
+        bail!("command line: {p}{flag}");
     }
     Ok(())
 }

@@ -138,6 +138,10 @@ pub fn parse_trajectory(text: &str, origin: &str) -> Result<Trajectory, Trajecto
 
 type Invalid = (String, String);
 
+/// The longest trajectory, s: one a battery could fly many times over; a
+/// longer one is a typo (1e300 s once gave a plan of zero steps).
+const MAX_DURATION: f64 = 86_400.0;
+
 fn positive(key: &str, x: f64) -> Result<f64, Invalid> {
     if x.is_finite() && x > 0.0 {
         Ok(x)
@@ -195,6 +199,12 @@ impl OrientationSpec {
 impl TrajectoryFile {
     fn build(&self) -> Result<Trajectory, Invalid> {
         let duration = positive("duration", self.duration)?;
+        if duration > MAX_DURATION {
+            return Err((
+                "duration".into(),
+                format!("{duration} s is more than {MAX_DURATION} s (24 h)"),
+            ));
+        }
         let speed = positive("speed", self.speed)?;
         let position = match &self.position {
             PositionSpec::Helix {
@@ -321,6 +331,20 @@ mod tests {
             err,
             format!("h.toml:{line}: position.radius: -0.5 must be a finite number greater than 0")
         );
+    }
+
+    #[test]
+    fn a_duration_beyond_a_day_is_refused_not_planned_as_nothing() {
+        for bad in ["1e300", "1e15", "86401.0"] {
+            let text = HELIX.replacen("duration = 60.0", &format!("duration = {bad}"), 1);
+            let err = parse_trajectory(&text, "h.toml").unwrap_err().to_string();
+            assert!(
+                err.contains("duration:") && err.contains("more than 86400 s"),
+                "{bad}: {err}"
+            );
+        }
+        let text = HELIX.replacen("duration = 60.0", "duration = 86400.0", 1);
+        assert!(parse_trajectory(&text, "h.toml").is_ok());
     }
 
     #[test]
