@@ -9,9 +9,10 @@ use super::commands::Desk;
 use super::{CommandRequest, ParamRequest, Shared, TargetUpdate};
 use aeromanip::config::{Config, TickSource};
 use aeromanip::flight::cmd::Now;
+use aeromanip::flight::session::FcuRequest;
 use aeromanip::flight::telemetry::{self, LoopTiming};
 use aeromanip::flight::tick_clock::TickClock;
-use aeromanip::flight::{log, to_fcu, Companion, FcuView, Outbox, Tick};
+use aeromanip::flight::{log, profile, to_fcu, Companion, FcuView, Outbox, Tick};
 use aeromanip::mav::MavMessage;
 use aeromanip::supervisor::{State, Status};
 use aeromanip::trajectory::Trajectory;
@@ -103,9 +104,10 @@ pub struct Links {
 }
 
 /// Asked to stop, the loop goes on until the FCU flies on its own: an FCU
-/// in the offboard mode in the air is asked for the failsafe action's mode
-/// (hold or land) every REQUEST_AGAIN, the ground stations told, and the
-/// loop keeps flying until the FCU reports that mode or LEAVE_WAIT passes.
+/// armed in the offboard mode is asked for the mode `leave_request` names
+/// (landing on the ground or while landing, else the failsafe action's)
+/// every REQUEST_AGAIN, the ground stations told, and the loop keeps flying
+/// until the FCU leaves the offboard mode (or disarms) or LEAVE_WAIT passes.
 #[derive(Debug, Default)]
 struct Leaving {
     since: Option<f64>,
@@ -140,11 +142,9 @@ impl Leaving {
         }
         if self.asked.is_none_or(|a| now - a >= Self::REQUEST_AGAIN) {
             if self.asked.is_none() {
-                let what = if core.config().daemon.failsafe_action == 1 {
-                    "land"
-                } else {
-                    "hold"
-                };
+                let p = core.config().daemon.profile;
+                let lands = req == FcuRequest::SetMode(profile::land(p));
+                let what = if lands { "land" } else { "hold" };
                 tracing::warn!(request = ?req, "stopping in the air: asking the FCU to {what}");
                 out.say(
                     mavlink::dialects::common::MavSeverity::MAV_SEVERITY_WARNING,

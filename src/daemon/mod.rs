@@ -10,10 +10,10 @@
 //!   setpoints, servo targets, commands, streamed targets, telemetry.
 //! - the servo port: a thread, blocking serial I/O.
 //!
-//! SIGINT/SIGTERM (or the demo's stop) ask the control task to stop. In the
-//! air with the FCU in the offboard mode it first asks the FCU for the
-//! failsafe action's mode (hold or land) and flies on until the FCU reports
-//! it (3 s at most); then it stops its setpoints, holds the arm, flushes its
+//! SIGINT/SIGTERM (or the demo's stop) ask the control task to stop. With
+//! the FCU armed in the offboard mode it first asks the FCU to fly on its
+//! own (`Companion::leave_request`: hold or land) and flies on until the FCU
+//! leaves that mode (3 s at most); then it stops its setpoints, holds the arm, flushes its
 //! log and ends, and its end is the shutdown signal of every other task:
 //! the router flushes the .tlogs and saves the signing clock.
 

@@ -89,9 +89,9 @@ pub struct Companion {
     /// The FCU's failsafe parameters, checked once per connection.
     param_check: super::fcu_params::ParamCheck,
     fcu_link: bool,
-    /// An airborne FCU found with nobody in control was adopted (once per
-    /// connection and flight).
-    adopted: bool,
+    /// When an airborne FCU found with nobody in control was adopted (or
+    /// last asked to hold); None on the ground or without a link.
+    adopted: Option<f64>,
 }
 
 impl Companion {
@@ -126,7 +126,7 @@ impl Companion {
             telemetry_changed: false,
             param_check: Default::default(),
             fcu_link: false,
-            adopted: false,
+            adopted: None,
         }
     }
 
@@ -224,7 +224,7 @@ impl Companion {
     pub fn tick(&mut self, k: &Tick, v: &FcuView, st: &Status, out: &mut Outbox) {
         self.targets_housekeeping(k.now, out);
         self.check_fcu_params(k.now, v, st.fcu_link, out);
-        self.adopt_airborne(v, st, out);
+        self.adopt_airborne(k.now, v, st, out);
         let progress = Progress {
             takeoff_done: self.follow.takeoff_done(k.t),
             trajectory_done: self
@@ -300,63 +300,69 @@ impl Companion {
     /// A vehicle found in the air with nobody in control (this daemon
     /// restarted, or the FCU came back): if it is still in the offboard
     /// mode it flies a dead companion's last setpoint, so it is asked to
-    /// hold; either way the ground station is told that NAV_LAND lands it.
-    fn adopt_airborne(&mut self, v: &FcuView, st: &Status, out: &mut Outbox) {
+    /// hold, again every second until it leaves that mode (a request can be
+    /// lost); either way the ground station is told that NAV_LAND lands it.
+    fn adopt_airborne(&mut self, now: f64, v: &FcuView, st: &Status, out: &mut Outbox) {
         if !(st.fcu_link && v.armed && v.in_air) {
-            self.adopted = false;
+            self.adopted = None;
             return;
         }
-        if self.adopted || self.sup.state() != State::Idle {
+        if self.sup.state() != State::Idle {
             return;
         }
-        self.adopted = true;
-        let mode = v.mode.name();
-        if st.offboard {
-            let hold = profile::hold(self.cfg.daemon.profile);
-            tracing::warn!(
-                mode,
-                "FCU airborne in offboard with nobody in control: asking it to hold"
-            );
-            out.to_fcu
-                .push(to_fcu::request(self.fcu_system, &FcuRequest::SetMode(hold)));
-            out.say(
-                MavSeverity::MAV_SEVERITY_WARNING,
-                "FCU airborne, nobody in control: hold asked",
-            );
-        } else {
-            tracing::info!(
-                mode,
-                "FCU airborne under its own control: adopted; NAV_LAND lands it"
-            );
+        let p = self.cfg.daemon.profile;
+        let mode = profile::mode_name(p, v.custom_mode);
+        let first = self.adopted.is_none();
+        if first && !st.offboard {
+            tracing::info!(%mode, "FCU airborne under its own control: adopted; NAV_LAND lands it");
             out.say(
                 MavSeverity::MAV_SEVERITY_INFO,
                 &format!("FCU airborne in {mode}: NAV_LAND lands"),
             );
         }
+        let again = self
+            .adopted
+            .is_some_and(|a| now - a >= super::session::RETRY);
+        if st.offboard && (first || again) {
+            let hold = profile::hold(p);
+            if first {
+                tracing::warn!(%mode, "FCU airborne in offboard with nobody in control: asking it to hold");
+                out.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "FCU airborne, nobody in control: hold asked",
+                );
+            }
+            out.to_fcu
+                .push(to_fcu::request(self.fcu_system, &FcuRequest::SetMode(hold)));
+            self.adopted = Some(now);
+        } else if first {
+            self.adopted = Some(now);
+        }
     }
 
     /// What the FCU must be asked before the companion stops (SIGTERM,
-    /// SIGINT): while it is armed, not landed and in the offboard mode it
-    /// would fly our last setpoint until its offboard-loss timeout; the
-    /// configured failsafe action's mode (FS_ACTION: hold or land) instead.
-    /// None once there is nothing to ask (on the ground, or the FCU in a
-    /// mode of its own).
+    /// SIGINT): while it is armed in the offboard mode it would fly our last
+    /// setpoint until its offboard-loss timeout. On the ground (a take-off's
+    /// ground phase, the thrust ramped) and while landing: the landing mode,
+    /// which takes the thrust off and disarms; in the air the configured
+    /// failsafe action's (FS_ACTION: hold or land). None once there is
+    /// nothing to ask (disarmed, or the FCU in a mode of its own).
     pub fn leave_request(&self, v: &FcuView) -> Option<FcuRequest> {
         let fcu = FcuMode {
             armed: v.armed,
             custom_mode: v.custom_mode,
         };
-        if !v.armed || v.landed || !self.session.is_offboard(&fcu) {
+        if !v.armed || !self.session.is_offboard(&fcu) {
             return None;
         }
         let p = self.cfg.daemon.profile;
-        Some(FcuRequest::SetMode(
-            if self.cfg.daemon.failsafe_action == 1 {
-                profile::land(p)
-            } else {
-                profile::hold(p)
-            },
-        ))
+        let land =
+            v.landed || self.sup.state() == State::Landing || self.cfg.daemon.failsafe_action == 1;
+        Some(FcuRequest::SetMode(if land {
+            profile::land(p)
+        } else {
+            profile::hold(p)
+        }))
     }
 
     /// Servos at their own rate; the start pose until there is a reference.

@@ -84,18 +84,22 @@ pub fn is_offboard(p: Profile, custom_mode: u32) -> bool {
 }
 
 /// Whether the heartbeat's custom mode is the landing mode.
-/// Whether the heartbeat's custom mode is the one `req` asks for.
-pub fn is_mode(p: Profile, req: &ModeRequest, custom_mode: u32) -> bool {
-    match p {
-        Profile::Px4 => Px4Mode::from_main_sub(req.main, req.sub).custom_mode() == custom_mode,
-        Profile::Ardupilot => req.main as u32 == custom_mode,
-    }
-}
-
 pub fn is_landing(p: Profile, custom_mode: u32) -> bool {
     match p {
         Profile::Px4 => Px4Mode::from_custom_mode(custom_mode) == Px4Mode::AutoLand,
         Profile::Ardupilot => custom_mode == ardupilot::LAND,
+    }
+}
+
+/// The heartbeat's custom mode by its name, in the profile's numbering.
+pub fn mode_name(p: Profile, custom_mode: u32) -> String {
+    match p {
+        Profile::Px4 => Px4Mode::from_custom_mode(custom_mode).name().to_string(),
+        Profile::Ardupilot => match custom_mode {
+            ardupilot::LAND => "LAND".into(),
+            ardupilot::GUIDED_NOGPS => "GUIDED_NOGPS".into(),
+            m => format!("mode {m}"),
+        },
     }
 }
 

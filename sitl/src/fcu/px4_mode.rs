@@ -115,12 +115,12 @@ impl Px4Mode {
         }
     }
 
-    /// The name PX4 (and its ground stations) give the mode.
     /// Modes in which the emulated FCU holds its position.
     pub fn holds(self) -> bool {
         matches!(self, Px4Mode::Position | Px4Mode::AutoLoiter)
     }
 
+    /// The name PX4 (and its ground stations) give the mode.
     pub fn name(self) -> &'static str {
         match self {
             Px4Mode::Manual => "MANUAL",

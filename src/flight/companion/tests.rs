@@ -60,7 +60,19 @@ fn an_airborne_fcu_in_offboard_with_nobody_in_control_is_asked_to_hold_once() {
         texts(&out)
     );
     assert_eq!(c.state(), State::Idle);
-    assert!(set_modes(&tick(&mut c, &v, 1.01)).is_empty(), "asked once");
+    assert!(
+        set_modes(&tick(&mut c, &v, 1.01)).is_empty(),
+        "not every tick"
+    );
+    // Still in OFFBOARD a second later (the request lost): asked again,
+    // without a second announcement.
+    let mut later = v.clone();
+    for s in later.seen.values_mut() {
+        s.last = 2.05;
+    }
+    let out = tick(&mut c, &later, 2.05);
+    assert_eq!(set_modes(&out), vec![(4.0, 3.0)]);
+    assert!(texts(&out).is_empty(), "{:?}", texts(&out));
     // Landed and disarmed, then airborne again: a new adoption.
     tick(&mut c, &view_at(2.0, true, false, 0), 2.0);
     let v = airborne(Px4Mode::Offboard);
@@ -99,7 +111,8 @@ fn a_vehicle_on_the_ground_or_armed_only_is_not_adopted() {
 }
 
 #[test]
-fn stopping_in_the_air_asks_for_the_failsafe_actions_mode_and_on_the_ground_nothing() {
+fn stopping_asks_for_the_failsafe_actions_mode_in_the_air_and_landing_on_the_ground() {
+    use crate::config::Profile;
     use crate::flight::session::FcuRequest;
     for (action, want) in [(0, (4.0, 3.0)), (1, (4.0, 6.0))] {
         let mut cfg = Config::embedded();
@@ -109,9 +122,18 @@ fn stopping_in_the_air_asks_for_the_failsafe_actions_mode_and_on_the_ground_noth
             panic!("action {action}: nothing asked")
         };
         assert_eq!((m.main, m.sub), want, "action {action}");
-        // Already in a mode of its own, or on the ground: nothing to ask.
+        // Already in a mode of its own, or disarmed: nothing to ask.
         assert_eq!(c.leave_request(&airborne(Px4Mode::AutoLoiter)), None);
+        let disarmed = view_at(1.0, true, false, Px4Mode::Offboard.custom_mode());
+        assert_eq!(c.leave_request(&disarmed), None);
+        // Armed on the ground in OFFBOARD (the take-off's ground phase, the
+        // thrust ramped): the landing mode, which takes the thrust off.
         let ground = view_at(1.0, true, true, Px4Mode::Offboard.custom_mode());
-        assert_eq!(c.leave_request(&ground), None);
+        assert_eq!(
+            c.leave_request(&ground),
+            Some(FcuRequest::SetMode(crate::flight::profile::land(
+                Profile::Px4
+            )))
+        );
     }
 }
