@@ -669,19 +669,7 @@ impl Router {
                 })
                 .is_err(),
             MavMessage::COMMAND_INT(c) if to_us(target, false) => {
-                let long = COMMAND_LONG_DATA {
-                    param1: c.param1,
-                    param2: c.param2,
-                    param3: c.param3,
-                    param4: c.param4,
-                    param5: c.x as f32,
-                    param6: c.y as f32,
-                    param7: c.z,
-                    command: c.command,
-                    target_system: c.target_system,
-                    target_component: c.target_component,
-                    confirmation: 0,
-                };
+                let long = aeromanip::mav::command_int_as_long(c);
                 self.out
                     .commands
                     .try_send(CommandRequest {

@@ -1,8 +1,9 @@
 //! Helpers for the flight tests: a companion and FCU views made by hand.
 
 use super::fcu_view::{FcuView, Seen};
-use super::Companion;
+use super::{Companion, Outbox};
 use crate::config::Config;
+use crate::mav::MavMessage;
 use crate::trajectory::parse_trajectory;
 
 /// The embedded configuration's two trajectories.
@@ -38,4 +39,15 @@ pub fn view_at(now: f64, landed: bool, armed: bool, custom_mode: u32) -> FcuView
         );
     }
     v
+}
+
+/// The STATUSTEXTs an outbox holds for the ground stations.
+pub fn texts(out: &Outbox) -> Vec<String> {
+    out.to_gcs
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::STATUSTEXT(s) => Some(s.text.to_str().unwrap_or("").to_string()),
+            _ => None,
+        })
+        .collect()
 }

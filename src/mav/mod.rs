@@ -119,6 +119,26 @@ impl Px4Mode {
     }
 }
 
+/// A COMMAND_INT as the COMMAND_LONG it stands for: x and y (integers,
+/// scaled positions) become param5 and param6 as numbers.
+pub fn command_int_as_long(
+    c: &mavlink::dialects::common::COMMAND_INT_DATA,
+) -> mavlink::dialects::common::COMMAND_LONG_DATA {
+    mavlink::dialects::common::COMMAND_LONG_DATA {
+        param1: c.param1,
+        param2: c.param2,
+        param3: c.param3,
+        param4: c.param4,
+        param5: c.x as f32,
+        param6: c.y as f32,
+        param7: c.z,
+        command: c.command,
+        target_system: c.target_system,
+        target_component: c.target_component,
+        confirmation: 0,
+    }
+}
+
 /// A STATUSTEXT body, cut to the 50 characters the message holds.
 pub fn status_text(severity: mavlink::dialects::common::MavSeverity, text: &str) -> MavMessage {
     let mut t: String = text.chars().take(50).collect();

@@ -239,19 +239,7 @@ impl Fcu {
             }
             // PX4 takes these commands as COMMAND_INT too.
             MavMessage::COMMAND_INT(c) if ours(c.target_system, c.target_component) => {
-                let c = COMMAND_LONG_DATA {
-                    param1: c.param1,
-                    param2: c.param2,
-                    param3: c.param3,
-                    param4: c.param4,
-                    param5: c.x as f32,
-                    param6: c.y as f32,
-                    param7: c.z,
-                    command: c.command,
-                    target_system: c.target_system,
-                    target_component: c.target_component,
-                    confirmation: 0,
-                };
+                let c = aeromanip::mav::command_int_as_long(c);
                 self.reply(t, from, &c, s)
             }
             _ => vec![],

@@ -2,7 +2,7 @@
 
 use super::*;
 use crate::config::{Config, Profile};
-use crate::flight::testing::{companion, view_at};
+use crate::flight::testing::{companion, texts, view_at};
 use crate::mav::MavMessage;
 use crate::supervisor::State;
 
@@ -40,16 +40,6 @@ fn run_with(c: &mut Companion, cmd: MavCmd, p: [f32; 7], v: &FcuView) -> (Reply,
     let mut out = Outbox::default();
     let r = c.command(&long(cmd, p), &now, &mut out);
     (r, out)
-}
-
-fn texts(out: &Outbox) -> Vec<String> {
-    out.to_gcs
-        .iter()
-        .filter_map(|m| match m {
-            MavMessage::STATUSTEXT(s) => Some(s.text.to_str().unwrap_or("").to_string()),
-            _ => None,
-        })
-        .collect()
 }
 
 const P0: [f32; 7] = [0.0; 7];

@@ -1,7 +1,7 @@
 //! The companion's own reactions, tick by tick, against hand-made FCU views.
 
 use super::*;
-use crate::flight::testing::{companion, view_at};
+use crate::flight::testing::{companion, texts, view_at};
 use crate::mav::Px4Mode;
 
 fn tick(c: &mut Companion, v: &FcuView, t: f64) -> Outbox {
@@ -26,16 +26,6 @@ fn set_modes(out: &Outbox) -> Vec<(f32, f32)> {
             {
                 Some((d.param2, d.param3))
             }
-            _ => None,
-        })
-        .collect()
-}
-
-fn texts(out: &Outbox) -> Vec<String> {
-    out.to_gcs
-        .iter()
-        .filter_map(|m| match m {
-            MavMessage::STATUSTEXT(s) => Some(s.text.to_str().unwrap_or("").to_string()),
             _ => None,
         })
         .collect()
