@@ -117,7 +117,8 @@ def test_full_flight_tracks_the_helix_and_lands(rig_factory, tmp_path):
     assert summary["latency_samples"] > 50_000 and summary["mavlink_bad_datagrams"] == 0
 
 
-def test_sigkill_mid_flight_makes_the_fcu_leave_offboard_and_hold(rig_factory):
+def hovering(rig_factory):
+    """A real-time SITL and daemon, the vehicle taken off and hovering."""
     rig = rig_factory(lockstep=False)
     rig.start_sitl()
     rig.start_daemon()
@@ -125,6 +126,11 @@ def test_sigkill_mid_flight_makes_the_fcu_leave_offboard_and_hold(rig_factory):
     recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
     wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way")
     recv(gcs, "COMMAND_ACK", 60, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and m.result == M.MAV_RESULT_ACCEPTED, "hovering")
+    return rig, gcs
+
+
+def test_sigkill_mid_flight_makes_the_fcu_leave_offboard_and_hold(rig_factory):
+    rig, gcs = hovering(rig_factory)
     rig.daemon.p.send_signal(signal.SIGKILL)
     rig.daemon.p.wait(5)
     killed = time.monotonic()
@@ -149,13 +155,7 @@ def test_sigkill_mid_flight_makes_the_fcu_leave_offboard_and_hold(rig_factory):
 
 
 def test_sigterm_in_flight_hands_the_vehicle_to_the_fcus_hold_before_exiting(rig_factory, tmp_path):
-    rig = rig_factory(lockstep=False)
-    rig.start_sitl()
-    rig.start_daemon()
-    gcs = rig.connect_gcs()
-    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
-    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way")
-    recv(gcs, "COMMAND_ACK", 60, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and m.result == M.MAV_RESULT_ACCEPTED, "hovering")
+    rig, gcs = hovering(rig_factory)
     t0 = time.monotonic()
     assert rig.daemon.stop(signal.SIGTERM) == 0
     took = time.monotonic() - t0

@@ -246,8 +246,8 @@ fn request_message_sends_what_exists_after_the_ack_and_refuses_the_rest() {
     }
 }
 
-#[test]
-fn gripper_needs_the_servo_controller_and_unknown_commands_are_unsupported() {
+/// A companion on the ground whose gripper was just closed (DO_GRIPPER grab).
+fn grabbed() -> Companion {
     let mut c = companion(Config::embedded());
     let (r, _) = run(
         &mut c,
@@ -257,6 +257,12 @@ fn gripper_needs_the_servo_controller_and_unknown_commands_are_unsupported() {
         false,
     );
     assert_eq!(r.result, MavResult::MAV_RESULT_ACCEPTED);
+    c
+}
+
+#[test]
+fn gripper_needs_the_servo_controller_and_unknown_commands_are_unsupported() {
+    let mut c = grabbed();
     assert!(c.gripper_closed);
     let v = view_at(1.0, true, false, 0);
     let status = c.observe(&v, 1.0, false);
@@ -283,15 +289,7 @@ fn gripper_needs_the_servo_controller_and_unknown_commands_are_unsupported() {
 fn enumerated_parameters_that_are_not_one_of_their_values_are_denied_and_change_nothing() {
     // DO_GRIPPER's param2 NaN used to release and inf to grab;
     // DO_PAUSE_CONTINUE's param1 NaN used to resume.
-    let mut c = companion(Config::embedded());
-    let (r, _) = run(
-        &mut c,
-        MavCmd::MAV_CMD_DO_GRIPPER,
-        [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-        true,
-        false,
-    );
-    assert_eq!(r.result, MavResult::MAV_RESULT_ACCEPTED);
+    let mut c = grabbed();
     for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.5, 2.0, -1.0] {
         let (r, out) = run(
             &mut c,
