@@ -145,7 +145,7 @@ impl Leaving {
                 let p = core.config().daemon.profile;
                 let lands = req == FcuRequest::SetMode(profile::land(p));
                 let what = if lands { "land" } else { "hold" };
-                tracing::warn!(request = ?req, "stopping in the air: asking the FCU to {what}");
+                tracing::warn!(request = ?req, "stopping: asking the FCU to {what}");
                 out.say(
                     mavlink::dialects::common::MavSeverity::MAV_SEVERITY_WARNING,
                     &format!("companion stopping in flight: FCU asked to {what}"),

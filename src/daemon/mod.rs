@@ -12,10 +12,11 @@
 //!
 //! SIGINT/SIGTERM (or the demo's stop) ask the control task to stop. With
 //! the FCU armed in the offboard mode it first asks the FCU to fly on its
-//! own (`Companion::leave_request`: hold or land) and flies on until the FCU
-//! leaves that mode (3 s at most); then it stops its setpoints, holds the arm, flushes its
-//! log and ends, and its end is the shutdown signal of every other task:
-//! the router flushes the .tlogs and saves the signing clock.
+//! own (`Companion::leave_request`: hold or land) and flies on until the
+//! FCU leaves that mode (3 s at most); then it stops its setpoints, holds
+//! the arm, flushes its log and ends. Its end is the shutdown signal of
+//! every other task: the router flushes the .tlogs and saves the signing
+//! clock.
 
 pub mod commands;
 pub mod control;

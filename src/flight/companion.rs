@@ -191,10 +191,7 @@ impl Companion {
             fcu_link,
             servo_link: servo_alive,
             armed: v.armed,
-            offboard: self.session.is_offboard(&FcuMode {
-                armed: v.armed,
-                custom_mode: v.custom_mode,
-            }),
+            offboard: self.session.is_offboard(&FcuMode::of(v)),
             landed: v.landed,
             in_air: v.in_air,
         }
@@ -241,10 +238,7 @@ impl Companion {
         let m = self.measurement(v);
         self.check_impact(k, &m, st, out);
         let state = self.sup.state();
-        let fcu = FcuMode {
-            armed: v.armed,
-            custom_mode: v.custom_mode,
-        };
+        let fcu = FcuMode::of(v);
         let (stream, request) = self.session.step(k.t, state, self.sup.in_control(), &fcu);
         if let Some(r) = request {
             tracing::info!(request = ?r, "asking the FCU");
@@ -310,32 +304,31 @@ impl Companion {
         if self.sup.state() != State::Idle {
             return;
         }
-        let p = self.cfg.daemon.profile;
-        let mode = profile::mode_name(p, v.custom_mode);
         let first = self.adopted.is_none();
-        if first && !st.offboard {
-            tracing::info!(%mode, "FCU airborne under its own control: adopted; NAV_LAND lands it");
-            out.say(
-                MavSeverity::MAV_SEVERITY_INFO,
-                &format!("FCU airborne in {mode}: NAV_LAND lands"),
-            );
-        }
-        let again = self
-            .adopted
-            .is_some_and(|a| now - a >= super::session::RETRY);
-        if st.offboard && (first || again) {
-            let hold = profile::hold(p);
-            if first {
+        if first {
+            let mode = profile::mode_name(self.cfg.daemon.profile, v.custom_mode);
+            if st.offboard {
                 tracing::warn!(%mode, "FCU airborne in offboard with nobody in control: asking it to hold");
                 out.say(
                     MavSeverity::MAV_SEVERITY_WARNING,
                     "FCU airborne, nobody in control: hold asked",
                 );
+            } else {
+                tracing::info!(%mode, "FCU airborne under its own control: adopted; NAV_LAND lands it");
+                out.say(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("FCU airborne in {mode}: NAV_LAND lands"),
+                );
             }
-            out.to_fcu
-                .push(to_fcu::request(self.fcu_system, &FcuRequest::SetMode(hold)));
-            self.adopted = Some(now);
-        } else if first {
+        }
+        let due = self
+            .adopted
+            .is_none_or(|a| st.offboard && now - a >= super::session::RETRY);
+        if due {
+            if st.offboard {
+                let hold = FcuRequest::SetMode(profile::hold(self.cfg.daemon.profile));
+                out.to_fcu.push(to_fcu::request(self.fcu_system, &hold));
+            }
             self.adopted = Some(now);
         }
     }
@@ -348,11 +341,7 @@ impl Companion {
     /// failsafe action's (FS_ACTION: hold or land). None once there is
     /// nothing to ask (disarmed, or the FCU in a mode of its own).
     pub fn leave_request(&self, v: &FcuView) -> Option<FcuRequest> {
-        let fcu = FcuMode {
-            armed: v.armed,
-            custom_mode: v.custom_mode,
-        };
-        if !v.armed || !self.session.is_offboard(&fcu) {
+        if !v.armed || !self.session.is_offboard(&FcuMode::of(v)) {
             return None;
         }
         let p = self.cfg.daemon.profile;

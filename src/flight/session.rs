@@ -21,6 +21,15 @@ pub struct FcuMode {
     pub custom_mode: u32,
 }
 
+impl FcuMode {
+    pub fn of(v: &super::fcu_view::FcuView) -> Self {
+        FcuMode {
+            armed: v.armed,
+            custom_mode: v.custom_mode,
+        }
+    }
+}
+
 /// A command the session wants sent to the FCU.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FcuRequest {

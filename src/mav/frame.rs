@@ -162,15 +162,16 @@ pub struct FrameErrors {
     pub unknown_flags: u64,
 }
 
-/// The whole length of the frame starting at `b[0]` (a start byte), once
-/// enough of its header is there to tell.
-fn frame_length(b: &[u8]) -> Option<usize> {
+/// The frame starting at `b[0]` (a start byte), once enough of its header
+/// is there to tell: (header length, payload length, whole length).
+fn frame_layout(b: &[u8]) -> Option<(usize, usize, usize)> {
     let len = usize::from(*b.get(1)?);
     if b[0] == STX_V2 {
         let signed = b.get(2)? & IFLAG_SIGNED != 0;
-        Some(V2_HEADER + len + 2 + if signed { SIGNATURE_LEN } else { 0 })
+        let sig = if signed { SIGNATURE_LEN } else { 0 };
+        Some((V2_HEADER, len, V2_HEADER + len + 2 + sig))
     } else {
-        Some(V1_HEADER + len + 2)
+        Some((V1_HEADER, len, V1_HEADER + len + 2))
     }
 }
 
@@ -220,8 +221,8 @@ impl FrameSplitter {
             };
             self.errors.garbage_bytes += (start - i) as u64;
             i = start;
-            let total = match frame_length(&b[i..]) {
-                Some(n) if b.len() >= i + n => n,
+            let (hdr, len, total) = match frame_layout(&b[i..]) {
+                Some(l) if b.len() >= i + l.2 => l,
                 _ if !complete => break,
                 _ => {
                     // Cut short, or a stray start byte: counted once per
@@ -235,8 +236,6 @@ impl FrameSplitter {
                     continue;
                 }
             };
-            let hdr = if b[i] == STX_V2 { V2_HEADER } else { V1_HEADER };
-            let len = usize::from(b[i + 1]);
             let f = &b[i..i + total];
             let msgid = if f[0] == STX_V2 {
                 u32::from_le_bytes([f[7], f[8], f[9], 0])
