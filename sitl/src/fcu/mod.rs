@@ -470,6 +470,15 @@ impl Fcu {
                 }
                 None => (Vector3::zeros(), idle),
             },
+            // As PX4's land detector: on ground contact the horizontal
+            // control stops and the thrust goes to its minimum, so a
+            // drifting estimate cannot tip the vehicle over a leg.
+            Px4Mode::AutoLand if !self.landed && contacts > 0 => {
+                let level =
+                    nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), control::yaw_of(&s.r))
+                        .into_inner();
+                (self.ctl.attitude_rates(s, &level), idle)
+            }
             Px4Mode::AutoLand if !self.landed => {
                 let (r, thr) = self.ctl.position(
                     s,
