@@ -6,7 +6,7 @@
 
 use aeromanip::mav::frame::{encode_frame, FrameSplitter};
 use aeromanip::mav::routing::RouteTable;
-use aeromanip::mav::signing::{Policy, SigningKey, Verifier};
+use aeromanip::mav::signing::{Policy, ReplayTable, SigningKey, Verifier};
 use aeromanip::mav::{MavHeader, MavMessage};
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use mavlink::dialects::common::*;
@@ -42,6 +42,7 @@ fn frames(c: &mut Criterion) {
         })
     });
     let mut v = Verifier::new(Some(key.clone()), Policy::Require, None);
+    let mut replay = ReplayTable::default();
     let mut ts2 = 2_000_000u64;
     let signed: Vec<_> = (0..1024)
         .map(|_| {
@@ -54,7 +55,7 @@ fn frames(c: &mut Criterion) {
         b.iter(|| {
             i = (i + 1) % signed.len();
             // Past the first lap every frame is a replay: still the full check.
-            let _ = v.check(black_box(&signed[i]), 2_000_000);
+            let _ = v.check(black_box(&signed[i]), 2_000_000, &mut replay);
         })
     });
     let mut t = RouteTable::default();

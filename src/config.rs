@@ -143,6 +143,10 @@ pub struct GcsLink {
     /// This link's signing policy instead of `signing.gcs`.
     #[serde(default)]
     pub signing: Option<crate::mav::signing::Policy>,
+    /// Every peer of this endpoint may command the vehicle, signed or not
+    /// (warned at every start and to each new peer).
+    #[serde(default)]
+    pub insecure: bool,
 }
 
 impl GcsLink {
@@ -150,7 +154,33 @@ impl GcsLink {
         GcsLink {
             address: address.into(),
             signing: None,
+            insecure: false,
         }
+    }
+}
+
+/// Who can reach an endpoint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reach {
+    /// Bound to, or sending to, a loopback address: processes of this computer.
+    Loopback,
+    /// Anything else: a network interface, a broadcast, a radio.
+    Network,
+}
+
+/// `udpin:`/`udpout:` on a loopback address is local; everything else
+/// (a wildcard or interface address, `udpbcast:`, a serial radio) is not.
+pub fn endpoint_reach(address: &str) -> Reach {
+    let local = ["udpin:", "udpout:"].iter().any(|k| {
+        address
+            .strip_prefix(k)
+            .and_then(|a| a.parse::<std::net::SocketAddr>().ok())
+            .is_some_and(|a| a.ip().is_loopback())
+    });
+    if local {
+        Reach::Loopback
+    } else {
+        Reach::Network
     }
 }
 
@@ -197,6 +227,15 @@ pub struct SigningSettings {
     /// If not empty, only these system ids are heard on ground-station links.
     #[serde(default)]
     pub allowed_systems: Vec<u8>,
+    /// Every ground-station endpoint (and a ground station behind the FCU)
+    /// as `insecure`: unsigned peers command too.
+    #[serde(default)]
+    pub insecure: bool,
+    /// Trusted ground stations' flight commands (arm, mode, parameters,
+    /// ...) reach the FCU while the companion flies it; by default they are
+    /// refused then (the emergency stop always passes).
+    #[serde(default)]
+    pub fcu_commands_while_flying: bool,
 }
 
 impl Default for SigningSettings {
@@ -207,7 +246,15 @@ impl Default for SigningSettings {
             gcs: default_gcs_policy(),
             fcu: default_fcu_policy(),
             allowed_systems: Vec::new(),
+            insecure: false,
+            fcu_commands_while_flying: false,
         }
+    }
+}
+
+impl SigningSettings {
+    pub fn has_key(&self) -> bool {
+        self.key_file.is_some() || self.passphrase.is_some()
     }
 }
 
@@ -659,6 +706,7 @@ impl Config {
                 ),
             );
         }
+        check_exposure(v, d);
         if d.signing.key_file.is_some() && d.signing.passphrase.is_some() {
             v.problems.push(Problem {
                 line: None,
@@ -686,6 +734,32 @@ impl Config {
                 ),
             );
         }
+    }
+}
+
+/// A ground-station endpoint the network can reach needs a signing key (so
+/// that only signed peers command), unless it is declared `insecure`.
+fn check_exposure(v: &mut Checker, d: &DaemonSettings) {
+    for (i, g) in d.gcs.iter().enumerate() {
+        if g.insecure || d.signing.insecure || endpoint_reach(&g.address) == Reach::Loopback {
+            continue;
+        }
+        let why = if !d.signing.has_key() {
+            "reachable from the network and no signing key: set daemon.signing.key_file \
+             (`aeromanip keygen`) or passphrase, or insecure = true on it (then anyone who \
+             reaches it commands the vehicle)"
+        } else if g.signing.unwrap_or(d.signing.gcs) == crate::mav::signing::Policy::Off {
+            "signing = \"off\" on an endpoint the network reaches: use require or \
+             accept_unsigned (unsigned peers then only read), or insecure = true"
+        } else {
+            continue;
+        };
+        v.problems.push(Problem {
+            line: None,
+            key: format!("daemon.gcs[{i}]"),
+            value: format!("{:?}", g.address),
+            why: why.into(),
+        });
     }
 }
 
@@ -949,6 +1023,15 @@ mod tests {
         Config::from_toml_str(&EMBEDDED_PELICAN.replacen(replace, by, 1), "test.toml")
     }
 
+    fn with_all(edits: &[(&str, &str)]) -> Result<Config, ConfigError> {
+        let mut text = EMBEDDED_PELICAN.to_string();
+        for (replace, by) in edits {
+            assert!(text.contains(replace), "fixture text not found: {replace}");
+            text = text.replacen(replace, by, 1);
+        }
+        Config::from_toml_str(&text, "test.toml")
+    }
+
     /// The error a changed embedded config is refused with.
     fn refused(replace: &str, by: &str) -> String {
         match with(replace, by) {
@@ -958,22 +1041,72 @@ mod tests {
     }
 
     #[test]
+    fn an_endpoint_the_network_reaches_needs_a_key_or_an_explicit_insecure() {
+        let gcs = r#"gcs = ["udpout:127.0.0.1:14550"]"#;
+        let open = refused(
+            gcs,
+            r#"gcs = ["udpout:127.0.0.1:14550", "udpin:0.0.0.0:14560"]"#,
+        );
+        assert!(
+            open.contains("test.toml:")
+                && open.contains("daemon.gcs[1]")
+                && open.contains("0.0.0.0:14560"),
+            "{open}"
+        );
+        assert!(
+            open.contains("aeromanip keygen") && open.contains("insecure = true"),
+            "{open}"
+        );
+        let key = ("# passphrase = \"…\"", "passphrase = \"x\"");
+        // With a key it starts; unsigned peers there only read.
+        with_all(&[(gcs, r#"gcs = "udpin:0.0.0.0:14560""#), key]).unwrap();
+        let off = with_all(&[
+            (
+                gcs,
+                r#"gcs = [{ address = "udpbcast:10.0.0.255:14550", signing = "off" }]"#,
+            ),
+            key,
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(
+            off.contains("daemon.gcs[0]") && off.contains("signing = \"off\""),
+            "{off}"
+        );
+        with(
+            gcs,
+            r#"gcs = [{ address = "udpin:0.0.0.0:14560", insecure = true }]"#,
+        )
+        .unwrap();
+        with_all(&[
+            (gcs, r#"gcs = "serial:/dev/ttyUSB0:57600""#),
+            ("insecure = false", "insecure = true"),
+        ])
+        .unwrap();
+        assert_eq!(endpoint_reach("udpin:127.0.0.1:1"), Reach::Loopback);
+        assert_eq!(endpoint_reach("udpout:[::1]:1"), Reach::Loopback);
+        assert_eq!(endpoint_reach("udpin:0.0.0.0:1"), Reach::Network);
+        assert_eq!(endpoint_reach("udpbcast:127.255.255.255:1"), Reach::Network);
+        assert_eq!(endpoint_reach("serial:/dev/ttyUSB0:57600"), Reach::Network);
+    }
+
+    #[test]
     fn ground_station_links_take_an_address_a_list_or_tables() {
         let c = with(
             r#"gcs = ["udpout:127.0.0.1:14550"]"#,
-            r#"gcs = ["udpin:0.0.0.0:14560", { address = "udpout:10.0.0.2:14550", signing = "accept_unsigned" }]"#,
+            r#"gcs = ["udpin:127.0.0.1:14560", { address = "udpout:10.0.0.2:14550", insecure = true }]"#,
         )
         .unwrap();
         assert_eq!(c.daemon.gcs.len(), 2);
-        assert_eq!(c.daemon.gcs[0], GcsLink::new("udpin:0.0.0.0:14560"));
-        assert_eq!(
-            c.daemon.gcs[1].signing,
-            Some(crate::mav::signing::Policy::AcceptUnsigned)
-        );
-        let one = with(
-            r#"gcs = ["udpout:127.0.0.1:14550"]"#,
-            r#"gcs = "udpbcast:255.255.255.255:14550""#,
-        )
+        assert_eq!(c.daemon.gcs[0], GcsLink::new("udpin:127.0.0.1:14560"));
+        assert!(c.daemon.gcs[1].insecure);
+        let one = with_all(&[
+            (
+                r#"gcs = ["udpout:127.0.0.1:14550"]"#,
+                r#"gcs = "udpbcast:255.255.255.255:14550""#,
+            ),
+            ("# passphrase = \"…\"", "passphrase = \"x\""),
+        ])
         .unwrap();
         assert_eq!(
             one.daemon.gcs,

@@ -31,6 +31,10 @@ pub struct RunArgs {
     /// Don't route between the FCU and the GCS links (mavlink-router does it).
     #[arg(long)]
     pub no_forward: bool,
+    /// Let unsigned peers of every ground-station endpoint command the
+    /// vehicle (daemon.signing.insecure; warned at start and to each peer).
+    #[arg(long)]
+    pub insecure: bool,
     /// Servo serial device instead of daemon.servo_port.
     #[arg(long)]
     pub servo_port: Option<String>,
@@ -92,6 +96,9 @@ fn apply(cfg: &mut Config, a: &RunArgs) -> Result<()> {
     }
     if a.no_forward {
         d.forward = false;
+    }
+    if a.insecure {
+        d.signing.insecure = true;
     }
     if let Some(v) = &a.servo_port {
         d.servo_port = v.clone();

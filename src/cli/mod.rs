@@ -3,6 +3,7 @@
 //! flown, 2 bad input or configuration.
 
 mod daemon;
+mod keygen;
 mod kin;
 mod track;
 
@@ -57,6 +58,19 @@ pub enum Command {
     Demo(daemon::DemoArgs),
     /// The companion's MAVLink parameters with this configuration's defaults (Markdown).
     Params,
+    /// A MAVLink 2 signing key: writes the key file (0600), prints the
+    /// passphrase and how to give it to MAVProxy, QGC and pymavlink.
+    Keygen {
+        /// The key file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Use this passphrase (e.g. one the ground station has) instead of a random one.
+        #[arg(long)]
+        passphrase: Option<String>,
+        /// Replace an existing key file.
+        #[arg(long)]
+        force: bool,
+    },
 }
 
 #[derive(Debug, clap::Args)]
@@ -91,6 +105,15 @@ impl From<MethodArg> for TrackerMethod {
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    // Needs no configuration (and is how a refused one gets its key).
+    if let Command::Keygen {
+        out,
+        passphrase,
+        force,
+    } = &cli.command
+    {
+        return keygen::keygen(out, passphrase.as_deref(), *force);
+    }
     let cfg = crate::files::config(cli.config.as_deref())?;
     match cli.command {
         Command::Fk { q } => kin::fk(&cfg, q.as_deref()),
@@ -100,5 +123,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Run(a) => daemon::run(cfg, &cli.config, &a),
         Command::Demo(a) => daemon::demo(cfg, &cli.config, &a),
         Command::Params => daemon::params(cfg, &cli.config),
+        Command::Keygen { .. } => unreachable!("handled before the configuration"),
     }
 }

@@ -1,7 +1,8 @@
 //! MAVLink endpoints, the transport layer: bytes in and out, nothing parsed.
 //! - `udpin:host:port` binds and serves every peer that writes to it.
-//! - `udpout:host:port` sends to that address from an ephemeral port.
-//! - `udpbcast:host:port` like udpout, to a broadcast address.
+//! - `udpout:host:port` sends to that address from an ephemeral port
+//!   (on loopback for a loopback address) and hears only that address.
+//! - `udpbcast:host:port` like udpout, to a broadcast address; hears anyone.
 //! - `serial:/dev/ttyX:baud` is a byte stream. Two threads do its blocking
 //!   I/O; frames may span reads (the router's splitter keeps partial ones).
 //!
@@ -89,12 +90,26 @@ pub async fn open(
             (sock, Kind::UdpIn, None, format!("listening on udp {local}"))
         }
         "udpout" | "udpbcast" => {
-            let sock = UdpSocket::bind("0.0.0.0:0")
+            // A loopback destination is sent to from loopback: nothing off
+            // this computer reaches the socket.
+            let local: SocketAddr = match (target.ip().is_loopback(), target) {
+                (true, SocketAddr::V4(_)) => "127.0.0.1:0".parse()?,
+                (true, SocketAddr::V6(_)) => "[::1]:0".parse()?,
+                (false, SocketAddr::V4(_)) => "0.0.0.0:0".parse()?,
+                (false, SocketAddr::V6(_)) => "[::]:0".parse()?,
+            };
+            let sock = UdpSocket::bind(local)
                 .await
                 .context("cannot bind an ephemeral port")?;
             if kind == "udpbcast" {
                 sock.set_broadcast(true)
                     .with_context(|| format!("{addr}: cannot enable broadcast"))?;
+            } else {
+                // Connected: the kernel drops datagrams from anyone but the
+                // configured peer (a stranger is not "the ground station").
+                sock.connect(target)
+                    .await
+                    .with_context(|| format!("{addr}: cannot connect"))?;
             }
             let local = sock.local_addr()?;
             (

@@ -168,6 +168,13 @@ pub async fn start(
     } else {
         0
     };
+    let replay_file = state_dir.join("signing.replay");
+    let replay = if key.is_some() {
+        router::load_replay(&replay_file)?
+    } else {
+        Default::default()
+    };
+    warn_exposure(&cfg);
 
     let d = cfg.daemon.clone();
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
@@ -200,9 +207,17 @@ pub async fn start(
             targets: target_tx,
             params: param_tx,
         },
-        key,
-        Some(clock_file),
-        saved_clock,
+        router::Signing {
+            key,
+            clock_file: Some(clock_file),
+            saved_clock,
+            replay,
+            replay_file: Some(replay_file),
+        },
+        router::Security {
+            insecure_behind_fcu: cfg.daemon.signing.insecure,
+            fcu_commands_while_flying: cfg.daemon.signing.fcu_commands_while_flying,
+        },
         state_rx.clone(),
     );
     let router_task =
@@ -268,6 +283,23 @@ pub async fn start(
     Ok((handle, joined))
 }
 
+/// An endpoint whose unsigned peers command the vehicle: said at every start.
+fn warn_exposure(cfg: &Config) {
+    let d = &cfg.daemon;
+    for (i, g) in d.gcs.iter().enumerate() {
+        let network =
+            aeromanip::config::endpoint_reach(&g.address) == aeromanip::config::Reach::Network;
+        if network && (g.insecure || d.signing.insecure) {
+            tracing::warn!(endpoint = %format!("daemon.gcs[{i}]"), address = %g.address, "insecure: anyone who reaches this endpoint commands the vehicle, signed or not");
+        } else if network
+            && d.signing.has_key()
+            && g.signing.unwrap_or(d.signing.gcs) == aeromanip::mav::signing::Policy::AcceptUnsigned
+        {
+            tracing::info!(endpoint = %format!("daemon.gcs[{i}]"), address = %g.address, "unsigned peers of this endpoint may only read");
+        }
+    }
+}
+
 /// The FCU link and every ground-station endpoint, each with its signing
 /// rules and its .tlog.
 async fn open_links(
@@ -309,6 +341,13 @@ async fn open_links(
             None
         };
         let mut link = router::Link::new(&name, opened, is_fcu, i as u8, verifier, tlog);
+        if !is_fcu {
+            let g = &d.gcs[i - 1];
+            link.set_exposure(
+                aeromanip::config::endpoint_reach(&addr),
+                g.insecure || d.signing.insecure,
+            );
+        }
         if is_fcu {
             // Ground stations behind the FCU get the ground-station rules.
             link.set_remote(Verifier::new(key.clone(), d.signing.gcs, allowed.clone()));

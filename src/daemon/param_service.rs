@@ -20,6 +20,17 @@ use tokio::sync::{mpsc, watch};
 
 /// Gap between PARAM_VALUEs of a list, so a radio link keeps up.
 const LIST_PACING: Duration = Duration::from_millis(2);
+/// Lists sent at once (round robin); more requesters are refused.
+const MAX_LISTINGS: usize = 8;
+/// A requester's next list no sooner than this after its last one began:
+/// a flood of requests is not a flood of answers.
+const LIST_AGAIN_AFTER: Duration = Duration::from_secs(2);
+
+/// A PARAM_REQUEST_LIST being answered: who asked, and the next index.
+struct Listing {
+    to: (u8, u8),
+    next: usize,
+}
 
 /// Replace `path` with `bytes` so that a crash at any moment leaves either
 /// the old file or the new one, never a mix.
@@ -157,18 +168,47 @@ impl ParamService {
         mut stop: watch::Receiver<bool>,
     ) {
         tracing::info!(parameters = self.table.len(), file = %self.path.display(), changed = self.values.len(), "parameters ready");
+        // Lists go out between the other requests, paced, so a flood of
+        // PARAM_REQUEST_LIST neither delays a PARAM_SET nor multiplies.
+        let mut listings: std::collections::VecDeque<Listing> = Default::default();
+        let mut pace = tokio::time::interval(LIST_PACING);
+        pace.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut coalesced = 0u64;
+        let mut listed: std::collections::HashMap<(u8, u8), std::time::Instant> =
+            Default::default();
+        let mut warn = aeromanip::mav::throttle::Throttle::new(5.0);
+        let epoch = std::time::Instant::now();
         loop {
             let super::ParamRequest { msg, from, done } = tokio::select! {
                 Some(m) = rx.recv() => m,
+                _ = pace.tick(), if !listings.is_empty() => {
+                    if let Some(mut l) = listings.pop_front() {
+                        let _ = self.to_gcs.send(self.value_msg(l.next)).await;
+                        l.next += 1;
+                        if l.next < self.table.len() {
+                            listings.push_back(l);
+                        }
+                    }
+                    continue;
+                }
                 _ = stop.changed() => break,
                 else => break,
             };
             match msg {
                 MavMessage::PARAM_REQUEST_LIST(_) => {
-                    tracing::info!(from = ?from, count = self.table.len(), "parameter list requested");
-                    for i in 0..self.table.len() {
-                        let _ = self.to_gcs.send(self.value_msg(i)).await;
-                        tokio::time::sleep(LIST_PACING).await;
+                    listed.retain(|_, t| t.elapsed() < LIST_AGAIN_AFTER);
+                    if listed.contains_key(&from) || listings.iter().any(|l| l.to == from) {
+                        // Being sent to it, or just sent: the repeat adds nothing.
+                        coalesced += 1;
+                        tracing::debug!(from = ?from, coalesced, "parameter list requested again while sending it");
+                    } else if listings.len() >= MAX_LISTINGS {
+                        if let Some(held) = warn.allow("lists", epoch.elapsed().as_secs_f64()) {
+                            tracing::warn!(from = ?from, sending = listings.len(), held_back = held, "parameter list refused: too many being sent");
+                        }
+                    } else {
+                        tracing::info!(from = ?from, count = self.table.len(), "parameter list requested");
+                        listed.insert(from, std::time::Instant::now());
+                        listings.push_back(Listing { to: from, next: 0 });
                     }
                 }
                 MavMessage::PARAM_REQUEST_READ(r) => {

@@ -9,10 +9,16 @@ use super::control::Snapshot;
 use super::link::{Inbound, Kind, Opened, SERIAL_PEER};
 use super::tlog::Tlog;
 use super::{CommandRequest, Shared, TargetUpdate};
+use aeromanip::config::Reach;
 use aeromanip::flight::to_fcu;
 use aeromanip::mav::frame::{encode_frame, FrameSplitter, RawFrame};
+use aeromanip::mav::gcs_policy::{self, Refusal, Sender};
+use aeromanip::mav::peers::{Admission, PeerTable};
 use aeromanip::mav::routing::RouteTable;
-use aeromanip::mav::signing::{timestamp_from_unix_us, Policy, SigningClock, SigningKey, Verifier};
+use aeromanip::mav::signing::{
+    timestamp_from_unix_us, Policy, ReplayTable, SigningClock, SigningKey, Verifier,
+};
+use aeromanip::mav::throttle::Throttle;
 use aeromanip::mav::{MavHeader, MavMessage, COMPANION_COMPONENT};
 use mavlink::dialects::common::*;
 use mavlink::{Message, MessageData};
@@ -30,6 +36,8 @@ pub type Port = (usize, SocketAddr);
 const MAX_PEERS: usize = 32;
 /// A udpin peer silent this long is forgotten.
 const PEER_TIMEOUT: Duration = Duration::from_secs(10);
+/// One warning line (and STATUSTEXT) per reason this often, s.
+const WARN_EVERY: f64 = 5.0;
 /// The signing clock is saved this often; a restart adds as much.
 const CLOCK_SAVE_EVERY: Duration = Duration::from_secs(10);
 /// FCU streams that run at control rate and are thinned toward ground stations.
@@ -59,18 +67,16 @@ struct Origin {
     remote: bool,
     /// Verified-signed on a link that signs.
     verified: bool,
+    /// May command (docs/security.md): verified, or on a loopback or
+    /// insecure endpoint.
+    trusted: bool,
 }
 
-/// The message id if `m` is a ground station's SET_MESSAGE_INTERVAL for one
-/// of the control streams.
-fn slows_our_streams(m: &MavMessage) -> Option<u32> {
-    let (command, p1) = match m {
-        MavMessage::COMMAND_LONG(c) => (c.command, c.param1),
-        MavMessage::COMMAND_INT(c) => (c.command, c.param1),
-        _ => return None,
-    };
-    let id = p1 as u32;
-    (command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL && p1 >= 0.0 && ours(id)).then_some(id)
+/// What the checks found out about a frame's sender.
+struct Checked {
+    remote: bool,
+    verified: bool,
+    trusted: bool,
 }
 
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
@@ -87,13 +93,22 @@ pub struct LinkStats {
     pub thinned: u64,
     /// The vehicle's own frames arriving on a ground-station link.
     pub looped: u64,
+    /// Refused by the ground-station policy (read-only peer, companion
+    /// flying, a control stream).
+    pub refused: u64,
+    /// Over a peer's rate, or no room for a new peer.
+    pub flood: u64,
 }
 
 pub struct Link {
     pub name: String,
     pub opened: Opened,
     pub is_fcu: bool,
-    peers: Vec<(SocketAddr, Instant)>,
+    peers: PeerTable<SocketAddr>,
+    /// Loopback endpoints' peers are this computer's processes.
+    reach: Reach,
+    /// Every peer may command (the config's explicit opt-out).
+    insecure: bool,
     splitter: FrameSplitter,
     verifier: Verifier,
     /// The FCU link's check of ground stations behind the FCU (the
@@ -117,7 +132,9 @@ impl Link {
             name: name.into(),
             opened,
             is_fcu,
-            peers: Vec::new(),
+            peers: PeerTable::new(MAX_PEERS, PEER_TIMEOUT.as_secs_f64()),
+            reach: Reach::Network,
+            insecure: false,
             splitter: FrameSplitter::default(),
             verifier,
             remote: None,
@@ -144,9 +161,15 @@ impl Link {
         self.remote = Some(v);
     }
 
+    /// Who can reach the endpoint, and whether its unsigned peers command.
+    pub fn set_exposure(&mut self, reach: Reach, insecure: bool) {
+        self.reach = reach;
+        self.insecure = insecure;
+    }
+
     fn ports(&self, i: usize) -> Vec<Port> {
         match self.opened.kind {
-            Kind::UdpIn => self.peers.iter().map(|(a, _)| (i, *a)).collect(),
+            Kind::UdpIn => self.peers.addrs().map(|a| (i, *a)).collect(),
             Kind::UdpOut => self.opened.fixed.map(|a| (i, a)).into_iter().collect(),
             Kind::Serial => vec![(i, SERIAL_PEER)],
         }
@@ -192,6 +215,21 @@ pub struct Router {
     /// When a ground station's heartbeat last came through the FCU link.
     gcs_behind_fcu: Option<Instant>,
     started: Instant,
+    /// Every link's signed streams: one table, saved to `replay_file`.
+    replay: ReplayTable,
+    replay_file: Option<PathBuf>,
+    replay_saving: Arc<std::sync::Mutex<()>>,
+    warn: Throttle,
+    policy: Security,
+}
+
+/// The ground-station policy's settings (docs/security.md).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Security {
+    /// A ground station behind the FCU commands unsigned too.
+    pub insecure_behind_fcu: bool,
+    /// Trusted flight commands reach the FCU while the companion flies.
+    pub fcu_commands_while_flying: bool,
 }
 
 fn unix_us() -> u64 {
@@ -199,6 +237,22 @@ fn unix_us() -> u64 {
         .duration_since(UNIX_EPOCH)
         .map(|d| d.as_micros() as u64)
         .unwrap_or(0)
+}
+
+/// The saved replay table, if any; a damaged file refuses the start.
+pub fn load_replay(path: &std::path::Path) -> anyhow::Result<ReplayTable> {
+    match std::fs::read_to_string(path) {
+        Ok(t) => ReplayTable::parse(&t).map_err(|e| {
+            anyhow::anyhow!(
+                "{}:{}: signing replay table is damaged: {} (remove it; replays within 60 s are then accepted once)",
+                path.display(),
+                e.line,
+                e.why
+            )
+        }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(ReplayTable::default()),
+        Err(e) => Err(anyhow::anyhow!("{}: {e}", path.display())),
+    }
 }
 
 /// The saved signing clock, if any; a damaged file refuses the start.
@@ -216,6 +270,15 @@ pub fn load_clock(path: &std::path::Path) -> anyhow::Result<u64> {
     }
 }
 
+/// The key and what signing keeps across runs.
+pub struct Signing {
+    pub key: Option<SigningKey>,
+    pub clock_file: Option<PathBuf>,
+    pub saved_clock: u64,
+    pub replay: ReplayTable,
+    pub replay_file: Option<PathBuf>,
+}
+
 impl Router {
     #[allow(clippy::too_many_arguments)]
     pub fn new(
@@ -225,11 +288,17 @@ impl Router {
         forward: bool,
         stream_hz: f64,
         out: Channels,
-        key: Option<SigningKey>,
-        clock_file: Option<PathBuf>,
-        saved_clock: u64,
+        signing: Signing,
+        policy: Security,
         state: watch::Receiver<Snapshot>,
     ) -> Self {
+        let Signing {
+            key,
+            clock_file,
+            saved_clock,
+            replay,
+            replay_file,
+        } = signing;
         Router {
             links,
             table: RouteTable::default(),
@@ -247,6 +316,11 @@ impl Router {
             state,
             gcs_behind_fcu: None,
             started: Instant::now(),
+            replay,
+            replay_file,
+            replay_saving: Arc::default(),
+            warn: Throttle::new(WARN_EVERY),
+            policy,
         }
     }
 
@@ -292,6 +366,14 @@ impl Router {
         let mut second = tokio::time::interval(Duration::from_secs(1));
         let mut last_save = Instant::now();
         self.save_clock(true);
+        for i in 0..self.links.len() {
+            // udpin peers are told as they arrive (admit_peer).
+            if self.links[i].insecure && self.links[i].opened.kind != Kind::UdpIn {
+                let text = format!("{}: insecure, any peer commands", self.links[i].name);
+                let m = aeromanip::mav::status_text(MavSeverity::MAV_SEVERITY_WARNING, &text);
+                self.send_own_to_gcs(&m).await;
+            }
+        }
         loop {
             tokio::select! {
                 Some(m) = inbound.recv() => self.on_inbound(m).await,
@@ -302,6 +384,7 @@ impl Router {
                 }
                 Some(m) = to_gcs.recv() => self.send_own_to_gcs(&m).await,
                 _ = second.tick() => {
+                    self.save_replay(false);
                     self.heartbeat().await;
                     self.link_stats().await;
                     self.expire_peers();
@@ -319,6 +402,7 @@ impl Router {
             }
         }
         self.save_clock(true);
+        self.save_replay(true);
         for l in &mut self.links {
             if let Some(t) = &mut l.tlog {
                 let _ = t.flush();
@@ -335,6 +419,8 @@ impl Router {
                 dropped = l.stats.dropped,
                 thinned = l.stats.thinned,
                 looped = l.stats.looped,
+                refused = l.stats.refused,
+                flood = l.stats.flood,
                 "link closed"
             );
         }
@@ -362,6 +448,37 @@ impl Router {
         }
     }
 
+    /// The replay table, when it changed: off the router once a second,
+    /// in place at the end.
+    fn save_replay(&mut self, blocking: bool) {
+        let Some(path) = self.replay_file.clone() else {
+            return;
+        };
+        // One write at a time (they share a temporary file): a second
+        // that finds the last one still going waits for the next.
+        if !self.replay.dirty || (!blocking && self.replay_saving.try_lock().is_err()) {
+            return;
+        }
+        let text = self.replay.render();
+        let lock = self.replay_saving.clone();
+        let write = move || {
+            let _one = lock.lock();
+            if let Err(e) = super::param_service::write_atomically(&path, text.as_bytes()) {
+                tracing::warn!(file = %path.display(), error = %e, "cannot save the signing replay table");
+            }
+        };
+        if blocking {
+            write();
+        } else {
+            tokio::task::spawn_blocking(write);
+        }
+    }
+
+    /// A warning line, at most one per reason every WARN_EVERY seconds.
+    fn warn_once(&mut self, reason: &'static str) -> Option<u64> {
+        self.warn.allow(reason, self.shared.now())
+    }
+
     async fn on_inbound(&mut self, m: Inbound) {
         let now = Instant::now();
         let arrived = self.shared.now();
@@ -380,119 +497,156 @@ impl Router {
         let us = unix_us();
         let sign_now = timestamp_from_unix_us(us);
         let port = self.links[li].port_of(li, m.peer);
-        let mut known_peer = false;
         for f in frames {
-            let l = &mut self.links[li];
-            if let Err(why) = l.verifier.check(&f, sign_now) {
-                let c = l.verifier.counts;
-                // The first of each kind is worth a line; the counts tell the rest.
-                if c.rejected() + c.not_allowed <= 3 {
-                    tracing::warn!(link = %l.name, system = f.system_id(), component = f.component_id(), msg = f.message_id(), ?why, "frame dropped");
-                }
+            let Some(c) = self.check(li, &f, sign_now) else {
                 continue;
-            }
-            let is_fcu = l.is_fcu;
-            let (sys, comp) = (f.system_id(), f.component_id());
-            let own = *self.own_sys.lock().unwrap();
-            let own_known = self.shared.view.lock().unwrap().system_id.is_some();
-            // Another system on the FCU link is a ground station behind the
-            // FCU (PX4 forwarding a radio): it is checked like one.
-            let remote = is_fcu && own_known && sys != own;
-            if remote {
-                let l = &mut self.links[li];
-                if let Some(v) = &mut l.remote {
-                    if let Err(why) = v.check(&f, sign_now) {
-                        if v.counts.rejected() + v.counts.not_allowed <= 3 {
-                            tracing::warn!(link = %l.name, system = sys, component = comp, msg = f.message_id(), ?why, "frame from behind the FCU dropped");
-                        }
-                        continue;
-                    }
-                }
-            }
-            if !is_fcu
-                && sys == own
-                && (comp == COMPANION_COMPONENT || self.heard_on_fcu_link(own, comp))
-            {
-                // Our own vehicle's frames coming back on a ground-station
-                // link: a loop (or a spoofer). Never forwarded, never learnt.
-                let l = &mut self.links[li];
-                l.stats.looped += 1;
-                if l.stats.looped == 1 {
-                    tracing::warn!(link = %l.name, system = sys, component = comp, "vehicle frames arrive on a ground-station link (a loop?): dropped");
-                }
-                continue;
-            }
-            // Only a peer that passed the checks is served.
-            if !known_peer && !self.admit_peer(li, m.peer, now) {
+            };
+            // Only a peer that passed the checks is served, and at its rate.
+            if !self.admit_peer(li, m.peer, c.verified, arrived).await {
                 return;
             }
-            known_peer = true;
-            let policy = match (&self.links[li].remote, remote) {
-                (Some(v), true) => v.policy(),
-                _ => self.links[li].verifier.policy(),
-            };
-            let verified = f.is_signed() && policy.signs();
-            let f = if f.is_signed() { f.stripped() } else { f };
             let l = &mut self.links[li];
-            l.stats.rx += 1;
-            let msg = match f.decode() {
-                Ok(m) => m,
-                Err(_) => {
-                    l.stats.parse_errors += 1;
-                    continue;
+            // The FCU streams at control rate: only ground stations are held to one.
+            if !l.is_fcu && l.opened.kind == Kind::UdpIn && !l.peers.take(&m.peer, arrived) {
+                l.stats.flood += 1;
+                if let Some(held) = self.warn_once("peer over its rate") {
+                    tracing::warn!(link = %self.links[li].name, peer = %m.peer, held_back = held, "peer over its rate: frames dropped");
                 }
-            };
-            let setup_signing = matches!(msg, MavMessage::SETUP_SIGNING(_));
-            if let (Some(t), false) = (&mut l.tlog, setup_signing) {
-                // SETUP_SIGNING carries a secret key: never written down.
-                let _ = t.write(us, &f.bytes);
-            }
-            // The vehicle's own frames only: a forwarded heartbeat of another
-            // system must not become "the FCU".
-            if is_fcu && !remote {
-                self.observe_fcu(&f, &msg, arrived);
-            }
-            let own = self.own();
-            if is_fcu && !remote && self.shared.view.lock().unwrap().system_id.is_some() {
-                // The vehicle lives on the FCU link only, whatever was
-                // heard elsewhere before its first heartbeat.
-                self.table.claim(sys, comp, port);
-            } else if !(sys == own && comp == COMPANION_COMPONENT) {
-                self.table.learn(sys, comp, port);
-            }
-            let target = match (msg.target_system_id(), msg.target_component_id()) {
-                (Some(s), c) => Some((s, c.unwrap_or(0))),
-                (None, _) => None,
-            };
-            let only_ours = target == Some((own, COMPANION_COMPONENT));
-            if let (true, MavMessage::HEARTBEAT(h)) = (remote, &msg) {
-                if h.mavtype == MavType::MAV_TYPE_GCS {
-                    // PX4 forwarding a telemetry radio to its companion port.
-                    if self.gcs_behind_fcu.is_none() {
-                        tracing::info!(
-                            system = sys,
-                            component = comp,
-                            "a ground station is heard through the FCU link: serving it there too"
-                        );
-                    }
-                    self.gcs_behind_fcu = Some(now);
-                }
-            }
-            // The vehicle's own messages are not requests to us.
-            if !is_fcu || remote {
-                self.serve(&msg, target, (sys, comp), li).await;
-            }
-            if !self.forward || only_ours || setup_signing {
                 continue;
             }
             let from = Origin {
                 link: li,
                 port,
-                remote,
-                verified,
+                remote: c.remote,
+                verified: c.verified,
+                trusted: c.trusted,
             };
-            self.forward(&from, &f, &msg, target, now).await;
+            self.take_frame(&from, f, us, arrived, now).await;
         }
+    }
+
+    /// Signing, the allow-list and loops: whether a frame may be taken in,
+    /// and how far its sender is trusted.
+    fn check(&mut self, li: usize, f: &RawFrame, sign_now: u64) -> Option<Checked> {
+        let (sys, comp) = (f.system_id(), f.component_id());
+        let own = self.own();
+        let own_known = self.shared.view.lock().unwrap().system_id.is_some();
+        let l = &mut self.links[li];
+        // Another system on the FCU link is a ground station behind the
+        // FCU (PX4 forwarding a radio): it is checked like one.
+        let remote = l.is_fcu && own_known && sys != own;
+        let verifier = match (&mut l.remote, remote) {
+            (Some(v), true) => v,
+            _ => &mut l.verifier,
+        };
+        if let Err(why) = verifier.check(f, sign_now, &mut self.replay) {
+            let name = l.name.clone();
+            match (self.warn_once("frame dropped"), remote) {
+                (Some(held), false) => {
+                    tracing::warn!(link = %name, system = sys, component = comp, msg = f.message_id(), ?why, held_back = held, "frame dropped")
+                }
+                (Some(held), true) => {
+                    tracing::warn!(link = %name, system = sys, component = comp, msg = f.message_id(), ?why, held_back = held, "frame from behind the FCU dropped")
+                }
+                (None, _) => {}
+            }
+            return None;
+        }
+        let verified = f.is_signed() && verifier.policy().signs();
+        let l = &self.links[li];
+        if !l.is_fcu
+            && sys == own
+            && (comp == COMPANION_COMPONENT || self.heard_on_fcu_link(own, comp))
+        {
+            // Our own vehicle's frames coming back on a ground-station
+            // link: a loop (or a spoofer). Never forwarded, never learnt.
+            let l = &mut self.links[li];
+            l.stats.looped += 1;
+            if l.stats.looped == 1 {
+                tracing::warn!(link = %l.name, system = sys, component = comp, "vehicle frames arrive on a ground-station link (a loop?): dropped");
+            }
+            return None;
+        }
+        let trusted = verified
+            || if remote {
+                self.policy.insecure_behind_fcu
+            } else {
+                l.insecure || l.reach == Reach::Loopback
+            };
+        Some(Checked {
+            remote,
+            verified,
+            trusted,
+        })
+    }
+
+    /// A checked frame: logged, into the FCU view, to the companion's
+    /// services, and on to the other links.
+    async fn take_frame(
+        &mut self,
+        from: &Origin,
+        f: RawFrame,
+        us: u64,
+        arrived: f64,
+        now: Instant,
+    ) {
+        let (li, remote) = (from.link, from.remote);
+        let (sys, comp) = (f.system_id(), f.component_id());
+        let f = if f.is_signed() { f.stripped() } else { f };
+        let l = &mut self.links[li];
+        let is_fcu = l.is_fcu;
+        l.stats.rx += 1;
+        let msg = match f.decode() {
+            Ok(m) => m,
+            Err(_) => {
+                l.stats.parse_errors += 1;
+                return;
+            }
+        };
+        let setup_signing = matches!(msg, MavMessage::SETUP_SIGNING(_));
+        if let (Some(t), false) = (&mut l.tlog, setup_signing) {
+            // SETUP_SIGNING carries a secret key: never written down.
+            let _ = t.write(us, &f.bytes);
+        }
+        // The vehicle's own frames only: a forwarded heartbeat of another
+        // system must not become "the FCU".
+        if is_fcu && !remote {
+            self.observe_fcu(&f, &msg, arrived);
+        }
+        let own = self.own();
+        if is_fcu && !remote && self.shared.view.lock().unwrap().system_id.is_some() {
+            // The vehicle lives on the FCU link only, whatever was
+            // heard elsewhere before its first heartbeat.
+            self.table.claim(sys, comp, from.port);
+        } else if !(sys == own && comp == COMPANION_COMPONENT) {
+            self.table.learn(sys, comp, from.port);
+        }
+        let target = match (msg.target_system_id(), msg.target_component_id()) {
+            (Some(s), c) => Some((s, c.unwrap_or(0))),
+            (None, _) => None,
+        };
+        let only_ours = target == Some((own, COMPANION_COMPONENT));
+        if let (true, MavMessage::HEARTBEAT(h)) = (remote, &msg) {
+            if h.mavtype == MavType::MAV_TYPE_GCS {
+                // PX4 forwarding a telemetry radio to its companion port.
+                if self.gcs_behind_fcu.is_none() {
+                    tracing::info!(
+                        system = sys,
+                        component = comp,
+                        "a ground station is heard through the FCU link: serving it there too"
+                    );
+                }
+                self.gcs_behind_fcu = Some(now);
+            }
+        }
+        // The vehicle's own messages are not requests to us.
+        if !is_fcu || remote {
+            self.serve(&msg, target, (sys, comp), from).await;
+        }
+        if !self.forward || only_ours || setup_signing {
+            return;
+        }
+        self.forward(from, &f, &msg, target, now).await;
     }
 
     /// A frame of the vehicle's own on the FCU link, into the FCU view;
@@ -525,13 +679,6 @@ impl Router {
     ) {
         let li = from.link;
         let is_fcu = self.links[li].is_fcu;
-        if !is_fcu {
-            if let Some(id) = slows_our_streams(msg) {
-                self.refuse_interval(id, (f.system_id(), f.component_id()))
-                    .await;
-                return;
-            }
-        }
         if is_fcu && target.is_none_or(|(s, _)| s == 0) && self.thinned(f.message_id(), now) {
             self.links[li].stats.thinned += 1;
             return;
@@ -550,6 +697,25 @@ impl Router {
             dests.retain(|(lj, _)| self.links[*lj].verifier.policy() != Policy::Require);
             self.links[li].stats.dropped += (before - dests.len()) as u64;
         }
+        if !is_fcu && dests.iter().any(|(lj, _)| self.links[*lj].is_fcu) {
+            let flying = self.state.borrow().state.streams();
+            let sender = Sender {
+                trusted: from.trusted,
+            };
+            let verdict = gcs_policy::to_fcu(
+                msg,
+                sender,
+                flying,
+                self.policy.fcu_commands_while_flying,
+                ours,
+            );
+            if let Err(why) = verdict {
+                dests.retain(|(lj, _)| !self.links[*lj].is_fcu);
+                self.links[li].stats.refused += 1;
+                self.refuse(msg, why, (f.system_id(), f.component_id()))
+                    .await;
+            }
+        }
         self.send(&dests, f).await;
     }
 
@@ -563,50 +729,64 @@ impl Router {
     }
 
     /// Remember a udpin peer (after its first good frame); false when the
-    /// link already serves as many as it may.
-    fn admit_peer(&mut self, li: usize, peer: SocketAddr, now: Instant) -> bool {
+    /// link has no room for it. A signed newcomer may take an unsigned
+    /// peer's place; a silent peer's place goes to anyone.
+    async fn admit_peer(&mut self, li: usize, peer: SocketAddr, signed: bool, now: f64) -> bool {
         let l = &mut self.links[li];
         if l.opened.kind != Kind::UdpIn {
             return true;
         }
-        if let Some(p) = l.peers.iter_mut().find(|(a, _)| *a == peer) {
-            p.1 = now;
-            return true;
+        match l.peers.admit(&peer, signed, now) {
+            Admission::Known => return true,
+            Admission::Full => {
+                l.stats.flood += 1;
+                if let Some(held) = self.warn_once("no room for a peer") {
+                    tracing::warn!(link = %self.links[li].name, peer = %peer, signed, held_back = held, "no room for a new peer: dropped");
+                }
+                return false;
+            }
+            Admission::Evicted(old) => {
+                tracing::info!(link = %l.name, peer = %peer, evicted = %old, signed, "new peer, in an older one's place");
+                self.table.forget_port((li, old));
+            }
+            Admission::New => tracing::info!(link = %l.name, peer = %peer, signed, "new peer"),
         }
-        if l.peers.len() >= MAX_PEERS {
-            l.stats.dropped += 1;
-            return false;
+        if self.links[li].insecure {
+            let text = format!("{}: insecure, any peer commands", self.links[li].name);
+            tracing::warn!(link = %self.links[li].name, "insecure endpoint: a new peer may command the vehicle unsigned");
+            let m = aeromanip::mav::status_text(MavSeverity::MAV_SEVERITY_WARNING, &text);
+            self.send_own_to_gcs(&m).await;
         }
-        tracing::info!(link = %l.name, peer = %peer, "new peer");
-        l.peers.push((peer, now));
         true
     }
 
-    /// A ground station asked the FCU to change a stream the control loop
-    /// runs on: answered here, not forwarded.
-    async fn refuse_interval(&mut self, id: u32, to: (u8, u8)) {
-        tracing::warn!(message = id, from = ?to, "SET_MESSAGE_INTERVAL for a control stream refused");
-        self.refuse(
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            to,
-            &format!("message {id}: the companion sets its rate"),
-        )
-        .await;
-    }
-
-    /// A command the router answers itself: DENIED, and why in a STATUSTEXT.
-    async fn refuse(&mut self, command: MavCmd, to: (u8, u8), why: &str) {
-        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-            command,
-            result: MavResult::MAV_RESULT_DENIED,
-            progress: 0,
-            result_param2: 0,
-            target_system: to.0,
-            target_component: to.1,
-        });
-        self.send_own_to_gcs(&ack).await;
-        let text = aeromanip::mav::status_text(MavSeverity::MAV_SEVERITY_WARNING, why);
-        self.send_own_to_gcs(&text).await;
+    /// A ground station's message the policy stops: a command is answered
+    /// DENIED; the reason goes out in a STATUSTEXT and a log line, each at
+    /// most once per reason every WARN_EVERY seconds.
+    async fn refuse(&mut self, msg: &MavMessage, why: Refusal, to: (u8, u8)) {
+        let command = match msg {
+            MavMessage::COMMAND_LONG(c) => Some(c.command),
+            MavMessage::COMMAND_INT(c) => Some(c.command),
+            _ => None,
+        };
+        if let Some(command) = command {
+            let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command,
+                result: MavResult::MAV_RESULT_DENIED,
+                progress: 0,
+                result_param2: 0,
+                target_system: to.0,
+                target_component: to.1,
+            });
+            self.send_own_to_gcs(&ack).await;
+        }
+        let what = gcs_policy::what(msg);
+        if let Some(held) = self.warn_once(why.reason()) {
+            tracing::warn!(from = ?to, message = %what, reason = why.reason(), held_back = held, "ground-station message refused");
+            let text =
+                aeromanip::mav::status_text(MavSeverity::MAV_SEVERITY_WARNING, &why.text(&what));
+            self.send_own_to_gcs(&text).await;
+        }
     }
 
     fn thinned(&mut self, id: u32, now: Instant) -> bool {
@@ -631,8 +811,9 @@ impl Router {
         msg: &MavMessage,
         target: Option<(u8, u8)>,
         from: (u8, u8),
-        li: usize,
+        origin: &Origin,
     ) {
+        let li = origin.link;
         let own = self.own();
         let to_us = |t: Option<(u8, u8)>, all_ok: bool| match t {
             Some((s, c)) => {
@@ -650,12 +831,27 @@ impl Router {
         if let Some((MavCmd::MAV_CMD_REQUEST_MESSAGE, id)) = request {
             let sent_there = id.fract() == 0.0 && TOWARD_FCU.contains(&(id as u32));
             if to_us(target, false) && self.links[li].is_fcu && !sent_there {
-                tracing::warn!(message = id, from = ?from, "REQUEST_MESSAGE for telemetry from behind the FCU refused");
-                let why = format!("message {id}: telemetry goes to GCS links only");
-                self.refuse(MavCmd::MAV_CMD_REQUEST_MESSAGE, from, &why)
-                    .await;
+                self.refuse(msg, Refusal::NotThatWay(id), from).await;
                 return;
             }
+        }
+        let for_us = match msg {
+            MavMessage::COMMAND_LONG(_)
+            | MavMessage::COMMAND_INT(_)
+            | MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)
+            | MavMessage::SET_ATTITUDE_TARGET(_) => to_us(target, false),
+            MavMessage::PARAM_REQUEST_LIST(_)
+            | MavMessage::PARAM_REQUEST_READ(_)
+            | MavMessage::PARAM_SET(_) => to_us(target, true),
+            _ => false,
+        };
+        let sender = Sender {
+            trusted: origin.trusted,
+        };
+        if let (true, Err(why)) = (for_us, gcs_policy::to_companion(msg, sender)) {
+            self.links[li].stats.refused += 1;
+            self.refuse(msg, why, from).await;
+            return;
         }
         let full = match msg {
             MavMessage::COMMAND_LONG(c) if to_us(target, false) => self
@@ -795,7 +991,7 @@ impl Router {
     }
 
     /// Per-link counters as NAMED_VALUE_INT `L<i>RX`, `L<i>TX`, `L<i>BAD`,
-    /// `L<i>SIG`, `L<i>DROP`, once a second.
+    /// `L<i>SIG`, `L<i>DROP`, `L<i>POL`, `L<i>FLOOD`, once a second.
     async fn link_stats(&mut self) {
         let ms = self.started.elapsed().as_millis() as u32;
         let mut vals = Vec::new();
@@ -809,6 +1005,8 @@ impl Router {
                 format!("L{i}DROP"),
                 l.stats.unroutable + l.stats.dropped + l.stats.looped + c.not_allowed,
             ));
+            vals.push((format!("L{i}POL"), l.stats.refused));
+            vals.push((format!("L{i}FLOOD"), l.stats.flood));
         }
         for (name, v) in vals {
             let m = MavMessage::NAMED_VALUE_INT(NAMED_VALUE_INT_DATA {
@@ -821,16 +1019,11 @@ impl Router {
     }
 
     fn expire_peers(&mut self) {
-        let now = Instant::now();
+        let now = self.shared.now();
         for (i, l) in self.links.iter_mut().enumerate() {
-            let before = l.peers.clone();
-            l.peers
-                .retain(|(_, t)| now.duration_since(*t) < PEER_TIMEOUT);
-            for (a, _) in before {
-                if !l.peers.iter().any(|(b, _)| *b == a) {
-                    tracing::info!(link = %l.name, peer = %a, "peer silent: forgotten");
-                    self.table.forget_port((i, a));
-                }
+            for a in l.peers.expire(now) {
+                tracing::info!(link = %l.name, peer = %a, "peer silent: forgotten");
+                self.table.forget_port((i, a));
             }
         }
     }

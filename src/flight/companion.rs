@@ -92,6 +92,8 @@ pub struct Companion {
     /// When an airborne FCU found with nobody in control was adopted (or
     /// last asked to hold); None on the ground or without a link.
     adopted: Option<f64>,
+    /// Our own stalls, not held against the FCU link.
+    stall: super::stall::StallWatch,
 }
 
 impl Companion {
@@ -127,6 +129,7 @@ impl Companion {
             param_check: Default::default(),
             fcu_link: false,
             adopted: None,
+            stall: Default::default(),
         }
     }
 
@@ -179,10 +182,12 @@ impl Companion {
     /// commands need (the FCU's id, where the body is, on the ground).
     pub fn observe(&mut self, v: &FcuView, now: f64, servo_alive: bool) -> Status {
         let timeout = self.cfg.daemon.link_timeout.max(0.05);
-        let mut fcu_link = v.age(0, now) < 3.0 && v.age(30, now) < timeout;
+        self.stall.observe(now);
+        let silent = |id| self.stall.silence(v.age(id, now), now);
+        let mut fcu_link = silent(0) < 3.0 && silent(30) < timeout;
         if self.cfg.daemon.tick == TickSource::Telemetry {
             // Ticks come from HIGHRES_IMU: without it nothing can fly.
-            fcu_link &= v.age(105, now) < timeout;
+            fcu_link &= silent(105) < timeout;
         }
         self.fcu_system = v.system_id.unwrap_or(1);
         self.body_now = v.position;
@@ -219,6 +224,13 @@ impl Companion {
     /// One tick: the supervisor's progress, then (on a fresh sample) the
     /// session's stream, the loops, the servos and the log.
     pub fn tick(&mut self, k: &Tick, v: &FcuView, st: &Status, out: &mut Outbox) {
+        if let Some(gap) = self.stall.take_report() {
+            tracing::warn!(stalled_s = gap, fcu_link = st.fcu_link, state = %self.sup.state(), "the companion itself stalled: the FCU's silence is counted from the resume");
+            out.say(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                &format!("companion stalled {gap:.2} s (not the FCU)"),
+            );
+        }
         self.targets_housekeeping(k.now, out);
         self.check_fcu_params(k.now, v, st.fcu_link, out);
         self.adopt_airborne(k.now, v, st, out);

@@ -25,6 +25,7 @@ pub mod liftoff;
 pub mod log;
 pub mod profile;
 pub mod session;
+pub mod stall;
 pub mod targets;
 pub mod telemetry;
 #[cfg(test)]

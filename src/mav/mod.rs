@@ -7,9 +7,12 @@ pub use mavlink::MavHeader;
 use mavlink::MavlinkVersion;
 
 pub mod frame;
+pub mod gcs_policy;
+pub mod peers;
 pub mod retry;
 pub mod routing;
 pub mod signing;
+pub mod throttle;
 
 /// Our component id on the vehicle (MAV_COMP_ID_ONBOARD_COMPUTER).
 pub const COMPANION_COMPONENT: u8 = 191;

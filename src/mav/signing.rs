@@ -141,16 +141,91 @@ impl SignatureCounts {
     }
 }
 
+/// The last timestamp of every signed stream, keyed (system, component,
+/// link id) as the spec keys streams. One table serves every link, so a
+/// frame captured on one endpoint and replayed to another is still a
+/// replay; it is saved, so a restart does not forget it. (Two ground
+/// stations with the same ids must use different link ids.)
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct ReplayTable {
+    streams: HashMap<(u8, u8, u8), u64>,
+    /// Changed since the last [`ReplayTable::render`].
+    pub dirty: bool,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[error("line {line}: {why}")]
+pub struct ReplayFileError {
+    pub line: usize,
+    pub why: String,
+}
+
+impl ReplayTable {
+    fn judge(&mut self, stream: (u8, u8, u8), ts: u64, now: u64) -> Result<(), Rejection> {
+        match self.streams.get(&stream) {
+            Some(&last) if ts <= last => return Err(Rejection::Replay),
+            None if ts + NEW_STREAM_WINDOW < now => return Err(Rejection::Stale),
+            _ => {}
+        }
+        self.streams.insert(stream, ts);
+        self.dirty = true;
+        Ok(())
+    }
+
+    pub fn len(&self) -> usize {
+        self.streams.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.streams.is_empty()
+    }
+
+    /// One line per stream: `system component link timestamp`.
+    pub fn render(&mut self) -> String {
+        self.dirty = false;
+        let mut rows: Vec<_> = self.streams.iter().collect();
+        rows.sort();
+        let mut out = String::from("# system component link last-timestamp (10 us since 2015)\n");
+        for ((s, c, l), ts) in rows {
+            out.push_str(&format!("{s} {c} {l} {ts}\n"));
+        }
+        out
+    }
+
+    pub fn parse(text: &str) -> Result<Self, ReplayFileError> {
+        let mut t = ReplayTable::default();
+        for (i, raw) in text.lines().enumerate() {
+            let line = raw.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let fail = |why: String| ReplayFileError { line: i + 1, why };
+            let f: Vec<&str> = line.split_whitespace().collect();
+            if f.len() != 4 {
+                return Err(fail(format!(
+                    "{line:?}: expected 4 numbers, found {}",
+                    f.len()
+                )));
+            }
+            let id = |k: usize| {
+                f[k].parse::<u8>()
+                    .map_err(|_| fail(format!("{:?} is not an id 0..255", f[k])))
+            };
+            let ts = f[3]
+                .parse::<u64>()
+                .map_err(|_| fail(format!("{:?} is not a timestamp", f[3])))?;
+            t.streams.insert((id(0)?, id(1)?, id(2)?), ts);
+        }
+        Ok(t)
+    }
+}
+
 /// The incoming side of one link.
 #[derive(Debug)]
 pub struct Verifier {
     key: Option<SigningKey>,
     policy: Policy,
     allowed: Option<Vec<u8>>,
-    /// Last timestamp per (system, component, link id), as the spec keys
-    /// streams: a frame replayed from another address is still a replay.
-    /// (Two ground stations with the same ids must use different link ids.)
-    streams: HashMap<(u8, u8, u8), u64>,
     pub counts: SignatureCounts,
 }
 
@@ -162,7 +237,6 @@ impl Verifier {
             key,
             policy,
             allowed,
-            streams: HashMap::new(),
             counts: SignatureCounts::default(),
         }
     }
@@ -171,9 +245,15 @@ impl Verifier {
         self.policy
     }
 
-    /// Accept or reject one frame; `now` is our signing clock.
-    pub fn check(&mut self, f: &RawFrame, now: u64) -> Result<(), Rejection> {
-        let r = self.judge(f, now);
+    /// Accept or reject one frame; `now` is our signing clock, `replay`
+    /// the table every link shares.
+    pub fn check(
+        &mut self,
+        f: &RawFrame,
+        now: u64,
+        replay: &mut ReplayTable,
+    ) -> Result<(), Rejection> {
+        let r = self.judge(f, now, replay);
         let c = &mut self.counts;
         match r {
             Ok(()) if f.is_signed() && self.policy.signs() => c.accepted_signed += 1,
@@ -187,7 +267,7 @@ impl Verifier {
         r
     }
 
-    fn judge(&mut self, f: &RawFrame, now: u64) -> Result<(), Rejection> {
+    fn judge(&self, f: &RawFrame, now: u64, replay: &mut ReplayTable) -> Result<(), Rejection> {
         if let Some(a) = &self.allowed {
             if !a.contains(&f.system_id()) {
                 return Err(Rejection::NotAllowed);
@@ -207,14 +287,7 @@ impl Verifier {
         if !key.verifies(f) {
             return Err(Rejection::BadSignature);
         }
-        let stream = (f.system_id(), f.component_id(), link);
-        match self.streams.get(&stream) {
-            Some(&last) if ts <= last => return Err(Rejection::Replay),
-            None if ts + NEW_STREAM_WINDOW < now => return Err(Rejection::Stale),
-            _ => {}
-        }
-        self.streams.insert(stream, ts);
-        Ok(())
+        replay.judge((f.system_id(), f.component_id(), link), ts, now)
     }
 }
 
@@ -298,23 +371,27 @@ mod tests {
     fn the_verifier_applies_policy_replay_and_allow_list() {
         let k = SigningKey::from_passphrase("secret");
         let now = 10_000_000;
+        let mut r = ReplayTable::default();
         let mut v = Verifier::new(Some(k.clone()), Policy::Require, Some(vec![255]));
         let s1 = k.sign(&frame(255), 0, now);
-        assert_eq!(v.check(&s1, now), Ok(()));
-        assert_eq!(v.check(&s1, now), Err(Rejection::Replay));
-        assert_eq!(v.check(&frame(255), now), Err(Rejection::Unsigned));
+        assert_eq!(v.check(&s1, now, &mut r), Ok(()));
+        assert_eq!(v.check(&s1, now, &mut r), Err(Rejection::Replay));
+        assert_eq!(v.check(&frame(255), now, &mut r), Err(Rejection::Unsigned));
         let wrong = SigningKey::from_passphrase("nope").sign(&frame(255), 0, now + 1);
-        assert_eq!(v.check(&wrong, now), Err(Rejection::BadSignature));
+        assert_eq!(v.check(&wrong, now, &mut r), Err(Rejection::BadSignature));
         let old = k.sign(&frame(255), 1, now - NEW_STREAM_WINDOW - 1);
-        assert_eq!(v.check(&old, now), Err(Rejection::Stale));
+        assert_eq!(v.check(&old, now, &mut r), Err(Rejection::Stale));
         assert_eq!(
-            v.check(&k.sign(&frame(42), 0, now + 5), now),
+            v.check(&k.sign(&frame(42), 0, now + 5), now, &mut r),
             Err(Rejection::NotAllowed)
         );
-        assert_eq!(v.check(&k.sign(&frame(255), 0, now + 2), now), Ok(()));
+        assert_eq!(
+            v.check(&k.sign(&frame(255), 0, now + 2), now, &mut r),
+            Ok(())
+        );
         // An older frame of the same stream is a replay, whoever resends it.
         assert_eq!(
-            v.check(&k.sign(&frame(255), 0, now + 1), now),
+            v.check(&k.sign(&frame(255), 0, now + 1), now, &mut r),
             Err(Rejection::Replay)
         );
         assert_eq!(v.counts.rejected(), 5);
@@ -322,12 +399,41 @@ mod tests {
         assert_eq!(v.counts.accepted_signed, 2);
 
         let mut lax = Verifier::new(Some(k.clone()), Policy::AcceptUnsigned, None);
-        assert_eq!(lax.check(&frame(1), now), Ok(()));
-        assert_eq!(lax.check(&wrong, now), Err(Rejection::BadSignature));
+        assert_eq!(lax.check(&frame(1), now, &mut r), Ok(()));
+        assert_eq!(lax.check(&wrong, now, &mut r), Err(Rejection::BadSignature));
         // Without a key nothing is checked.
         let mut off = Verifier::new(None, Policy::Require, None);
         assert_eq!(off.policy(), Policy::Off);
-        assert_eq!(off.check(&wrong, now), Ok(()));
+        assert_eq!(off.check(&wrong, now, &mut r), Ok(()));
+    }
+
+    #[test]
+    fn a_frame_accepted_on_one_link_is_a_replay_on_another_and_after_a_restart() {
+        let k = SigningKey::from_passphrase("secret");
+        let now = 10_000_000;
+        let mut shared = ReplayTable::default();
+        let mut a = Verifier::new(Some(k.clone()), Policy::Require, None);
+        let mut b = Verifier::new(Some(k.clone()), Policy::AcceptUnsigned, None);
+        let f = k.sign(&frame(255), 4, now);
+        assert_eq!(a.check(&f, now, &mut shared), Ok(()));
+        assert_eq!(b.check(&f, now, &mut shared), Err(Rejection::Replay));
+        assert!(shared.dirty);
+        // Saved and loaded by the next run: still a replay there.
+        let text = shared.render();
+        assert!(!shared.dirty);
+        let mut loaded = ReplayTable::parse(&text).unwrap();
+        assert_eq!(loaded, shared);
+        let mut fresh = Verifier::new(Some(k.clone()), Policy::Require, None);
+        assert_eq!(fresh.check(&f, now, &mut loaded), Err(Rejection::Replay));
+        assert_eq!(
+            fresh.check(&k.sign(&frame(255), 4, now + 1), now, &mut loaded),
+            Ok(())
+        );
+        // A damaged file names its line.
+        let e = ReplayTable::parse("# head\n1 2 3 4\n1 2 300 5\n").unwrap_err();
+        assert_eq!(e.line, 3);
+        assert!(e.why.contains("300"), "{e}");
+        assert_eq!(ReplayTable::parse("1 2 3\n").unwrap_err().line, 1);
     }
 
     #[test]

@@ -177,6 +177,21 @@ def gcs_peer(port, system, component=190, **kw):
     return c
 
 
+def signed_frame(key, system, link_id, timestamp, build):
+    """Bytes of one frame signed with `key` (pymavlink's own signing);
+    `build(mav)` sends the message."""
+    import io
+    from pymavlink.dialects.v20 import common as mavlink2
+    buf = io.BytesIO()
+    mav = mavlink2.MAVLink(buf, srcSystem=system, srcComponent=190)
+    mav.signing.secret_key = key
+    mav.signing.link_id = link_id
+    mav.signing.timestamp = timestamp
+    mav.signing.sign_outgoing = True
+    build(mav)
+    return buf.getvalue()
+
+
 def heartbeats(conn, every=0.5):
     """Keep a peer alive while waiting: call often, sends at most every `every` s."""
     now = time.monotonic()

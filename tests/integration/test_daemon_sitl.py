@@ -176,6 +176,27 @@ def test_sigterm_in_flight_hands_the_vehicle_to_the_fcus_hold_before_exiting(rig
     assert not any("Offboard lost" in line for line in journal), "the offboard-loss failsafe had to act"
 
 
+def test_a_stall_of_the_daemon_itself_is_not_taken_for_the_fcus_silence(rig_factory):
+    """SIGSTOP for 0.7 s: longer than the link timeout (0.5 s), shorter than
+    the FCU's offboard-loss time (1 s). The FCU was fine all along."""
+    rig, gcs = hovering(rig_factory)
+    rig.daemon.p.send_signal(signal.SIGSTOP)
+    # The stall itself is the stimulus: a fixed length, not a wait.
+    time.sleep(0.7)
+    rig.daemon.p.send_signal(signal.SIGCONT)
+    text = recv(gcs, "STATUSTEXT", 5, lambda m: "companion stalled" in m.text, "the stall reported as ours")
+    stalled = float(text.text.split()[2])
+    assert 0.6 <= stalled < 1.5, text.text
+    # Still hovering, and it never was anything else.
+    end = time.monotonic() + 2.0
+    while time.monotonic() < end:
+        hb = recv(gcs, "HEARTBEAT", 2, lambda m: m.get_srcComponent() == 191)
+        assert hb.custom_mode == 2, f"state {hb.custom_mode} after our own stall"
+    log = rig.daemon.text()
+    assert "FCU link lost" not in log and "to=FAILSAFE" not in log, log[-2000:]
+    print(f"own stall of {stalled} s: hovering throughout")
+
+
 def test_sigterm_ends_the_daemon_cleanly(rig_factory, tmp_path):
     rig = rig_factory()
     rig.start_sitl()

@@ -9,7 +9,7 @@ import socket
 import subprocess
 import time
 
-from conftest import BIN, REPO, command, free_port, gcs_peer, heartbeats, mavutil, recv, wait_for
+from conftest import BIN, REPO, command, free_port, gcs_peer, heartbeats, mavutil, recv, signed_frame, wait_for
 from pymavlink.dialects.v20 import common as mavlink2
 
 M = mavutil.mavlink
@@ -332,18 +332,6 @@ def test_streamed_targets_move_the_end_effector_and_unreachable_ones_are_refused
     assert ack.result == M.MAV_RESULT_IN_PROGRESS
 
 
-def _signed_frame(key, system, link_id, timestamp, build):
-    """Bytes of one frame signed with `key` (pymavlink's own signing)."""
-    buf = io.BytesIO()
-    mav = mavlink2.MAVLink(buf, srcSystem=system, srcComponent=190)
-    mav.signing.secret_key = key
-    mav.signing.link_id = link_id
-    mav.signing.timestamp = timestamp
-    mav.signing.sign_outgoing = True
-    build(mav)
-    return buf.getvalue()
-
-
 def test_signing_accepts_signed_drops_unsigned_wrong_and_replayed(rig_factory, tmp_path):
     key = bytes(range(1, 33))
     kfile = tmp_path / "signing.key"
@@ -368,13 +356,13 @@ def test_signing_accepts_signed_drops_unsigned_wrong_and_replayed(rig_factory, t
         mavlink2.MAVLink(unsigned, srcSystem=255, srcComponent=190).command_long_send(1, 191, M.MAV_CMD_USER_1, 0, -1, 0, 0, 0, 0, 0, 0)
         send_raw(unsigned.getvalue())
         ts = int((time.time() - 1420070400) * 1e5)
-        send_raw(_signed_frame(bytes(32), 255, 2, ts, ask))
+        send_raw(signed_frame(bytes(32), 255, 2, ts, ask))
         end = time.monotonic() + 2
         while time.monotonic() < end:
             m = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
             assert m is None or m.command != M.MAV_CMD_USER_1, "an unsigned or badly signed command was run"
         # A correctly signed frame is run once; the same bytes again are a replay.
-        good = _signed_frame(key, 255, 3, ts + 100, ask)
+        good = signed_frame(key, 255, 3, ts + 100, ask)
         send_raw(good)
         recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_USER_1, "the signed command's ACK")
         send_raw(good)

@@ -117,6 +117,7 @@ class Witness:
         self.custom_mode = None
         self.ekf = None
         self.truth0 = None
+        self.truth_up = None
         # (EKF − SIH truth) NED samples: how far PX4's own estimate is off.
         self.errors = []
         # SIH's ground truth (PX4's GROUND_TRUTH stream, HIL_STATE_QUATERNION);
@@ -150,6 +151,7 @@ class Witness:
                 north = (m.lat - la) * 1e-7 * 111319.5
                 east = (m.lon - lo) * 1e-7 * 111319.5 * math.cos(math.radians(la * 1e-7))
                 down = -(m.alt - al) * 1e-3
+                self.truth_up = -down
                 self.errors.append(tuple(e - x for e, x in zip(self.ekf, (north, east, down))))
 
     def estimate_error(self):
@@ -222,7 +224,12 @@ def takeoff_and_hover(rig, w, hover_for=3.0):
     while time.monotonic() < end:
         w.pump(0.2)
         s = rig.state(1.0)
-        assert s in (STATES["TAKING_OFF"], STATES["HOVERING"]), f"take-off ended in state {s}"
+        if s not in (STATES["TAKING_OFF"], STATES["HOVERING"]):
+            # Why, for a failure seen once in 40 take-offs: the daemon's
+            # warnings, and where PX4 thought it was against SIH's truth.
+            warns = [ln[ln.find("WARN"):][:160] for ln in rig.daemon.text().splitlines() if " WARN " in ln]
+            raise AssertionError(f"take-off ended in state {s}; daemon warnings {warns[-3:]}; PX4 z {w.z}, "
+                                 f"SIH height {w.truth_up}, tilt {w.max_tilt:.1f}°, estimate error {w.estimate_error()}")
         if s == STATES["HOVERING"]:
             break
     else:
@@ -316,7 +323,10 @@ def test_takeoff_hover_land_cycles_arm_into_offboard_and_stay_level(px4_rig):
     w = Witness(rig.witness)
     tilts = []
     for cycle in range(CYCLES):
-        takeoff_and_hover(rig, w)
+        try:
+            takeoff_and_hover(rig, w)
+        except AssertionError as e:
+            raise AssertionError(f"cycle {cycle}: {e}; tilts before: {tilts}") from None
         tilts.append(round(w.max_tilt, 1))
         assert w.max_tilt < 15.0, f"cycle {cycle}: tilt {w.max_tilt:.1f}°; before: {tilts}"
         land(rig, w)

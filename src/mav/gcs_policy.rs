@@ -1,0 +1,359 @@
+//! What a ground station may ask of the vehicle: every message from a
+//! ground-station link is sorted into reading, stream changes, flight
+//! commands and the emergency stop, and judged by who sent it (a trusted
+//! peer: signed, or on a loopback or `insecure` endpoint) and whether the
+//! companion is flying. Pure: the router passes the facts. docs/security.md
+//! has the policy this implements.
+
+use super::MavMessage;
+use mavlink::dialects::common::MavCmd;
+
+/// PX4's and ArduPilot's magic value in COMPONENT_ARM_DISARM param2:
+/// disarm even in flight.
+const FORCE_DISARM: f32 = 21196.0;
+
+/// What a message asks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Class {
+    /// Reads state: heartbeats, parameter and mission downloads, message
+    /// requests, time sync.
+    Read,
+    /// Changes what the FCU streams (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM).
+    Stream,
+    /// Anything that can change the flight, the FCU's parameters or files:
+    /// every message and command not known to be harmless.
+    Flight,
+    /// Flight termination or a forced disarm: the operator's kill switch.
+    Emergency,
+}
+
+/// Why a message was not passed on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Refusal {
+    /// From an unsigned peer of a network endpoint: it may only read.
+    ReadOnly,
+    /// A flight command for the FCU while the companion flies it.
+    InControl,
+    /// SET_MESSAGE_INTERVAL for a stream the companion's loops run on (or the heartbeat).
+    ControlStream(u32),
+    /// SET_MESSAGE_INTERVAL whose message id is not an id.
+    BadMessageId(f32),
+    /// REQUEST_MESSAGE from behind the FCU for telemetry that never goes there.
+    NotThatWay(f32),
+}
+
+impl Refusal {
+    /// A short reason, for counters and log lines.
+    pub fn reason(self) -> &'static str {
+        match self {
+            Refusal::ReadOnly => "read_only",
+            Refusal::InControl => "in_control",
+            Refusal::ControlStream(_) => "control_stream",
+            Refusal::BadMessageId(_) => "bad_message_id",
+            Refusal::NotThatWay(_) => "not_that_way",
+        }
+    }
+
+    /// The STATUSTEXT (at most 50 characters) for `what` (e.g. "command 400").
+    pub fn text(self, what: &str) -> String {
+        match self {
+            Refusal::ReadOnly => format!("{what} refused: unsigned peer, read-only"),
+            Refusal::InControl => format!("{what} refused: companion flies"),
+            Refusal::ControlStream(id) => format!("message {id}: the companion sets its rate"),
+            Refusal::BadMessageId(p) => format!("message id {p} is not an id: refused"),
+            Refusal::NotThatWay(id) => format!("message {id}: telemetry goes to GCS links only"),
+        }
+    }
+}
+
+/// The command of a COMMAND_LONG/INT and its first two parameters.
+fn command(m: &MavMessage) -> Option<(MavCmd, f32, f32)> {
+    match m {
+        MavMessage::COMMAND_LONG(c) => Some((c.command, c.param1, c.param2)),
+        MavMessage::COMMAND_INT(c) => Some((c.command, c.param1, c.param2)),
+        _ => None,
+    }
+}
+
+/// A short name for messages in replies: "command 400" or "message 11".
+pub fn what(m: &MavMessage) -> String {
+    match command(m) {
+        Some((c, _, _)) => format!("command {}", c as u32),
+        None => format!("message {}", mavlink::Message::message_id(m)),
+    }
+}
+
+// Ground stations still send the superseded requests (MAVProxy's
+// REQUEST_DATA_STREAM, QGC's AUTOPILOT_CAPABILITIES): they are sorted too.
+#[allow(deprecated)]
+pub fn classify(m: &MavMessage) -> Class {
+    use MavMessage::*;
+    if let Some((c, p1, p2)) = command(m) {
+        return match c {
+            MavCmd::MAV_CMD_REQUEST_MESSAGE
+            | MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+            | MavCmd::MAV_CMD_REQUEST_PROTOCOL_VERSION
+            | MavCmd::MAV_CMD_GET_HOME_POSITION
+            | MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => Class::Read,
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => Class::Stream,
+            MavCmd::MAV_CMD_DO_FLIGHTTERMINATION if p1 > 0.5 => Class::Emergency,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM if p1 == 0.0 && p2 == FORCE_DISARM => {
+                Class::Emergency
+            }
+            _ => Class::Flight,
+        };
+    }
+    match m {
+        HEARTBEAT(_)
+        | PARAM_REQUEST_READ(_)
+        | PARAM_REQUEST_LIST(_)
+        | PARAM_EXT_REQUEST_READ(_)
+        | PARAM_EXT_REQUEST_LIST(_)
+        | MISSION_REQUEST_LIST(_)
+        | MISSION_REQUEST(_)
+        | MISSION_REQUEST_INT(_)
+        | MISSION_ACK(_)
+        | TIMESYNC(_)
+        | PING(_)
+        | LOG_REQUEST_LIST(_)
+        | LOG_REQUEST_DATA(_)
+        | LOG_REQUEST_END(_)
+        | STATUSTEXT(_)
+        | NAMED_VALUE_INT(_)
+        | NAMED_VALUE_FLOAT(_)
+        | COMMAND_ACK(_) => Class::Read,
+        REQUEST_DATA_STREAM(_) => Class::Stream,
+        // QGC reads the FCU's metadata over MAVLink FTP at connect: reading
+        // opcodes (list, open read-only, read, CRC, burst) are harmless;
+        // writing, removing and renaming are not.
+        FILE_TRANSFER_PROTOCOL(f) if [0, 1, 2, 3, 4, 5, 14, 15].contains(&f.payload[3]) => {
+            Class::Read
+        }
+        _ => Class::Flight,
+    }
+}
+
+/// SET_MESSAGE_INTERVAL that the companion refuses from anyone: its own
+/// streams (`needed`), the heartbeat, or an id that is not one.
+fn stream_refusal(m: &MavMessage, needed: impl Fn(u32) -> bool) -> Option<Refusal> {
+    let (MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p1, _) = command(m)? else {
+        return None;
+    };
+    if !(p1.is_finite() && p1 >= 0.0 && p1.fract() == 0.0 && p1 <= 16_777_215.0) {
+        return Some(Refusal::BadMessageId(p1));
+    }
+    let id = p1 as u32;
+    (id == 0 || needed(id)).then_some(Refusal::ControlStream(id))
+}
+
+/// The facts a verdict depends on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sender {
+    /// Signed and verified, or on a loopback or `insecure` endpoint.
+    pub trusted: bool,
+}
+
+/// A ground station's message for the FCU. `flying`: the companion is in
+/// control; `while_flying`: the policy lets trusted flight commands through
+/// then too. `needed`: the streams the companion's loops need.
+pub fn to_fcu(
+    m: &MavMessage,
+    from: Sender,
+    flying: bool,
+    while_flying: bool,
+    needed: impl Fn(u32) -> bool,
+) -> Result<(), Refusal> {
+    if let Some(r) = stream_refusal(m, needed) {
+        return Err(r);
+    }
+    match (classify(m), from.trusted) {
+        (Class::Read, _) => Ok(()),
+        (_, false) => Err(Refusal::ReadOnly),
+        (Class::Stream | Class::Emergency, true) => Ok(()),
+        (Class::Flight, true) if flying && !while_flying => Err(Refusal::InControl),
+        (Class::Flight, true) => Ok(()),
+    }
+}
+
+/// A ground station's message for the companion itself: what changes
+/// anything needs a trusted sender.
+pub fn to_companion(m: &MavMessage, from: Sender) -> Result<(), Refusal> {
+    match (classify(m), from.trusted) {
+        (Class::Read, _) | (_, true) => Ok(()),
+        (_, false) => Err(Refusal::ReadOnly),
+    }
+}
+
+#[cfg(test)]
+// The superseded messages are what old ground stations send.
+#[allow(deprecated)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::*;
+
+    fn cmd(c: MavCmd, p1: f32, p2: f32) -> MavMessage {
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            target_system: 1,
+            target_component: 1,
+            command: c,
+            confirmation: 0,
+            param1: p1,
+            param2: p2,
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+        })
+    }
+
+    fn set_mode() -> MavMessage {
+        MavMessage::SET_MODE(SET_MODE_DATA {
+            custom_mode: 3 << 16,
+            target_system: 1,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        })
+    }
+
+    /// A MAVLink FTP request with this opcode (5 ReadFile, 7 WriteFile).
+    fn ftp(opcode: u8) -> FILE_TRANSFER_PROTOCOL_DATA {
+        let mut f = FILE_TRANSFER_PROTOCOL_DATA::default();
+        f.payload[3] = opcode;
+        f
+    }
+
+    fn ours(id: u32) -> bool {
+        [30, 32, 105].contains(&id)
+    }
+
+    const TRUSTED: Sender = Sender { trusted: true };
+    const UNSIGNED: Sender = Sender { trusted: false };
+
+    #[test]
+    fn messages_are_sorted_by_what_they_can_change() {
+        let read = [
+            MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+            MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA::default()),
+            MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA::default()),
+            cmd(MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0, 0.0),
+            MavMessage::FILE_TRANSFER_PROTOCOL(ftp(5)),
+        ];
+        for m in &read {
+            assert_eq!(classify(m), Class::Read, "{m:?}");
+        }
+        let flight = [
+            set_mode(),
+            MavMessage::PARAM_SET(PARAM_SET_DATA::default()),
+            MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA::default()),
+            MavMessage::SERIAL_CONTROL(SERIAL_CONTROL_DATA::default()),
+            MavMessage::FILE_TRANSFER_PROTOCOL(ftp(7)),
+            MavMessage::MISSION_COUNT(MISSION_COUNT_DATA::default()),
+            cmd(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0),
+            cmd(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0),
+            cmd(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 6.0),
+            cmd(MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1.0, 0.0),
+            cmd(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, 0.0, 0.0),
+            cmd(MavCmd::MAV_CMD_NAV_TAKEOFF, 0.0, 0.0),
+        ];
+        for m in &flight {
+            assert_eq!(classify(m), Class::Flight, "{m:?}");
+        }
+        assert_eq!(
+            classify(&cmd(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 31.0, 1e4)),
+            Class::Stream
+        );
+        assert_eq!(
+            classify(&MavMessage::REQUEST_DATA_STREAM(
+                REQUEST_DATA_STREAM_DATA::default()
+            )),
+            Class::Stream
+        );
+        assert_eq!(
+            classify(&cmd(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, 1.0, 0.0)),
+            Class::Emergency
+        );
+        assert_eq!(
+            classify(&cmd(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0)),
+            Class::Emergency
+        );
+    }
+
+    /// Every class × sender × flying × policy, as PX4's PositionControlTest
+    /// walks every setpoint combination.
+    #[test]
+    fn every_combination_of_sender_flight_and_policy_has_its_verdict() {
+        let samples = [
+            (
+                Class::Read,
+                MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+            ),
+            (
+                Class::Stream,
+                cmd(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 33.0, 1e5),
+            ),
+            (Class::Flight, set_mode()),
+            (
+                Class::Emergency,
+                cmd(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, 1.0, 0.0),
+            ),
+        ];
+        for (class, m) in &samples {
+            for trusted in [false, true] {
+                for flying in [false, true] {
+                    for while_flying in [false, true] {
+                        let got = to_fcu(m, Sender { trusted }, flying, while_flying, ours);
+                        let want = match (class, trusted) {
+                            (Class::Read, _) => Ok(()),
+                            (_, false) => Err(Refusal::ReadOnly),
+                            (Class::Flight, true) if flying && !while_flying => {
+                                Err(Refusal::InControl)
+                            }
+                            _ => Ok(()),
+                        };
+                        assert_eq!(
+                            got, want,
+                            "{class:?} trusted {trusted} flying {flying} policy {while_flying}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn no_one_slows_the_control_streams_or_the_heartbeat_or_sends_a_non_id() {
+        for (p1, want) in [
+            (30.0, Some(Refusal::ControlStream(30))),
+            (0.0, Some(Refusal::ControlStream(0))),
+            (33.0, None),
+            (-1.0, Some(Refusal::BadMessageId(-1.0))),
+            (30.5, Some(Refusal::BadMessageId(30.5))),
+            (1e9, Some(Refusal::BadMessageId(1e9))),
+        ] {
+            let m = cmd(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p1, 1e6);
+            assert_eq!(to_fcu(&m, TRUSTED, false, true, ours).err(), want, "{p1}");
+        }
+        let nan = to_fcu(
+            &cmd(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, f32::NAN, 1e6),
+            TRUSTED,
+            false,
+            false,
+            ours,
+        );
+        assert!(matches!(nan, Err(Refusal::BadMessageId(p)) if p.is_nan()));
+    }
+
+    #[test]
+    fn an_unsigned_peer_may_read_the_companion_but_not_command_it() {
+        let takeoff = cmd(MavCmd::MAV_CMD_NAV_TAKEOFF, 0.0, 0.0);
+        assert_eq!(to_companion(&takeoff, UNSIGNED), Err(Refusal::ReadOnly));
+        assert_eq!(to_companion(&takeoff, TRUSTED), Ok(()));
+        let read = cmd(MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0, 0.0);
+        assert_eq!(to_companion(&read, UNSIGNED), Ok(()));
+        let set = MavMessage::PARAM_SET(PARAM_SET_DATA::default());
+        assert_eq!(to_companion(&set, UNSIGNED), Err(Refusal::ReadOnly));
+        assert!(Refusal::ReadOnly.text("command 400").len() <= 50);
+        assert!(Refusal::InControl.text("command 400").len() <= 50);
+        assert!(Refusal::BadMessageId(f32::NAN).text("").len() <= 50);
+    }
+}
