@@ -115,6 +115,13 @@ pub struct DaemonSettings {
     /// offboard-loss action, 1 also command the FCU to land.
     #[serde(default)]
     pub failsafe_action: u8,
+    /// No ground station heard for `gcs_loss_timeout` while flying: 0 carry
+    /// on, 1 hold (pause the trajectory), 2 land.
+    #[serde(default)]
+    pub gcs_loss_action: u8,
+    /// s without a frame from a trusted ground station.
+    #[serde(default = "default_gcs_loss_timeout")]
+    pub gcs_loss_timeout: f64,
     /// Directory for the daemon's log and .tlogs (relative to the working directory).
     pub log_dir: String,
     /// Record every link as a .tlog in the log directory.
@@ -266,6 +273,9 @@ fn default_fcu_policy() -> crate::mav::signing::Policy {
 }
 fn yes() -> bool {
     true
+}
+fn default_gcs_loss_timeout() -> f64 {
+    5.0
 }
 fn default_gcs_stream_hz() -> f64 {
     20.0
@@ -633,6 +643,12 @@ impl Config {
                 "FS_ACTION",
                 f64::from(d.failsafe_action),
             ),
+            (
+                "daemon.gcs_loss_action",
+                "GCS_LOSS_ACT",
+                f64::from(d.gcs_loss_action),
+            ),
+            ("daemon.gcs_loss_timeout", "GCS_LOSS_T", d.gcs_loss_timeout),
             ("daemon.thrust_max", "THR_MAX", d.thrust_max),
             (
                 "daemon.thrust_model_factor",

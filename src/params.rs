@@ -434,6 +434,26 @@ fn failsafe(b: &mut Builder) {
         Box::new(|c| f64::from(c.daemon.failsafe_action)),
         Box::new(|c, v| c.daemon.failsafe_action = v as u8),
     );
+    b.add(
+        "GCS_LOSS_ACT".into(),
+        Int32,
+        "",
+        (0.0, 2.0),
+        Always,
+        "no ground station heard for GCS_LOSS_T while flying: 0 carry on, 1 hold, 2 land".into(),
+        Box::new(|c| f64::from(c.daemon.gcs_loss_action)),
+        Box::new(|c, v| c.daemon.gcs_loss_action = v as u8),
+    );
+    b.add(
+        "GCS_LOSS_T".into(),
+        Real32,
+        "s",
+        (1.0, 3600.0),
+        Always,
+        "ground-station silence that is a lost ground station".into(),
+        Box::new(|c| c.daemon.gcs_loss_timeout),
+        Box::new(|c, v| c.daemon.gcs_loss_timeout = v),
+    );
 }
 
 /// The parameters of servo calibration and the gripper.

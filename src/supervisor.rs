@@ -97,6 +97,9 @@ pub struct Progress {
     pub trajectory_done: bool,
 }
 
+/// Why the arm's commands wait.
+pub const SERVO_SILENT: &str = "servo controller not answering";
+
 #[derive(Debug, Clone)]
 pub struct Supervisor {
     state: State,
@@ -153,10 +156,13 @@ impl Supervisor {
             Command::Takeoff => match st {
                 Idle if !s.fcu_link => (TemporarilyRejected("no FCU heartbeat".into()), None),
                 Idle if !s.landed => deny("FCU reports not landed"),
+                // An arm that cannot be moved is not flown.
+                Idle if !s.servo_link => (TemporarilyRejected(SERVO_SILENT.into()), None),
                 Idle => (Accepted, Some(self.go(t, TakingOff, "takeoff command"))),
                 _ => deny(&format!("cannot take off in {st}")),
             },
             Command::Start => match st {
+                Hovering if !s.servo_link => (TemporarilyRejected(SERVO_SILENT.into()), None),
                 Hovering => (Accepted, Some(self.go(t, Tracking, "mission start"))),
                 Tracking => deny("already tracking"),
                 _ => deny(&format!("take off first ({st})")),
@@ -166,6 +172,7 @@ impl Supervisor {
                 _ => deny(&format!("nothing to pause in {st}")),
             },
             Command::Resume => match st {
+                Holding if !s.servo_link => (TemporarilyRejected(SERVO_SILENT.into()), None),
                 Holding => (Accepted, Some(self.go(t, Tracking, "resume"))),
                 _ => deny(&format!("nothing to resume in {st}")),
             },
@@ -188,10 +195,7 @@ impl Supervisor {
                 if s.servo_link {
                     (Accepted, None)
                 } else {
-                    (
-                        TemporarilyRejected("servo controller not answering".into()),
-                        None,
-                    )
+                    (TemporarilyRejected(SERVO_SILENT.into()), None)
                 }
             }
         }
@@ -225,6 +229,9 @@ impl Supervisor {
                 Some(self.go(t, Failsafe, "FCU left OFFBOARD"))
             }
             Tracking if p.trajectory_done => Some(self.go(t, Hovering, "trajectory complete")),
+            // The arm no longer follows: the end-effector would leave its
+            // path. Hold the pose until the operator resumes (or lands).
+            Tracking if !s.servo_link => Some(self.go(t, Holding, SERVO_SILENT)),
             Landing | Failsafe if s.landed && !s.armed => {
                 Some(self.go(t, Idle, "landed and disarmed"))
             }
@@ -273,6 +280,43 @@ mod tests {
             landed: true,
             in_air: false,
         }
+    }
+
+    #[test]
+    fn a_silent_servo_controller_holds_the_track_and_refuses_what_needs_the_arm() {
+        let temporarily = Decision::TemporarilyRejected(SERVO_SILENT.into());
+        let mut s = Supervisor::default();
+        let mut st = ok();
+        st.servo_link = false;
+        assert_eq!(s.command(0.0, Command::Takeoff, &st).0, temporarily);
+        assert_eq!(s.state(), State::Idle);
+        st.servo_link = true;
+        s.command(0.0, Command::Takeoff, &st);
+        st.armed = true;
+        st.offboard = true;
+        st.landed = false;
+        let done = Progress {
+            takeoff_done: true,
+            ..Default::default()
+        };
+        assert_eq!(s.update(3.0, &st, done).unwrap().to, State::Hovering);
+        st.servo_link = false;
+        assert_eq!(s.command(4.0, Command::Start, &st).0, temporarily);
+        // Hovering holds anyway: no transition.
+        assert_eq!(s.update(4.1, &st, Progress::default()), None);
+        st.servo_link = true;
+        s.command(5.0, Command::Start, &st);
+        assert_eq!(s.state(), State::Tracking);
+        st.servo_link = false;
+        let tr = s.update(6.0, &st, Progress::default()).unwrap();
+        assert_eq!((tr.to, tr.why.as_str()), (State::Holding, SERVO_SILENT));
+        assert_eq!(s.command(7.0, Command::Resume, &st).0, temporarily);
+        // Back: the operator resumes; landing needs no arm.
+        st.servo_link = true;
+        assert_eq!(s.command(8.0, Command::Resume, &st).0, Decision::Accepted);
+        st.servo_link = false;
+        s.update(9.0, &st, Progress::default());
+        assert_eq!(s.command(9.5, Command::Land, &st).0, Decision::Accepted);
     }
 
     #[test]

@@ -287,6 +287,8 @@ impl ControlTask {
     ) -> Stepped {
         let alive = self.links.servo_alive.load(Ordering::Relaxed);
         let status = self.core.observe(view, now, alive);
+        self.core
+            .set_gcs_heard(*self.shared.gcs_heard.lock().unwrap());
         self.parameters();
         let t = if lockstep { view.sample_time } else { now };
         let tick = self.clock.next(t, 1.0 / self.core.tick_rate(), now);

@@ -51,7 +51,12 @@ pub enum LinkTx {
 impl LinkTx {
     pub async fn send(&self, bytes: &[u8], to: SocketAddr) -> bool {
         match self {
-            LinkTx::Udp(s) => s.send_to(bytes, to).await.is_ok(),
+            // A connected udpout hears "refused" while nobody listens yet:
+            // the datagram went out all the same.
+            LinkTx::Udp(s) => match s.send_to(bytes, to).await {
+                Ok(_) => true,
+                Err(e) => e.kind() == std::io::ErrorKind::ConnectionRefused,
+            },
             LinkTx::Serial(tx) => tx.try_send(bytes.to_vec()).is_ok(),
         }
     }

@@ -124,6 +124,8 @@ pub struct Shared {
     pub sample: Notify,
     /// The daemon's monotonic clock starts here.
     pub epoch: Instant,
+    /// When a frame from a trusted ground station last arrived (that clock).
+    pub gcs_heard: Mutex<Option<f64>>,
 }
 
 impl Shared {
@@ -185,6 +187,7 @@ pub async fn start(
         view: Mutex::new(FcuView::new(cfg.environment.gravity)),
         sample: Notify::new(),
         epoch: Instant::now(),
+        gcs_heard: Mutex::new(None),
     });
     let (to_fcu_tx, to_fcu_rx) = mpsc::channel::<MavMessage>(256);
     let (to_gcs_tx, to_gcs_rx) = mpsc::channel::<MavMessage>(1024);
@@ -286,6 +289,11 @@ pub async fn start(
 /// An endpoint whose unsigned peers command the vehicle: said at every start.
 fn warn_exposure(cfg: &Config) {
     let d = &cfg.daemon;
+    if d.fcu.starts_with("udpin:")
+        && aeromanip::config::endpoint_reach(&d.fcu) == aeromanip::config::Reach::Network
+    {
+        tracing::warn!(address = %d.fcu, "the FCU link listens beyond loopback: until the FCU's heartbeat is heard anyone there can pose as it (afterwards only its address speaks for the vehicle); prefer a serial link or a loopback/point-to-point address");
+    }
     for (i, g) in d.gcs.iter().enumerate() {
         let network =
             aeromanip::config::endpoint_reach(&g.address) == aeromanip::config::Reach::Network;
@@ -341,12 +349,12 @@ async fn open_links(
             None
         };
         let mut link = router::Link::new(&name, opened, is_fcu, i as u8, verifier, tlog);
-        if !is_fcu {
+        let reach = aeromanip::config::endpoint_reach(&addr);
+        if is_fcu {
+            link.set_exposure(reach, false);
+        } else {
             let g = &d.gcs[i - 1];
-            link.set_exposure(
-                aeromanip::config::endpoint_reach(&addr),
-                g.insecure || d.signing.insecure,
-            );
+            link.set_exposure(reach, g.insecure || d.signing.insecure);
         }
         if is_fcu {
             // Ground stations behind the FCU get the ground-station rules.

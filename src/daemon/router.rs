@@ -25,6 +25,7 @@ use mavlink::{Message, MessageData};
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tokio::sync::{mpsc, watch};
@@ -218,7 +219,14 @@ pub struct Router {
     /// Every link's signed streams: one table, saved to `replay_file`.
     replay: ReplayTable,
     replay_file: Option<PathBuf>,
-    replay_saving: Arc<std::sync::Mutex<()>>,
+    /// The generation last written (a write holds it), the last rendered,
+    /// and whether a write failed.
+    replay_saving: Arc<std::sync::Mutex<u64>>,
+    replay_generation: u64,
+    replay_failed: Arc<std::sync::atomic::AtomicBool>,
+    /// The FCU's own address once its heartbeat is heard, and when last:
+    /// the vehicle's id from anywhere else on the FCU link is a spoofer.
+    fcu_port: Option<(Port, Instant)>,
     warn: Throttle,
     policy: Security,
 }
@@ -319,6 +327,9 @@ impl Router {
             replay,
             replay_file,
             replay_saving: Arc::default(),
+            replay_generation: 0,
+            replay_failed: Arc::default(),
+            fcu_port: None,
             warn: Throttle::new(WARN_EVERY),
             policy,
         }
@@ -454,17 +465,35 @@ impl Router {
         let Some(path) = self.replay_file.clone() else {
             return;
         };
-        // One write at a time (they share a temporary file): a second
-        // that finds the last one still going waits for the next.
-        if !self.replay.dirty || (!blocking && self.replay_saving.try_lock().is_err()) {
+        // A write that failed is tried again.
+        if self.replay_failed.swap(false, Ordering::Relaxed) {
+            self.replay.dirty = true;
+        }
+        // The last save always writes; a periodic one only what changed, and
+        // not while the previous write still runs.
+        if !blocking && (!self.replay.dirty || self.replay_saving.try_lock().is_err()) {
             return;
         }
+        if self.replay.is_empty() && !self.replay.dirty {
+            return;
+        }
+        self.replay_generation += 1;
+        let generation = self.replay_generation;
         let text = self.replay.render();
-        let lock = self.replay_saving.clone();
+        let (lock, failed) = (self.replay_saving.clone(), self.replay_failed.clone());
         let write = move || {
-            let _one = lock.lock();
-            if let Err(e) = super::param_service::write_atomically(&path, text.as_bytes()) {
-                tracing::warn!(file = %path.display(), error = %e, "cannot save the signing replay table");
+            // Writes share a temporary file: one at a time, and never an
+            // older table over a newer one.
+            let mut written = lock.lock().unwrap_or_else(|e| e.into_inner());
+            if generation <= *written {
+                return;
+            }
+            match super::param_service::write_atomically(&path, text.as_bytes()) {
+                Ok(()) => *written = generation,
+                Err(e) => {
+                    failed.store(true, Ordering::Relaxed);
+                    tracing::warn!(file = %path.display(), error = %e, "cannot save the signing replay table");
+                }
             }
         };
         if blocking {
@@ -498,7 +527,7 @@ impl Router {
         let sign_now = timestamp_from_unix_us(us);
         let port = self.links[li].port_of(li, m.peer);
         for f in frames {
-            let Some(c) = self.check(li, &f, sign_now) else {
+            let Some(c) = self.check(li, port, &f, sign_now) else {
                 continue;
             };
             // Only a peer that passed the checks is served, and at its rate.
@@ -506,8 +535,13 @@ impl Router {
                 return;
             }
             let l = &mut self.links[li];
-            // The FCU streams at control rate: only ground stations are held to one.
-            if !l.is_fcu && l.opened.kind == Kind::UdpIn && !l.peers.take(&m.peer, arrived) {
+            // The FCU streams at control rate, and this computer's own
+            // processes are the operator's: only network peers are held to one.
+            if !l.is_fcu
+                && l.reach == Reach::Network
+                && l.opened.kind == Kind::UdpIn
+                && !l.peers.take(&m.peer, arrived)
+            {
                 l.stats.flood += 1;
                 if let Some(held) = self.warn_once("peer over its rate") {
                     tracing::warn!(link = %self.links[li].name, peer = %m.peer, held_back = held, "peer over its rate: frames dropped");
@@ -527,7 +561,7 @@ impl Router {
 
     /// Signing, the allow-list and loops: whether a frame may be taken in,
     /// and how far its sender is trusted.
-    fn check(&mut self, li: usize, f: &RawFrame, sign_now: u64) -> Option<Checked> {
+    fn check(&mut self, li: usize, port: Port, f: &RawFrame, sign_now: u64) -> Option<Checked> {
         let (sys, comp) = (f.system_id(), f.component_id());
         let own = self.own();
         let own_known = self.shared.view.lock().unwrap().system_id.is_some();
@@ -553,6 +587,14 @@ impl Router {
             return None;
         }
         let verified = f.is_signed() && verifier.policy().signs();
+        let is_fcu = l.is_fcu;
+        if is_fcu && !remote && own_known && !self.is_fcu_port(port) {
+            if let Some(held) = self.warn_once("vehicle id elsewhere on the FCU link") {
+                tracing::warn!(peer = %port.1, system = sys, component = comp, held_back = held, "the vehicle's id from another address on the FCU link: dropped");
+            }
+            self.links[li].stats.looped += 1;
+            return None;
+        }
         let l = &self.links[li];
         if !l.is_fcu
             && sys == own
@@ -567,9 +609,11 @@ impl Router {
             }
             return None;
         }
+        // Behind a loopback FCU link is an FCU on this computer (SITL) and
+        // its own local ground stations.
         let trusted = verified
             || if remote {
-                self.policy.insecure_behind_fcu
+                self.policy.insecure_behind_fcu || l.reach == Reach::Loopback
             } else {
                 l.insecure || l.reach == Reach::Loopback
             };
@@ -592,6 +636,9 @@ impl Router {
     ) {
         let (li, remote) = (from.link, from.remote);
         let (sys, comp) = (f.system_id(), f.component_id());
+        if (!self.links[li].is_fcu || remote) && from.trusted {
+            *self.shared.gcs_heard.lock().unwrap() = Some(arrived);
+        }
         let f = if f.is_signed() { f.stripped() } else { f };
         let l = &mut self.links[li];
         let is_fcu = l.is_fcu;
@@ -618,6 +665,9 @@ impl Router {
             // The vehicle lives on the FCU link only, whatever was
             // heard elsewhere before its first heartbeat.
             self.table.claim(sys, comp, from.port);
+            if matches!(msg, MavMessage::HEARTBEAT(_)) {
+                self.fcu_port = Some((from.port, now));
+            }
         } else if !(sys == own && comp == COMPANION_COMPONENT) {
             self.table.learn(sys, comp, from.port);
         }
@@ -640,8 +690,9 @@ impl Router {
             }
         }
         // The vehicle's own messages are not requests to us.
-        if !is_fcu || remote {
-            self.serve(&msg, target, (sys, comp), from).await;
+        if (!is_fcu || remote) && self.serve(&msg, target, (sys, comp), from).await {
+            // Refused (and answered) once: not forwarded to be refused again.
+            return;
         }
         if !self.forward || only_ours || setup_signing {
             return;
@@ -697,7 +748,9 @@ impl Router {
             dests.retain(|(lj, _)| self.links[*lj].verifier.policy() != Policy::Require);
             self.links[li].stats.dropped += (before - dests.len()) as u64;
         }
-        if !is_fcu && dests.iter().any(|(lj, _)| self.links[*lj].is_fcu) {
+        // Anything not from the FCU itself (a ground station, or another
+        // system on the FCU link) meets the policy on its way to the FCU.
+        if (!is_fcu || from.remote) && dests.iter().any(|(lj, _)| self.links[*lj].is_fcu) {
             let flying = self.state.borrow().state.streams();
             let sender = Sender {
                 trusted: from.trusted,
@@ -711,12 +764,24 @@ impl Router {
             );
             if let Err(why) = verdict {
                 dests.retain(|(lj, _)| !self.links[*lj].is_fcu);
-                self.links[li].stats.refused += 1;
-                self.refuse(msg, why, (f.system_id(), f.component_id()))
+                if why != Refusal::Quiet {
+                    self.links[li].stats.refused += 1;
+                }
+                self.refuse(msg, why, (f.system_id(), f.component_id()), from.port)
                     .await;
             }
         }
         self.send(&dests, f).await;
+    }
+
+    /// Whether the vehicle may speak from `port`: the address its heartbeat
+    /// comes from, or any while none has come for 3 s (an FCU restarted on
+    /// another port is taken again).
+    fn is_fcu_port(&self, port: Port) -> bool {
+        match self.fcu_port {
+            Some((p, t)) => p == port || t.elapsed() > Duration::from_secs(3),
+            None => true,
+        }
     }
 
     /// Whether (sys, comp) has been heard on the FCU link.
@@ -761,9 +826,13 @@ impl Router {
     }
 
     /// A ground station's message the policy stops: a command is answered
-    /// DENIED; the reason goes out in a STATUSTEXT and a log line, each at
+    /// DENIED, to the port it came from only (its sender id could be
+    /// anyone's); the reason goes there in a STATUSTEXT, and to the log, at
     /// most once per reason every WARN_EVERY seconds.
-    async fn refuse(&mut self, msg: &MavMessage, why: Refusal, to: (u8, u8)) {
+    async fn refuse(&mut self, msg: &MavMessage, why: Refusal, to: (u8, u8), port: Port) {
+        if why == Refusal::Quiet {
+            return;
+        }
         let command = match msg {
             MavMessage::COMMAND_LONG(c) => Some(c.command),
             MavMessage::COMMAND_INT(c) => Some(c.command),
@@ -778,14 +847,16 @@ impl Router {
                 target_system: to.0,
                 target_component: to.1,
             });
-            self.send_own_to_gcs(&ack).await;
+            let f = self.own_frame(&ack);
+            self.send(&[port], &f).await;
         }
         let what = gcs_policy::what(msg);
         if let Some(held) = self.warn_once(why.reason()) {
-            tracing::warn!(from = ?to, message = %what, reason = why.reason(), held_back = held, "ground-station message refused");
+            tracing::warn!(from = ?to, port = %port.1, message = %what, reason = why.reason(), held_back = held, "ground-station message refused");
             let text =
                 aeromanip::mav::status_text(MavSeverity::MAV_SEVERITY_WARNING, &why.text(&what));
-            self.send_own_to_gcs(&text).await;
+            let f = self.own_frame(&text);
+            self.send(&[port], &f).await;
         }
     }
 
@@ -805,14 +876,15 @@ impl Router {
         }
     }
 
-    /// Hand what is addressed to the companion to its services.
+    /// Hand what is addressed to the companion to its services; true when
+    /// the policy refused it.
     async fn serve(
         &mut self,
         msg: &MavMessage,
         target: Option<(u8, u8)>,
         from: (u8, u8),
         origin: &Origin,
-    ) {
+    ) -> bool {
         let li = origin.link;
         let own = self.own();
         let to_us = |t: Option<(u8, u8)>, all_ok: bool| match t {
@@ -831,8 +903,9 @@ impl Router {
         if let Some((MavCmd::MAV_CMD_REQUEST_MESSAGE, id)) = request {
             let sent_there = id.fract() == 0.0 && TOWARD_FCU.contains(&(id as u32));
             if to_us(target, false) && self.links[li].is_fcu && !sent_there {
-                self.refuse(msg, Refusal::NotThatWay(id), from).await;
-                return;
+                self.refuse(msg, Refusal::NotThatWay(id), from, origin.port)
+                    .await;
+                return true;
             }
         }
         let for_us = match msg {
@@ -850,8 +923,8 @@ impl Router {
         };
         if let (true, Err(why)) = (for_us, gcs_policy::to_companion(msg, sender)) {
             self.links[li].stats.refused += 1;
-            self.refuse(msg, why, from).await;
-            return;
+            self.refuse(msg, why, from, origin.port).await;
+            return true;
         }
         let full = match msg {
             MavMessage::COMMAND_LONG(c) if to_us(target, false) => self
@@ -906,6 +979,7 @@ impl Router {
         if full {
             self.links[li].stats.dropped += 1;
         }
+        false
     }
 
     fn own_frame(&mut self, m: &MavMessage) -> RawFrame {

@@ -94,6 +94,12 @@ pub struct Companion {
     adopted: Option<f64>,
     /// Our own stalls, not held against the FCU link.
     stall: super::stall::StallWatch,
+    /// The servo controller's state as last reported, and when watching began.
+    servo_up: Option<bool>,
+    servo_watch_from: Option<f64>,
+    /// When a trusted ground station was last heard (the daemon's clock).
+    gcs_heard: Option<f64>,
+    gcs_loss: super::gcs_loss::GcsLossWatch,
 }
 
 impl Companion {
@@ -130,6 +136,10 @@ impl Companion {
             fcu_link: false,
             adopted: None,
             stall: Default::default(),
+            servo_up: None,
+            servo_watch_from: None,
+            gcs_heard: None,
+            gcs_loss: Default::default(),
         }
     }
 
@@ -231,6 +241,8 @@ impl Companion {
                 &format!("companion stalled {gap:.2} s (not the FCU)"),
             );
         }
+        self.watch_servo(k.now, st.servo_link, out);
+        self.watch_gcs(k, st, out);
         self.targets_housekeeping(k.now, out);
         self.check_fcu_params(k.now, v, st.fcu_link, out);
         self.adopt_airborne(k.now, v, st, out);
@@ -709,7 +721,84 @@ impl Companion {
             state: self.sup.state(),
             timing,
             ik_fallbacks: self.ik_fallbacks(),
+            servo_ok: self.servo_up == Some(true),
         }
+    }
+
+    /// When a trusted ground station was last heard (the daemon's clock);
+    /// the shell tells before each tick.
+    pub fn set_gcs_heard(&mut self, at: Option<f64>) {
+        self.gcs_heard = at;
+    }
+
+    /// No ground station heard for GCS_LOSS_T while flying: the configured
+    /// action, once per loss.
+    fn watch_gcs(&mut self, k: &Tick, st: &Status, out: &mut Outbox) {
+        use super::gcs_loss::Action;
+        let d = &self.cfg.daemon;
+        let (timeout, action) = (d.gcs_loss_timeout, Action::from_code(d.gcs_loss_action));
+        let silent = self.gcs_heard.map(|h| self.stall.silence(k.now - h, k.now));
+        let flying = self.sup.state().streams();
+        let Some(act) = self.gcs_loss.judge(silent, timeout, flying, action) else {
+            return;
+        };
+        let command = match act {
+            Action::CarryOn => {
+                tracing::warn!(
+                    silent_s = silent,
+                    "ground station lost: carrying on (GCS_LOSS_ACT 0)"
+                );
+                return;
+            }
+            Action::Hold if self.sup.state() == State::Tracking => {
+                crate::supervisor::Command::Pause
+            }
+            Action::Hold => {
+                tracing::warn!(silent_s = silent, state = %self.sup.state(), "ground station lost: holding where it is");
+                return;
+            }
+            Action::Land => crate::supervisor::Command::Land,
+        };
+        tracing::warn!(silent_s = silent, action = ?act, "ground station lost");
+        out.say(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!("ground station lost {timeout:.0} s: {act:?}"),
+        );
+        if let (_, Some(tr)) = self.sup.command(k.t, command, st) {
+            self.on_transition(&tr, k.t, out);
+        }
+    }
+
+    /// Say when the servo controller stops or starts answering (not in the
+    /// first seconds, while its port opens and the first poll is answered).
+    fn watch_servo(&mut self, now: f64, up: bool, out: &mut Outbox) {
+        let first = *self.servo_watch_from.get_or_insert(now);
+        match (self.servo_up, up) {
+            (Some(true), false) => {
+                tracing::warn!(state = %self.sup.state(), "servo controller silent: the arm's commands wait, the track is held");
+                out.say(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "servo controller silent: arm degraded",
+                );
+            }
+            (None, false) if now - first >= 3.0 => {
+                tracing::warn!("servo controller not answering: no take-off until it does");
+                out.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "servo controller not answering",
+                );
+            }
+            (Some(false), true) => {
+                tracing::info!("servo controller answering again");
+                out.say(
+                    MavSeverity::MAV_SEVERITY_NOTICE,
+                    "servo controller answering again",
+                );
+            }
+            (None, true) => tracing::info!("servo controller answering"),
+            _ => return,
+        }
+        self.servo_up = Some(up);
     }
 }
 

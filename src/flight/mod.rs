@@ -20,6 +20,7 @@ pub mod companion;
 pub mod fcu_params;
 pub mod fcu_view;
 pub mod follow;
+pub mod gcs_loss;
 pub mod impact;
 pub mod liftoff;
 pub mod log;

@@ -1,10 +1,10 @@
 //! The companion's own stalls (SIGSTOP, a swapped-out page, a starved
 //! core) told apart from the FCU's silence. The control task observes the
 //! links every tick; a gap between two observations far longer than any
-//! tick is our stall, not the FCU's, and the FCU's messages that could not
-//! be read meanwhile are not held against it: its silence is counted from
-//! the resume. A truly silent FCU is then still found, one link timeout
-//! after we are back. Time is an argument (s, the daemon's monotonic clock).
+//! tick is our stall, not the FCU's, and the part of the FCU's silence that
+//! fell inside it is not held against the FCU: messages could not be read
+//! then. Silence before the stall, or after it, counts. Time is an
+//! argument (s, the daemon's monotonic clock).
 
 /// A gap between observations this long is our own stall (a tick is 1–4 ms).
 pub const OWN_STALL: f64 = 0.2;
@@ -12,7 +12,8 @@ pub const OWN_STALL: f64 = 0.2;
 #[derive(Debug, Clone, Default)]
 pub struct StallWatch {
     last: Option<f64>,
-    resumed: Option<f64>,
+    /// The last stall: (start, end).
+    stall: Option<(f64, f64)>,
     report: Option<f64>,
 }
 
@@ -22,7 +23,7 @@ impl StallWatch {
         if let Some(prev) = self.last {
             let gap = now - prev;
             if gap > OWN_STALL {
-                self.resumed = Some(now);
+                self.stall = Some((prev, now));
                 self.report = Some(gap);
             }
         }
@@ -30,11 +31,14 @@ impl StallWatch {
     }
 
     /// How long the FCU has been silent for the link check: its message's
-    /// `age`, but never longer than we have been awake since a stall. A
-    /// message never heard stays never heard.
+    /// `age` less the part of it our last stall covered. A message never
+    /// heard stays never heard.
     pub fn silence(&self, age: f64, now: f64) -> f64 {
-        match self.resumed {
-            Some(r) if age.is_finite() => age.min(now - r),
+        match self.stall {
+            Some((a, b)) if age.is_finite() => {
+                let overlap = (b.min(now) - a.max(now - age)).max(0.0);
+                age - overlap
+            }
             _ => age,
         }
     }
@@ -62,8 +66,11 @@ mod tests {
         let gap = w.take_report().unwrap();
         assert!((gap - 1.004).abs() < 1e-9, "{gap}");
         assert_eq!(w.take_report(), None, "reported once");
-        // Right after the resume the FCU has been silent 0 s for us, not 1 s.
-        assert_eq!(w.silence(1.004, 1.4), 0.0);
+        // Right after the resume the FCU has been silent 0 s for us (it was
+        // heard at the stall's start), not 1 s.
+        assert!(w.silence(1.004, 1.4).abs() < 1e-9);
+        // Silent long before the stall began: that part still counts.
+        assert!((w.silence(1.9, 1.4) - 0.896).abs() < 1e-9);
         // Still nothing 0.6 s later, ticking all along: that silence is the FCU's.
         for i in 1..=150 {
             w.observe(1.4 + f64::from(i) * 0.004);

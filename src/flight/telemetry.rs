@@ -28,6 +28,8 @@ pub struct Sample {
     pub state: State,
     pub timing: LoopTiming,
     pub ik_fallbacks: u64,
+    /// The servo controller answers its polls.
+    pub servo_ok: bool,
 }
 
 /// How the control task kept time over the last report period (the shell
@@ -160,6 +162,7 @@ pub fn report(cfg: &Config, s: &Sample) -> Vec<MavMessage> {
         named_int("STATE", ms, i64::from(state_number(s.state))),
         named_int("OVERRUNS", ms, l.overruns as i64),
         named_int("IK_FALLBK", ms, s.ik_fallbacks as i64),
+        named_int("SERVO_OK", ms, i64::from(s.servo_ok)),
     ];
     if let Some(rf) = &s.reference {
         let e = rf.p - p;
@@ -217,6 +220,7 @@ mod tests {
                 overruns: 0,
             },
             ik_fallbacks: 0,
+            servo_ok: true,
         };
         let msgs = report(&cfg, &s);
         let odo = msgs.iter().find_map(|m| match m {

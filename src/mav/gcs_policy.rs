@@ -1,8 +1,8 @@
 //! What a ground station may ask of the vehicle: every message from a
-//! ground-station link is sorted into reading, stream changes, flight
-//! commands and the emergency stop, and judged by who sent it (a trusted
-//! peer: signed, or on a loopback or `insecure` endpoint) and whether the
-//! companion is flying. Pure: the router passes the facts. docs/security.md
+//! ground-station link is sorted into requests, link upkeep, stream
+//! changes, sensors and payload, flight commands and stopping, and judged
+//! by who sent it (a trusted peer: signed, or on a loopback or `insecure`
+//! endpoint) and whether the companion is flying. Pure: the router passes the facts. docs/security.md
 //! has the policy this implements.
 
 use super::MavMessage;
@@ -15,16 +15,24 @@ const FORCE_DISARM: f32 = 21196.0;
 /// What a message asks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Class {
-    /// Reads state: heartbeats, parameter and mission downloads, message
-    /// requests, time sync.
+    /// Asks for data: parameter, mission and log downloads, message requests.
     Read,
+    /// Keeps a link going: heartbeats, time sync, acknowledgements, texts,
+    /// MAVLink FTP reads. Harmless to the companion, but a watcher's are not
+    /// passed to the FCU (its heartbeat would satisfy PX4's data-link check).
+    Upkeep,
     /// Changes what the FCU streams (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM).
     Stream,
+    /// Sensors and payload: RTK corrections, external position (mocap,
+    /// vision), distance sensors, camera and gimbal. A trusted station's
+    /// pass while the companion flies.
+    Payload,
     /// Anything that can change the flight, the FCU's parameters or files:
-    /// every message and command not known to be harmless.
+    /// every message and command not known to be one of the others.
     Flight,
-    /// Flight termination or a forced disarm: the operator's kill switch.
-    Emergency,
+    /// Stopping: flight termination, a forced disarm, the FCU's own landing
+    /// or return. A trusted station's pass while the companion flies.
+    Stop,
 }
 
 /// Why a message was not passed on.
@@ -40,6 +48,11 @@ pub enum Refusal {
     BadMessageId(f32),
     /// REQUEST_MESSAGE from behind the FCU for telemetry that never goes there.
     NotThatWay(f32),
+    /// REQUEST_DATA_STREAM: it sets the rates of the FCU's link to the
+    /// companion (ArduPilot), which the control loop owns.
+    StreamGroups,
+    /// A watcher's link upkeep toward the FCU: dropped without a word.
+    Quiet,
 }
 
 impl Refusal {
@@ -51,6 +64,8 @@ impl Refusal {
             Refusal::ControlStream(_) => "control_stream",
             Refusal::BadMessageId(_) => "bad_message_id",
             Refusal::NotThatWay(_) => "not_that_way",
+            Refusal::StreamGroups => "stream_groups",
+            Refusal::Quiet => "quiet",
         }
     }
 
@@ -62,6 +77,8 @@ impl Refusal {
             Refusal::ControlStream(id) => format!("message {id}: the companion sets its rate"),
             Refusal::BadMessageId(p) => format!("message id {p} is not an id: refused"),
             Refusal::NotThatWay(id) => format!("message {id}: telemetry goes to GCS links only"),
+            Refusal::StreamGroups => "REQUEST_DATA_STREAM: the companion sets rates".into(),
+            Refusal::Quiet => String::new(),
         }
     }
 }
@@ -89,53 +106,84 @@ pub fn what(m: &MavMessage) -> String {
 pub fn classify(m: &MavMessage) -> Class {
     use MavMessage::*;
     if let Some((c, p1, p2)) = command(m) {
-        return match c {
-            MavCmd::MAV_CMD_REQUEST_MESSAGE
-            | MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
-            | MavCmd::MAV_CMD_REQUEST_PROTOCOL_VERSION
-            | MavCmd::MAV_CMD_GET_HOME_POSITION
-            | MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => Class::Read,
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => Class::Stream,
-            MavCmd::MAV_CMD_DO_FLIGHTTERMINATION if p1 > 0.5 => Class::Emergency,
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM if p1 == 0.0 && p2 == FORCE_DISARM => {
-                Class::Emergency
-            }
-            _ => Class::Flight,
-        };
+        return classify_command(c, p1, p2);
     }
     match m {
-        HEARTBEAT(_)
-        | PARAM_REQUEST_READ(_)
+        PARAM_REQUEST_READ(_)
         | PARAM_REQUEST_LIST(_)
         | PARAM_EXT_REQUEST_READ(_)
         | PARAM_EXT_REQUEST_LIST(_)
         | MISSION_REQUEST_LIST(_)
         | MISSION_REQUEST(_)
         | MISSION_REQUEST_INT(_)
-        | MISSION_ACK(_)
-        | TIMESYNC(_)
-        | PING(_)
         | LOG_REQUEST_LIST(_)
         | LOG_REQUEST_DATA(_)
-        | LOG_REQUEST_END(_)
-        | STATUSTEXT(_)
-        | NAMED_VALUE_INT(_)
-        | NAMED_VALUE_FLOAT(_)
-        | COMMAND_ACK(_) => Class::Read,
-        REQUEST_DATA_STREAM(_) => Class::Stream,
-        // QGC reads the FCU's metadata over MAVLink FTP at connect: reading
-        // opcodes (list, open read-only, read, CRC, burst) are harmless;
-        // writing, removing and renaming are not.
+        | LOG_REQUEST_END(_) => Class::Read,
+        HEARTBEAT(_) | MISSION_ACK(_) | TIMESYNC(_) | PING(_) | STATUSTEXT(_)
+        | NAMED_VALUE_INT(_) | NAMED_VALUE_FLOAT(_) | COMMAND_ACK(_) => Class::Upkeep,
+        // QGC reads the FCU's metadata over MAVLink FTP at connect: the
+        // reading opcodes (sessions, list, open read-only, read, CRC, burst)
+        // are harmless; writing, removing and renaming are not.
         FILE_TRANSFER_PROTOCOL(f) if [0, 1, 2, 3, 4, 5, 14, 15].contains(&f.payload[3]) => {
-            Class::Read
+            Class::Upkeep
         }
+        REQUEST_DATA_STREAM(_) => Class::Stream,
+        GPS_RTCM_DATA(_)
+        | GPS_INJECT_DATA(_)
+        | GPS_INPUT(_)
+        | ATT_POS_MOCAP(_)
+        | VISION_POSITION_ESTIMATE(_)
+        | VISION_SPEED_ESTIMATE(_)
+        | VICON_POSITION_ESTIMATE(_)
+        | GLOBAL_VISION_POSITION_ESTIMATE(_)
+        | ODOMETRY(_)
+        | LANDING_TARGET(_)
+        | DISTANCE_SENSOR(_)
+        | OBSTACLE_DISTANCE(_)
+        | GIMBAL_MANAGER_SET_ATTITUDE(_)
+        | GIMBAL_MANAGER_SET_PITCHYAW(_)
+        | GIMBAL_MANAGER_SET_MANUAL_CONTROL(_) => Class::Payload,
+        _ => Class::Flight,
+    }
+}
+
+#[allow(deprecated)]
+fn classify_command(c: MavCmd, p1: f32, p2: f32) -> Class {
+    use MavCmd::*;
+    match c {
+        MAV_CMD_REQUEST_MESSAGE
+        | MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+        | MAV_CMD_REQUEST_PROTOCOL_VERSION
+        | MAV_CMD_GET_HOME_POSITION
+        | MAV_CMD_GET_MESSAGE_INTERVAL => Class::Read,
+        MAV_CMD_SET_MESSAGE_INTERVAL => Class::Stream,
+        MAV_CMD_DO_FLIGHTTERMINATION if p1 > 0.5 => Class::Stop,
+        MAV_CMD_COMPONENT_ARM_DISARM if p1 == 0.0 && p2 == FORCE_DISARM => Class::Stop,
+        MAV_CMD_NAV_LAND | MAV_CMD_NAV_RETURN_TO_LAUNCH => Class::Stop,
+        MAV_CMD_IMAGE_START_CAPTURE
+        | MAV_CMD_IMAGE_STOP_CAPTURE
+        | MAV_CMD_VIDEO_START_CAPTURE
+        | MAV_CMD_VIDEO_STOP_CAPTURE
+        | MAV_CMD_DO_DIGICAM_CONTROL
+        | MAV_CMD_DO_DIGICAM_CONFIGURE
+        | MAV_CMD_SET_CAMERA_MODE
+        | MAV_CMD_SET_CAMERA_ZOOM
+        | MAV_CMD_SET_CAMERA_FOCUS
+        | MAV_CMD_DO_MOUNT_CONTROL
+        | MAV_CMD_DO_MOUNT_CONFIGURE
+        | MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW
+        | MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE => Class::Payload,
         _ => Class::Flight,
     }
 }
 
 /// SET_MESSAGE_INTERVAL that the companion refuses from anyone: its own
 /// streams (`needed`), the heartbeat, or an id that is not one.
+#[allow(deprecated)]
 fn stream_refusal(m: &MavMessage, needed: impl Fn(u32) -> bool) -> Option<Refusal> {
+    if matches!(m, MavMessage::REQUEST_DATA_STREAM(_)) {
+        return Some(Refusal::StreamGroups);
+    }
     let (MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p1, _) = command(m)? else {
         return None;
     };
@@ -168,10 +216,10 @@ pub fn to_fcu(
     }
     match (classify(m), from.trusted) {
         (Class::Read, _) => Ok(()),
+        (Class::Upkeep, false) => Err(Refusal::Quiet),
         (_, false) => Err(Refusal::ReadOnly),
-        (Class::Stream | Class::Emergency, true) => Ok(()),
         (Class::Flight, true) if flying && !while_flying => Err(Refusal::InControl),
-        (Class::Flight, true) => Ok(()),
+        (_, true) => Ok(()),
     }
 }
 
@@ -179,7 +227,7 @@ pub fn to_fcu(
 /// anything needs a trusted sender.
 pub fn to_companion(m: &MavMessage, from: Sender) -> Result<(), Refusal> {
     match (classify(m), from.trusted) {
-        (Class::Read, _) | (_, true) => Ok(()),
+        (Class::Read | Class::Upkeep, _) | (_, true) => Ok(()),
         (_, false) => Err(Refusal::ReadOnly),
     }
 }
@@ -216,10 +264,10 @@ mod tests {
     }
 
     /// A MAVLink FTP request with this opcode (5 ReadFile, 7 WriteFile).
-    fn ftp(opcode: u8) -> FILE_TRANSFER_PROTOCOL_DATA {
+    fn ftp(opcode: u8) -> MavMessage {
         let mut f = FILE_TRANSFER_PROTOCOL_DATA::default();
         f.payload[3] = opcode;
-        f
+        MavMessage::FILE_TRANSFER_PROTOCOL(f)
     }
 
     fn ours(id: u32) -> bool {
@@ -231,51 +279,53 @@ mod tests {
 
     #[test]
     fn messages_are_sorted_by_what_they_can_change() {
-        let read = [
-            MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
-            MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA::default()),
-            MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA::default()),
-            cmd(MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0, 0.0),
-            MavMessage::FILE_TRANSFER_PROTOCOL(ftp(5)),
+        use Class::*;
+        let cases = [
+            (Read, MavMessage::PARAM_REQUEST_LIST(Default::default())),
+            (Read, MavMessage::MISSION_REQUEST_INT(Default::default())),
+            (Read, cmd(MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0, 0.0)),
+            (Upkeep, MavMessage::HEARTBEAT(Default::default())),
+            (Upkeep, MavMessage::TIMESYNC(Default::default())),
+            (Upkeep, ftp(5)),
+            (Stream, cmd(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 31.0, 1e4)),
+            (Stream, MavMessage::REQUEST_DATA_STREAM(Default::default())),
+            (Payload, MavMessage::GPS_RTCM_DATA(Default::default())),
+            (
+                Payload,
+                MavMessage::VISION_POSITION_ESTIMATE(Default::default()),
+            ),
+            (Payload, MavMessage::ODOMETRY(Default::default())),
+            (Payload, cmd(MavCmd::MAV_CMD_IMAGE_START_CAPTURE, 0.0, 0.0)),
+            (Flight, set_mode()),
+            (Flight, MavMessage::PARAM_SET(Default::default())),
+            (Flight, MavMessage::MANUAL_CONTROL(Default::default())),
+            (Flight, MavMessage::SERIAL_CONTROL(Default::default())),
+            (
+                Flight,
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(Default::default()),
+            ),
+            (Flight, ftp(7)),
+            (Flight, MavMessage::MISSION_COUNT(Default::default())),
+            (Flight, cmd(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)),
+            (Flight, cmd(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0)),
+            (Flight, cmd(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 6.0)),
+            (
+                Flight,
+                cmd(MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1.0, 0.0),
+            ),
+            (Flight, cmd(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, 0.0, 0.0)),
+            (Flight, cmd(MavCmd::MAV_CMD_NAV_TAKEOFF, 0.0, 0.0)),
+            (Stop, cmd(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, 1.0, 0.0)),
+            (
+                Stop,
+                cmd(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0),
+            ),
+            (Stop, cmd(MavCmd::MAV_CMD_NAV_LAND, 0.0, 0.0)),
+            (Stop, cmd(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, 0.0, 0.0)),
         ];
-        for m in &read {
-            assert_eq!(classify(m), Class::Read, "{m:?}");
+        for (want, m) in &cases {
+            assert_eq!(classify(m), *want, "{m:?}");
         }
-        let flight = [
-            set_mode(),
-            MavMessage::PARAM_SET(PARAM_SET_DATA::default()),
-            MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA::default()),
-            MavMessage::SERIAL_CONTROL(SERIAL_CONTROL_DATA::default()),
-            MavMessage::FILE_TRANSFER_PROTOCOL(ftp(7)),
-            MavMessage::MISSION_COUNT(MISSION_COUNT_DATA::default()),
-            cmd(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0),
-            cmd(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0),
-            cmd(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 6.0),
-            cmd(MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1.0, 0.0),
-            cmd(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, 0.0, 0.0),
-            cmd(MavCmd::MAV_CMD_NAV_TAKEOFF, 0.0, 0.0),
-        ];
-        for m in &flight {
-            assert_eq!(classify(m), Class::Flight, "{m:?}");
-        }
-        assert_eq!(
-            classify(&cmd(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 31.0, 1e4)),
-            Class::Stream
-        );
-        assert_eq!(
-            classify(&MavMessage::REQUEST_DATA_STREAM(
-                REQUEST_DATA_STREAM_DATA::default()
-            )),
-            Class::Stream
-        );
-        assert_eq!(
-            classify(&cmd(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, 1.0, 0.0)),
-            Class::Emergency
-        );
-        assert_eq!(
-            classify(&cmd(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0)),
-            Class::Emergency
-        );
     }
 
     /// Every class × sender × flying × policy, as PX4's PositionControlTest
@@ -285,25 +335,32 @@ mod tests {
         let samples = [
             (
                 Class::Read,
-                MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+                MavMessage::PARAM_REQUEST_LIST(Default::default()),
             ),
+            (Class::Upkeep, MavMessage::HEARTBEAT(Default::default())),
             (
                 Class::Stream,
                 cmd(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 33.0, 1e5),
             ),
+            (
+                Class::Payload,
+                MavMessage::GPS_RTCM_DATA(Default::default()),
+            ),
             (Class::Flight, set_mode()),
             (
-                Class::Emergency,
+                Class::Stop,
                 cmd(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, 1.0, 0.0),
             ),
         ];
         for (class, m) in &samples {
+            assert_eq!(classify(m), *class);
             for trusted in [false, true] {
                 for flying in [false, true] {
                     for while_flying in [false, true] {
                         let got = to_fcu(m, Sender { trusted }, flying, while_flying, ours);
                         let want = match (class, trusted) {
                             (Class::Read, _) => Ok(()),
+                            (Class::Upkeep, false) => Err(Refusal::Quiet),
                             (_, false) => Err(Refusal::ReadOnly),
                             (Class::Flight, true) if flying && !while_flying => {
                                 Err(Refusal::InControl)
@@ -341,6 +398,12 @@ mod tests {
             ours,
         );
         assert!(matches!(nan, Err(Refusal::BadMessageId(p)) if p.is_nan()));
+        // ArduPilot applies REQUEST_DATA_STREAM to the link it arrives on: ours.
+        let groups = MavMessage::REQUEST_DATA_STREAM(Default::default());
+        assert_eq!(
+            to_fcu(&groups, TRUSTED, false, true, ours),
+            Err(Refusal::StreamGroups)
+        );
     }
 
     #[test]
@@ -350,10 +413,23 @@ mod tests {
         assert_eq!(to_companion(&takeoff, TRUSTED), Ok(()));
         let read = cmd(MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0, 0.0);
         assert_eq!(to_companion(&read, UNSIGNED), Ok(()));
-        let set = MavMessage::PARAM_SET(PARAM_SET_DATA::default());
+        let set = MavMessage::PARAM_SET(Default::default());
         assert_eq!(to_companion(&set, UNSIGNED), Err(Refusal::ReadOnly));
-        assert!(Refusal::ReadOnly.text("command 400").len() <= 50);
-        assert!(Refusal::InControl.text("command 400").len() <= 50);
-        assert!(Refusal::BadMessageId(f32::NAN).text("").len() <= 50);
+        let hb = MavMessage::HEARTBEAT(Default::default());
+        assert_eq!(to_companion(&hb, UNSIGNED), Ok(()));
+        // ... but not to the FCU: it would keep PX4's data-link check happy.
+        assert_eq!(
+            to_fcu(&hb, UNSIGNED, false, false, ours),
+            Err(Refusal::Quiet)
+        );
+        for r in [
+            Refusal::ReadOnly,
+            Refusal::InControl,
+            Refusal::BadMessageId(f32::NAN),
+            Refusal::StreamGroups,
+            Refusal::ControlStream(16_777_215),
+        ] {
+            assert!(r.text("command 31010").len() <= 50, "{r:?}");
+        }
     }
 }

@@ -106,6 +106,20 @@ class Rig:
                 p.stop()
 
 
+def vehicle_config(tmp, edits):
+    """config/pelican.toml with its files' paths made absolute and each
+    (old, new) text edit applied; returns the new file's path."""
+    text = (REPO / "config" / "pelican.toml").read_text()
+    for rel in ("gains/rate_mode.toml", "trajectories/helix_fixed.toml", "trajectories/point_to_point.toml"):
+        text = text.replace(f'"{rel}"', f'"{REPO / "config" / rel}"')
+    for old, new in edits:
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    path = tmp / "vehicle.toml"
+    path.write_text(text)
+    return path
+
+
 def wait_for(pred, timeout, what):
     end = time.monotonic() + timeout
     while time.monotonic() < end:

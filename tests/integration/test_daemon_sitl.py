@@ -10,7 +10,7 @@ import termios
 import time
 import tty
 
-from conftest import BIN, REPO, command, mavutil, recv, wait_for
+from conftest import BIN, REPO, Proc, command, heartbeats, mavutil, recv, vehicle_config, wait_for
 
 M = mavutil.mavlink
 
@@ -195,6 +195,75 @@ def test_a_stall_of_the_daemon_itself_is_not_taken_for_the_fcus_silence(rig_fact
     log = rig.daemon.text()
     assert "FCU link lost" not in log and "to=FAILSAFE" not in log, log[-2000:]
     print(f"own stall of {stalled} s: hovering throughout")
+
+
+def _sitl_port(rig):
+    """The SITL FCU's own UDP port, as the daemon heard it."""
+    import re
+    m = re.search(r"new peer link=fcu peer=127\.0\.0\.1:(\d+)", rig.daemon.text())
+    assert m, "the SITL's address is not in the daemon's log"
+    return int(m.group(1))
+
+
+def test_a_dead_servo_line_is_reported_holds_the_track_and_refuses_the_arm(rig_factory):
+    rig, gcs = hovering(rig_factory)
+    ack, _ = command(gcs, M.MAV_CMD_MISSION_START)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    # The world kills the SSC-32's line: the SITL's failure injection (unit
+    # 102, servos), sent to the SITL directly as a test bench would.
+    world = mavutil.mavlink_connection(f"udpout:127.0.0.1:{_sitl_port(rig)}", source_system=250)
+    inject = lambda kind: world.mav.command_long_send(1, 1, 420, 0, 102, kind, 0, 0, 0, 0, 0)  # MAV_CMD_INJECT_FAILURE
+    try:
+        inject(1)
+        t0 = time.monotonic()
+        recv(gcs, "STATUSTEXT", 5, lambda m: "servo controller silent" in m.text, "the loss reported")
+        detected = time.monotonic() - t0
+        hb = recv(gcs, "HEARTBEAT", 3, lambda m: m.get_srcComponent() == 191 and m.custom_mode == 4, "HOLDING")
+        ok = recv(gcs, "NAMED_VALUE_INT", 3, lambda m: m.name == "SERVO_OK")
+        assert ok.value == 0
+        for cmd, params in [(M.MAV_CMD_DO_GRIPPER, (1, 1, 0, 0, 0, 0, 0)), (M.MAV_CMD_DO_PAUSE_CONTINUE, (1, 0, 0, 0, 0, 0, 0))]:
+            ack, texts = command(gcs, cmd, params)
+            assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED, (cmd, ack, texts)
+        inject(0)
+        t1 = time.monotonic()
+        recv(gcs, "STATUSTEXT", 5, lambda m: "servo controller answering again" in m.text, "the return reported")
+        back = time.monotonic() - t1
+        ack, _ = command(gcs, M.MAV_CMD_DO_PAUSE_CONTINUE, (1, 0, 0, 0, 0, 0, 0))
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        recv(gcs, "HEARTBEAT", 3, lambda m: m.get_srcComponent() == 191 and m.custom_mode == 3, "TRACKING again")
+        print(f"servo line dead: reported and held in {detected:.2f} s; back in {back:.2f} s")
+        assert hb is not None
+    finally:
+        world.close()
+
+
+def test_a_lost_ground_station_lands_the_vehicle_when_so_configured(rig_factory, tmp_path):
+    cfg = vehicle_config(tmp_path, [("gcs_loss_action = 0", "gcs_loss_action = 2"),
+                                    ("gcs_loss_timeout = 5.0", "gcs_loss_timeout = 2.0")])
+    rig = rig_factory()
+    rig.start_sitl()
+    args = rig.daemon_args()
+    rig.daemon = Proc([args[0], "--config", str(cfg)] + args[1:], rig.tmp / "daemon.log")
+    gcs = rig.connect_gcs()
+    alive = lambda: heartbeats(gcs)
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191, tick=alive)
+    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way")
+    recv(gcs, "COMMAND_ACK", 60, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and m.result == M.MAV_RESULT_ACCEPTED,
+         "hovering, the ground station talking", tick=alive)
+    # Hovering with a talking ground station for 3 s (longer than the timeout): nothing happens.
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        alive()
+        hb = recv(gcs, "HEARTBEAT", 2, lambda m: m.get_srcComponent() == 191, tick=alive)
+        assert hb.custom_mode == 2, hb.custom_mode
+    # The ground station goes quiet (it still listens).
+    quiet = time.monotonic()
+    text = recv(gcs, "STATUSTEXT", 10, lambda m: "ground station lost" in m.text, "the loss said")
+    took = time.monotonic() - quiet
+    assert "Land" in text.text, text.text
+    recv(gcs, "HEARTBEAT", 5, lambda m: m.get_srcComponent() == 191 and m.custom_mode == 5, "LANDING")
+    assert 1.5 < took < 4.0, took
+    print(f"ground station silent: landing after {took:.2f} s (GCS_LOSS_T 2 s)")
 
 
 def test_sigterm_ends_the_daemon_cleanly(rig_factory, tmp_path):

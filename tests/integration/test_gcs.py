@@ -9,7 +9,8 @@ import socket
 import subprocess
 import time
 
-from conftest import BIN, REPO, command, free_port, gcs_peer, heartbeats, mavutil, recv, signed_frame, wait_for
+from conftest import (BIN, REPO, command, free_port, gcs_peer, heartbeats, mavutil, recv, signed_frame,
+                      vehicle_config, wait_for)
 from pymavlink.dialects.v20 import common as mavlink2
 
 M = mavutil.mavlink
@@ -416,16 +417,13 @@ def test_signing_policy_per_endpoint_passphrase_allow_list_and_no_laundering(rig
     """From a config file: a passphrase key, a `require` endpoint, an
     `accept_unsigned` one, and an allow-list."""
     import hashlib
-    text = (REPO / "config" / "pelican.toml").read_text()
-    for rel in ("gains/rate_mode.toml", "trajectories/helix_fixed.toml", "trajectories/point_to_point.toml"):
-        text = text.replace(f'"{rel}"', f'"{REPO / "config" / rel}"')
     strict, lax = free_port(), free_port()
-    text = text.replace('gcs = ["udpout:127.0.0.1:14550"]',
-                        f'gcs = ["udpin:127.0.0.1:{strict}", {{ address = "udpin:127.0.0.1:{lax}", signing = "accept_unsigned" }}]')
-    text = text.replace('# passphrase = "…"', 'passphrase = "correct-horse-battery"')
-    text = text.replace("allowed_systems = []", "allowed_systems = [255, 250]")
-    cfg = tmp_path / "vehicle.toml"
-    cfg.write_text(text)
+    cfg = vehicle_config(tmp_path, [
+        ('gcs = ["udpout:127.0.0.1:14550"]',
+         f'gcs = ["udpin:127.0.0.1:{strict}", {{ address = "udpin:127.0.0.1:{lax}", signing = "accept_unsigned" }}]'),
+        ('# passphrase = "…"', 'passphrase = "correct-horse-battery"'),
+        ("allowed_systems = []", "allowed_systems = [255, 250]"),
+    ])
     rig = rig_factory()
     rig.start_sitl()
     args = rig.daemon_args(gcs=[])

@@ -84,6 +84,9 @@ def test_a_network_endpoint_needs_a_key_keygen_gives_one_and_insecure_is_said_al
     try:
         recv(peer, "STATUSTEXT", 20, lambda m: "insecure, any peer commands" in m.text, "the insecure warning",
              tick=lambda: heartbeats(peer))
+        # ... and there an unsigned peer does command (the trajectory list).
+        ack, texts = command(peer, M.MAV_CMD_USER_1, (-1, 0, 0, 0, 0, 0, 0))
+        assert ack.result == M.MAV_RESULT_ACCEPTED, (ack, texts)
     finally:
         peer.close()
     assert "insecure: anyone who reaches this endpoint commands the vehicle" in rig.daemon.text()
@@ -126,6 +129,19 @@ def test_unsigned_network_peers_only_read_and_nobody_changes_the_flight_while_th
             ack, texts = command(watcher, cmd, params, target_component=comp, after_ack=0.5)
             assert ack.result == M.MAV_RESULT_DENIED, (cmd, ack)
         assert any("unsigned peer, read-only" in t for t in texts) or "read_only" in rig.daemon.text()
+        # The same as COMMAND_INT, to every system (broadcast), and as MAVLink 1.
+        drained(watcher)
+        watcher.mav.command_int_send(1, 1, 0, M.MAV_CMD_DO_SET_MODE, 0, 0, 1, 3, 0, 0, 0, 0, 0)
+        ack = recv(watcher, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_DO_SET_MODE, "COMMAND_INT refused", tick=keep)
+        assert ack.result == M.MAV_RESULT_DENIED, ack
+        ack, _ = command(watcher, M.MAV_CMD_COMPONENT_ARM_DISARM, (0, 21196, 0, 0, 0, 0, 0), target_system=0, target_component=0)
+        assert ack.result == M.MAV_RESULT_DENIED, ack
+        from pymavlink.dialects.v10 import common as mavlink1
+        v1 = io.BytesIO()
+        mavlink1.MAVLink(v1, srcSystem=250, srcComponent=190).command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0)
+        watcher.port.sendto(v1.getvalue(), watcher.destination_addr)
+        ack = recv(watcher, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_COMPONENT_ARM_DISARM, "MAVLink 1 refused", tick=keep)
+        assert ack.result == M.MAV_RESULT_DENIED, ack
         watcher.mav.param_set_send(1, 191, b"ZETA_KP_X", 1.0, M.MAV_PARAM_TYPE_REAL32)
         watcher.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3 << 16)
         # A signed peer may command, but not change the flight under the companion.
@@ -249,16 +265,24 @@ def test_spoofed_peers_do_not_lock_out_a_signed_ground_station_and_a_flood_is_he
     kfile.write_text(key.hex())
     rig = rig_factory()
     port = free_port()
-    rig.start_daemon(gcs=[f"udpin:127.0.0.1:{port}"], extra=("--signing-key-file", str(kfile), "--signing", "accept_unsigned"))
+    # A network endpoint (loopback peers are this computer's and not rate-limited).
+    rig.start_daemon(gcs=[f"udpin:0.0.0.0:{port}"], extra=("--signing-key-file", str(kfile), "--signing", "accept_unsigned"))
     spoofers = [unsigned_peer(port, system=100 + i) for i in range(40)]
     chatter = lambda: [heartbeats(s, every=0.2) for s in spoofers]
     gcs = None
     try:
         wait_for(lambda: (chatter(), spoofers[0].recv_match(type="HEARTBEAT", blocking=True, timeout=0.1))[1], 20, "the daemon up")
-        end = time.monotonic() + 1.5
+        # The table is full: 32 spoofers are served, 8 are not.
+        served = set()
+        end = time.monotonic() + 2.0
         while time.monotonic() < end:
             chatter()
+            for i, sp in enumerate(spoofers):
+                while (m := sp.recv_match(blocking=False)) is not None:
+                    if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191:
+                        served.add(i)
             time.sleep(0.05)
+        assert len(served) == 32, len(served)
         gcs = signed_peer(port, key)
         recv(gcs, "HEARTBEAT", 5, lambda m: m.get_srcComponent() == 191 and m.get_signed(), "the signed ground station served",
              tick=lambda: (chatter(), heartbeats(gcs)))

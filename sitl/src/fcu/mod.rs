@@ -53,6 +53,9 @@ fn fastest(id: u32) -> f64 {
 pub enum Injected {
     /// MAV_CMD_INJECT_FAILURE on the motors: the actuator factor.
     ActuatorLoss(f64),
+    /// MAV_CMD_INJECT_FAILURE on the servos: the SSC-32's line goes dead
+    /// (true: FAILURE_TYPE_OFF) or comes back (false: FAILURE_TYPE_OK).
+    ServoLineDead(bool),
 }
 
 pub struct Fcu {
@@ -335,6 +338,22 @@ impl Fcu {
                 (MAV_RESULT_ACCEPTED, None)
             }
             MavCmd::MAV_CMD_INJECT_FAILURE => {
+                // Unit 102 = servos (FAILURE_UNIT_SYSTEM_SERVO): type 0 OK
+                // restores the servo line, any other type kills it.
+                if c.param1 == 102.0 {
+                    let dead = c.param2 != 0.0;
+                    self.injected.push(Injected::ServoLineDead(dead));
+                    let what = if dead {
+                        "servo line dead"
+                    } else {
+                        "servo line restored"
+                    };
+                    self.journal.push((t, format!("injected: {what}")));
+                    return (
+                        MAV_RESULT_ACCEPTED,
+                        Some(format!("Failure injected: {what}")),
+                    );
+                }
                 // Unit 101 = motors; any failure type scales N by the configured factor.
                 if (c.param1 - 101.0).abs() < 0.5 {
                     self.injected

@@ -24,6 +24,8 @@ pub struct Vehicle {
     pub plant: Plant,
     pub fcu: Fcu,
     pub board: Board,
+    /// The servo line carries nothing (MAV_CMD_INJECT_FAILURE, unit 102).
+    pub servo_line_dead: bool,
     servo: [ServoPhysics; 2],
     servos: Servos,
     gripping: bool,
@@ -116,6 +118,7 @@ impl Vehicle {
             plant,
             fcu,
             board: Board::default(),
+            servo_line_dead: false,
             servo,
             servos: s.clone(),
             gripping: false,
@@ -162,8 +165,12 @@ impl Vehicle {
         self.fcu.handle(t, from, msg, &est)
     }
 
-    /// Bytes on the servo line; returns the board's reply.
+    /// Bytes on the servo line; returns the board's reply. A dead line
+    /// (injected) carries nothing either way: the board keeps its last pulses.
     pub fn servo_line(&mut self, bytes: &[u8]) -> Vec<u8> {
+        if self.servo_line_dead {
+            return Vec::new();
+        }
         self.board.input(bytes)
     }
 
@@ -182,8 +189,10 @@ impl Vehicle {
             self.next_event += 1;
         }
         for inj in self.fcu.injected.drain(..).collect::<Vec<_>>() {
-            let Injected::ActuatorLoss(f) = inj;
-            self.plant.set_actuator_loss(f);
+            match inj {
+                Injected::ActuatorLoss(f) => self.plant.set_actuator_loss(f),
+                Injected::ServoLineDead(dead) => self.servo_line_dead = dead,
+            }
         }
     }
 
