@@ -130,6 +130,10 @@ pub struct DaemonSettings {
     /// A .tlog is rotated when it reaches this size, MB.
     #[serde(default = "default_tlog_max_mb")]
     pub tlog_max_mb: f64,
+    /// The FCU .tlog keeps each message id, each way, at most this often,
+    /// Hz; 0 keeps every frame.
+    #[serde(default)]
+    pub tlog_fcu_max_hz: f64,
     /// A link's .tlogs in the log directory are kept under this total, MB,
     /// the oldest deleted first; 0 keeps everything.
     #[serde(default = "default_tlog_keep_mb")]
@@ -702,6 +706,14 @@ impl Config {
         }
         v.in_range("daemon.tlog_max_mb", d.tlog_max_mb, 0.01, 1e6);
         v.in_range("daemon.tlog_keep_mb", d.tlog_keep_mb, 0.0, 1e9);
+        let hz = d.tlog_fcu_max_hz;
+        if hz != 0.0 && !(hz.is_finite() && (1.0..=10_000.0).contains(&hz)) {
+            v.fail(
+                "daemon.tlog_fcu_max_hz",
+                hz,
+                "must be 0 (every frame) or lie in [1, 10000]".into(),
+            );
+        }
         if d.tlog_keep_mb != 0.0 && d.tlog_keep_mb < d.tlog_max_mb {
             v.fail(
                 "daemon.tlog_keep_mb",

@@ -341,9 +341,11 @@ async fn open_links(
         tracing::info!(link = %name, address = %addr, transport = %opened.description, signing = ?verifier.policy(), "link open");
         let tlog = if d.tlog {
             Some(
-                tlog::Tlog::create(tlog_dir, &name, tlog_max, tlog_keep).with_context(|| {
-                    format!("{}: cannot create the {name} tlog", tlog_dir.display())
-                })?,
+                tlog::Tlog::create(tlog_dir, &name, tlog_max, tlog_keep)
+                    .with_context(|| {
+                        format!("{}: cannot create the {name} tlog", tlog_dir.display())
+                    })?
+                    .decimated_to(if is_fcu { d.tlog_fcu_max_hz } else { 0.0 }),
             )
         } else {
             None

@@ -14,6 +14,7 @@ use aeromanip::flight::to_fcu;
 use aeromanip::mav::frame::{encode_frame, FrameSplitter, RawFrame};
 use aeromanip::mav::gcs_policy::{self, Refusal, Sender};
 use aeromanip::mav::peers::{Admission, PeerTable};
+use aeromanip::mav::rate_gate::RateGate;
 use aeromanip::mav::routing::RouteTable;
 use aeromanip::mav::signing::{
     timestamp_from_unix_us, Policy, ReplayTable, SigningClock, SigningKey, Verifier,
@@ -22,7 +23,6 @@ use aeromanip::mav::throttle::Throttle;
 use aeromanip::mav::{MavHeader, MavMessage, COMPANION_COMPONENT};
 use mavlink::dialects::common::*;
 use mavlink::{Message, MessageData};
-use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::Ordering;
@@ -205,8 +205,8 @@ pub struct Router {
     shared: Arc<Shared>,
     own_sys: Arc<std::sync::Mutex<u8>>,
     forward: bool,
-    stream_period: Option<Duration>,
-    last_forward: HashMap<u32, Instant>,
+    /// The FCU's control-rate streams toward ground stations, per id.
+    stream_gate: RateGate<u32>,
     out: Channels,
     key: Option<SigningKey>,
     clock: SigningClock,
@@ -313,8 +313,7 @@ impl Router {
             shared,
             own_sys,
             forward,
-            stream_period: (stream_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / stream_hz)),
-            last_forward: HashMap::new(),
+            stream_gate: RateGate::new(stream_hz),
             out,
             key,
             // Cover whatever was sent between the last save and the end of that run.
@@ -415,8 +414,10 @@ impl Router {
         self.save_clock(true);
         self.save_replay(true);
         for l in &mut self.links {
+            let mut decimated = 0;
             if let Some(t) = &mut l.tlog {
                 let _ = t.flush();
+                decimated = t.decimated;
             }
             let c = l.signature_counts();
             tracing::info!(
@@ -432,6 +433,7 @@ impl Router {
                 looped = l.stats.looped,
                 refused = l.stats.refused,
                 flood = l.stats.flood,
+                tlog_decimated = decimated,
                 "link closed"
             );
         }
@@ -653,7 +655,7 @@ impl Router {
         let setup_signing = matches!(msg, MavMessage::SETUP_SIGNING(_));
         if let (Some(t), false) = (&mut l.tlog, setup_signing) {
             // SETUP_SIGNING carries a secret key: never written down.
-            let _ = t.write(us, &f.bytes);
+            let _ = t.write_frame(us, &f, false);
         }
         // The vehicle's own frames only: a forwarded heartbeat of another
         // system must not become "the FCU".
@@ -697,7 +699,7 @@ impl Router {
         if !self.forward || only_ours || setup_signing {
             return;
         }
-        self.forward(from, &f, &msg, target, now).await;
+        self.forward(from, &f, &msg, target).await;
     }
 
     /// A frame of the vehicle's own on the FCU link, into the FCU view;
@@ -726,11 +728,10 @@ impl Router {
         f: &RawFrame,
         msg: &MavMessage,
         target: Option<(u8, u8)>,
-        now: Instant,
     ) {
         let li = from.link;
         let is_fcu = self.links[li].is_fcu;
-        if is_fcu && target.is_none_or(|(s, _)| s == 0) && self.thinned(f.message_id(), now) {
+        if is_fcu && target.is_none_or(|(s, _)| s == 0) && self.thinned(f.message_id()) {
             self.links[li].stats.thinned += 1;
             return;
         }
@@ -825,10 +826,10 @@ impl Router {
         true
     }
 
-    /// A ground station's message the policy stops: a command is answered
-    /// DENIED, to the port it came from only (its sender id could be
-    /// anyone's); the reason goes there in a STATUSTEXT, and to the log, at
-    /// most once per reason every WARN_EVERY seconds.
+    /// A ground station's message the policy stops: a command to the
+    /// companion is answered DENIED, to the port it came from only (its
+    /// sender id could be anyone's); the reason goes there in a STATUSTEXT,
+    /// and to the log, at most once per reason every WARN_EVERY seconds.
     async fn refuse(&mut self, msg: &MavMessage, why: Refusal, to: (u8, u8), port: Port) {
         if why == Refusal::Quiet {
             return;
@@ -838,7 +839,10 @@ impl Router {
             MavMessage::COMMAND_INT(c) => Some(c.command),
             _ => None,
         };
-        if let Some(command) = command {
+        // Only the addressed component answers a command: one for the FCU
+        // (or for everybody) gets no COMMAND_ACK from us, only the reason.
+        let ours = msg.target_component_id() == Some(COMPANION_COMPONENT);
+        if let (Some(command), true) = (command, ours) {
             let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
                 command,
                 result: MavResult::MAV_RESULT_DENIED,
@@ -860,20 +864,8 @@ impl Router {
         }
     }
 
-    fn thinned(&mut self, id: u32, now: Instant) -> bool {
-        let Some(p) = self.stream_period else {
-            return false;
-        };
-        if !HIGH_RATE.contains(&id) {
-            return false;
-        }
-        match self.last_forward.get(&id) {
-            Some(t) if now.duration_since(*t) < p => true,
-            _ => {
-                self.last_forward.insert(id, now);
-                false
-            }
-        }
+    fn thinned(&mut self, id: u32) -> bool {
+        HIGH_RATE.contains(&id) && !self.stream_gate.pass(id, self.shared.now())
     }
 
     /// Hand what is addressed to the companion to its services; true when
@@ -1033,7 +1025,7 @@ impl Router {
             };
             let l = &mut self.links[li];
             if let Some(t) = &mut l.tlog {
-                let _ = t.write(us, &f.bytes);
+                let _ = t.write_frame(us, f, true);
             }
             for &(lj, addr) in ports.iter().filter(|p| p.0 == li) {
                 debug_assert_eq!(lj, li);

@@ -5,7 +5,9 @@
 //! starts after the files an earlier one left. A companion's storage is
 //! small and runs share one log directory, so a link's older files are
 //! deleted, oldest first, to keep its logs under a total (mavlink-router's
-//! MaxLogFiles idea, counted in bytes).
+//! MaxLogFiles idea, counted in bytes). The FCU's link carries its streams
+//! at control rate (about 16 MB/min at 1 kHz): its log may keep each
+//! message id, each way, at a lower rate (`tlog_fcu_max_hz`).
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -22,6 +24,10 @@ pub struct Tlog {
     /// 0 keeps everything.
     keep: u64,
     pub records: u64,
+    /// Per (outgoing, message id): at most this often.
+    gate: aeromanip::mav::rate_gate::RateGate<(bool, u32)>,
+    /// Frames left out by the gate.
+    pub decimated: u64,
 }
 
 impl Tlog {
@@ -52,6 +58,8 @@ impl Tlog {
             max: max_bytes.max(1024),
             keep: keep_bytes,
             records: 0,
+            gate: aeromanip::mav::rate_gate::RateGate::new(0.0),
+            decimated: 0,
         };
         t.prune();
         Ok(t)
@@ -110,6 +118,29 @@ impl Tlog {
         }
     }
 
+    /// Keep each message id, each way, at most `max_hz` times a second (0: all).
+    pub fn decimated_to(mut self, max_hz: f64) -> Self {
+        self.gate = aeromanip::mav::rate_gate::RateGate::new(max_hz);
+        self
+    }
+
+    /// One frame, through the decimation gate.
+    pub fn write_frame(
+        &mut self,
+        unix_us: u64,
+        f: &aeromanip::mav::frame::RawFrame,
+        outgoing: bool,
+    ) -> std::io::Result<()> {
+        if !self
+            .gate
+            .pass((outgoing, f.message_id()), unix_us as f64 * 1e-6)
+        {
+            self.decimated += 1;
+            return Ok(());
+        }
+        self.write(unix_us, &f.bytes)
+    }
+
     pub fn path(&self) -> PathBuf {
         Self::path_of(&self.dir, &self.stem, self.index)
     }
@@ -142,6 +173,37 @@ mod tests {
     use aeromanip::mav::frame::{encode_frame, FrameSplitter};
     use aeromanip::mav::{status_text, MavHeader};
     use mavlink::dialects::common::MavSeverity;
+
+    #[test]
+    fn the_fcu_log_keeps_each_id_each_way_at_its_rate() {
+        let dir = tempfile::tempdir().unwrap();
+        let frame = |text: &str| {
+            encode_frame(
+                MavHeader {
+                    system_id: 1,
+                    component_id: 1,
+                    sequence: 0,
+                },
+                &status_text(MavSeverity::MAV_SEVERITY_INFO, text),
+            )
+        };
+        let hb = encode_frame(
+            MavHeader::default(),
+            &aeromanip::mav::MavMessage::HEARTBEAT(Default::default()),
+        );
+        let mut t = Tlog::create(dir.path(), "fcu", 1 << 20, 0)
+            .unwrap()
+            .decimated_to(50.0);
+        let t0 = 1_700_000_000_000_000u64;
+        // One second at 1 kHz of one id in, the same id out, and a heartbeat.
+        for i in 0..1000 {
+            t.write_frame(t0 + i * 1000, &frame("in"), false).unwrap();
+            t.write_frame(t0 + i * 1000, &frame("out"), true).unwrap();
+        }
+        t.write_frame(t0, &hb, false).unwrap();
+        assert_eq!(t.records, 50 + 50 + 1);
+        assert_eq!(t.decimated, 2 * 950);
+    }
 
     #[test]
     fn records_read_back_and_files_rotate_at_the_limit() {

@@ -9,6 +9,7 @@ use mavlink::MavlinkVersion;
 pub mod frame;
 pub mod gcs_policy;
 pub mod peers;
+pub mod rate_gate;
 pub mod retry;
 pub mod routing;
 pub mod signing;

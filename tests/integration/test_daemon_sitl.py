@@ -266,6 +266,43 @@ def test_a_lost_ground_station_lands_the_vehicle_when_so_configured(rig_factory,
     print(f"ground station silent: landing after {took:.2f} s (GCS_LOSS_T 2 s)")
 
 
+def test_a_lossy_jittery_corrupting_fcu_link_still_hovers_without_a_failsafe(rig_factory, tmp_path):
+    """5 % loss, 5–15 ms latency (reordering), 1 % duplicates and 1 %
+    corrupted datagrams, both ways, seeded."""
+    rig = rig_factory(lockstep=False)
+    rig.start_sitl(extra=("--link-loss", "0.05", "--link-latency-ms", "5", "--link-jitter-ms", "10",
+                          "--link-duplicate", "0.01", "--link-corrupt", "0.01", "--seed", "11"))
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way")
+    ack = recv(gcs, "COMMAND_ACK", 60, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and m.result != M.MAV_RESULT_IN_PROGRESS,
+               "the take-off's end")
+    assert ack.result == M.MAV_RESULT_ACCEPTED, ack
+    hovering_since = time.monotonic()
+    errors = []
+    while time.monotonic() - hovering_since < 8.0:
+        m = recv(gcs, ["HEARTBEAT", "DEBUG_VECT"], 2, lambda m: m.get_srcComponent() == 191)
+        if m.get_type() == "HEARTBEAT":
+            assert m.custom_mode == 2, f"state {m.custom_mode} on a faulty link"
+        elif m.name == "EE_ERR":
+            errors.append(m.x ** 2 + m.y ** 2 + m.z ** 2)
+    ee_rms = math.sqrt(sum(errors) / len(errors))
+    bad = recv(gcs, "NAMED_VALUE_INT", 5, lambda m: m.name == "L0BAD" and m.value > 0, "corrupted frames counted")
+    flown = rig.daemon.text()
+    # (Stopping it in the air hands it to the FCU's hold: FAILSAFE then is the stop's.)
+    assert rig.daemon.stop() == 0
+    rig.sitl.stop()
+    summary = json.loads((tmp_path / "sitl" / "summary.json").read_text())
+    out, back = summary["link_faults"]
+    assert out["lost"] > 0 and back["lost"] > 0 and out["corrupted"] > 0 and out["duplicated"] > 0, summary["link_faults"]
+    assert "to=FAILSAFE" not in flown and "link lost" not in flown, flown[-2000:]
+    # A clean link hovers at about 1 cm here.
+    assert len(errors) > 50 and ee_rms < 0.03, (len(errors), ee_rms)
+    print(f"faulty FCU link (5% loss, 5-15 ms, 1% dup, 1% corrupt): hovering 8 s, EE error RMS {ee_rms * 100:.2f} cm "
+          f"({len(errors)} EE_ERR); L0BAD {bad.value}; to the daemon {out}, from it {back}")
+
+
 def test_sigterm_ends_the_daemon_cleanly(rig_factory, tmp_path):
     rig = rig_factory()
     rig.start_sitl()

@@ -153,11 +153,19 @@ def test_routing_serves_every_peer_and_addresses_only_the_target(rig_factory):
             heartbeats(b)
             m = b.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
             assert m is None or m.command != M.MAV_CMD_COMPONENT_ARM_DISARM, "B got A's answer"
-        # Slowing a stream the control loop runs on is refused by the companion, not forwarded.
+        # Slowing a stream the control loop runs on is refused by the companion,
+        # not forwarded; the FCU was asked, so only the reason comes back (the
+        # companion answers no command addressed to another component).
         drain(a)
         a.mav.command_long_send(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 30, 1e6, 0, 0, 0, 0, 0)
-        ack = recv(a, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL, tick=alive)
-        assert ack.result == M.MAV_RESULT_DENIED and ack.get_srcComponent() == 191
+        why = recv(a, ["COMMAND_ACK", "STATUSTEXT"], 5,
+                   lambda m: m.get_type() == "COMMAND_ACK" and m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL
+                   or m.get_type() == "STATUSTEXT" and "message 30" in m.text, tick=alive)
+        assert why.get_type() == "STATUSTEXT" and why.get_srcComponent() == 191, why
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            m = a.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+            assert m is None or m.command != M.MAV_CMD_SET_MESSAGE_INTERVAL, m
         # The companion's own answers go to who asked.
         drain(b)
         b.mav.command_long_send(1, 191, M.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)

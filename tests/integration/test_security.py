@@ -92,6 +92,24 @@ def test_a_network_endpoint_needs_a_key_keygen_gives_one_and_insecure_is_said_al
     assert "insecure: anyone who reaches this endpoint commands the vehicle" in rig.daemon.text()
 
 
+def _no_answer(conn, commands, within, tick):
+    """Read for `within` s: no COMMAND_ACK for `commands` may come from
+    anyone (the FCU would have answered one that reached it); returns the
+    STATUSTEXTs seen."""
+    texts = []
+    end = time.monotonic() + within
+    while time.monotonic() < end:
+        tick()
+        m = conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.1)
+        if m is None:
+            continue
+        if m.get_type() == "STATUSTEXT":
+            texts.append(m.text)
+        else:
+            assert m.command not in commands, f"answered: {m}"
+    return texts
+
+
 def _fcu_heartbeat(conn):
     return recv(conn, "HEARTBEAT", 5, lambda m: m.get_srcSystem() == 1 and m.get_srcComponent() == 1, "the FCU's heartbeat")
 
@@ -121,38 +139,43 @@ def test_unsigned_network_peers_only_read_and_nobody_changes_the_flight_while_th
         recv(watcher, "HEARTBEAT", 5, lambda m: m.get_srcComponent() == 191, tick=keep)
         watcher.mav.param_request_read_send(1, 191, b"ZETA_KP_X", -1)
         recv(watcher, "PARAM_VALUE", 5, lambda m: m.param_id == "ZETA_KP_X", "a parameter read by the watcher", tick=keep)
-        # ... but commands nothing: a forced disarm, a mode, a landing, a parameter.
-        for cmd, params, comp in [(M.MAV_CMD_COMPONENT_ARM_DISARM, (0, 21196, 0, 0, 0, 0, 0), 1),
-                                  (M.MAV_CMD_DO_SET_MODE, (1, 3, 0, 0, 0, 0, 0), 1),
-                                  (M.MAV_CMD_NAV_LAND, (0,) * 7, 191)]:
-            alive()
-            ack, texts = command(watcher, cmd, params, target_component=comp, after_ack=0.5)
-            assert ack.result == M.MAV_RESULT_DENIED, (cmd, ack)
-        assert any("unsigned peer, read-only" in t for t in texts) or "read_only" in rig.daemon.text()
-        # The same as COMMAND_INT, to every system (broadcast), and as MAVLink 1.
-        drained(watcher)
-        watcher.mav.command_int_send(1, 1, 0, M.MAV_CMD_DO_SET_MODE, 0, 0, 1, 3, 0, 0, 0, 0, 0)
-        ack = recv(watcher, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_DO_SET_MODE, "COMMAND_INT refused", tick=keep)
-        assert ack.result == M.MAV_RESULT_DENIED, ack
-        ack, _ = command(watcher, M.MAV_CMD_COMPONENT_ARM_DISARM, (0, 21196, 0, 0, 0, 0, 0), target_system=0, target_component=0)
-        assert ack.result == M.MAV_RESULT_DENIED, ack
+        # ... but commands nothing. For the FCU: a forced disarm and a mode
+        # change as COMMAND_LONG, COMMAND_INT, broadcast, MAVLink 1 and SET_MODE.
+        # The FCU would answer them; nobody does (the companion answers no
+        # command addressed to another component), and they are counted.
         from pymavlink.dialects.v10 import common as mavlink1
         v1 = io.BytesIO()
-        mavlink1.MAVLink(v1, srcSystem=250, srcComponent=190).command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0)
-        watcher.port.sendto(v1.getvalue(), watcher.destination_addr)
-        ack = recv(watcher, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_COMPONENT_ARM_DISARM, "MAVLink 1 refused", tick=keep)
+        mavlink1.MAVLink(v1, srcSystem=250, srcComponent=190).command_long_send(
+            1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0)
+        sends = [
+            lambda: watcher.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0),
+            lambda: watcher.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0),
+            lambda: watcher.mav.command_int_send(1, 1, 0, M.MAV_CMD_DO_SET_MODE, 0, 0, 1, 3, 0, 0, 0, 0, 0),
+            lambda: watcher.mav.command_long_send(0, 0, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0),
+            lambda: watcher.port.sendto(v1.getvalue(), watcher.destination_addr),
+            lambda: watcher.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3 << 16),
+        ]
+        drained(watcher)
+        texts = []
+        for send in sends:
+            send()
+            texts += _no_answer(watcher, [M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_DO_SET_MODE], 0.7, keep)
+        assert any("unsigned peer, read-only" in t for t in texts), texts
+        # For the companion: a landing is answered DENIED; a parameter set changes nothing.
+        ack, _ = command(watcher, M.MAV_CMD_NAV_LAND, target_component=191)
         assert ack.result == M.MAV_RESULT_DENIED, ack
         watcher.mav.param_set_send(1, 191, b"ZETA_KP_X", 1.0, M.MAV_PARAM_TYPE_REAL32)
-        watcher.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3 << 16)
         # A signed peer may command, but not change the flight under the companion.
         alive()
-        ack, texts = command(signed, M.MAV_CMD_DO_SET_MODE, (1, 3, 0, 0, 0, 0, 0), target_component=1, after_ack=0.5)
-        assert ack.result == M.MAV_RESULT_DENIED, ack
+        signed.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0)
+        texts = _no_answer(signed, [M.MAV_CMD_DO_SET_MODE], 1.0, lambda: (heartbeats(signed), drained(watcher)))
+        assert any("companion flies" in t for t in texts), texts
         # Nobody slows the FCU's heartbeat or sends a message id that is not one.
-        for p1 in (0, float("nan")):
+        for p1, why in ((0, "message 0: the companion sets its rate"), (float("nan"), "is not an id")):
             drained(op)
-            ack, _ = command(op, M.MAV_CMD_SET_MESSAGE_INTERVAL, (p1, -1, 0, 0, 0, 0, 0), target_component=1)
-            assert ack.result == M.MAV_RESULT_DENIED, (p1, ack)
+            op.mav.command_long_send(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, p1, -1, 0, 0, 0, 0, 0)
+            texts = _no_answer(op, [M.MAV_CMD_SET_MESSAGE_INTERVAL], 1.0, alive)
+            assert any(why in t for t in texts), (p1, texts)
         # Through all of it: still armed, in OFFBOARD, hovering.
         drained(op)
         hb = _fcu_heartbeat(op)
@@ -160,7 +183,7 @@ def test_unsigned_network_peers_only_read_and_nobody_changes_the_flight_while_th
         zeta = recv(op, "PARAM_VALUE", 5, lambda m: m.param_id == "ZETA_KP_X",
                     tick=lambda: op.mav.param_request_read_send(1, 191, b"ZETA_KP_X", -1))
         assert zeta.param_value != 1.0
-        pol = recv(op, "NAMED_VALUE_INT", 5, lambda m: m.name == "L2POL" and m.value >= 5, "refusals counted", tick=alive)
+        pol = recv(op, "NAMED_VALUE_INT", 5, lambda m: m.name == "L2POL" and m.value >= 8, "refusals counted", tick=alive)
         print(f"refused on the network endpoint: {pol.value}")
         # The signed peer lands it: the companion's own command is its to give.
         drained(signed)

@@ -31,6 +31,22 @@ pub struct Args {
     system_id: Option<u8>,
     #[arg(long)]
     seed: Option<u64>,
+    /// Link faults, both ways, instead of the file's [faults.link]: the
+    /// probability a datagram is lost.
+    #[arg(long)]
+    link_loss: Option<f64>,
+    /// Added delay, ms.
+    #[arg(long)]
+    link_latency_ms: Option<f64>,
+    /// Uniform extra delay up to this, ms (reorders datagrams).
+    #[arg(long)]
+    link_jitter_ms: Option<f64>,
+    /// Probability a datagram arrives twice.
+    #[arg(long)]
+    link_duplicate: Option<f64>,
+    /// Probability one byte of a datagram is flipped.
+    #[arg(long)]
+    link_corrupt: Option<f64>,
 }
 
 pub fn run(a: Args) -> Result<(), Failure> {
@@ -41,6 +57,28 @@ pub fn run(a: Args) -> Result<(), Failure> {
         )));
     }
     let (cfg, vehicle) = SitlConfig::load(&a.config)?;
+    let given = [
+        a.link_loss,
+        a.link_latency_ms,
+        a.link_jitter_ms,
+        a.link_duplicate,
+        a.link_corrupt,
+    ];
+    let link_faults = given.iter().any(Option::is_some).then(|| {
+        let f = &cfg.faults.link;
+        aeromanip_sitl::live::link_faults::LinkFaults {
+            loss: a.link_loss.unwrap_or(f.loss),
+            latency_ms: a.link_latency_ms.unwrap_or(f.latency_ms),
+            jitter_ms: a.link_jitter_ms.unwrap_or(f.jitter_ms),
+            duplicate: a.link_duplicate.unwrap_or(f.duplicate),
+            corrupt: a.link_corrupt.unwrap_or(f.corrupt),
+            seed: a.seed.unwrap_or(f.seed),
+        }
+    });
+    if let Some(f) = &link_faults {
+        f.check()
+            .map_err(|e| Failure::Input(anyhow!("--link-*: {e}")))?;
+    }
     let args = RunArgs {
         lockstep: a.lockstep,
         speed: a.speed,
@@ -50,6 +88,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         servo_link: a.servo_link,
         system_id: a.system_id,
         seed: a.seed,
+        link_faults,
     };
     let s = run_live(&cfg, &vehicle, &args).map_err(Failure::Run)?;
     println!("{}", serde_json::to_string(&s).expect("serialises"));

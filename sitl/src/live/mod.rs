@@ -8,6 +8,7 @@
 //! - `run` here: the loop that paces them in real time or in lockstep.
 
 pub mod link;
+pub mod link_faults;
 pub mod lockstep;
 pub mod telemetry;
 pub mod vehicle;
@@ -57,6 +58,17 @@ pub struct SitlConfig {
     /// MAV_CMD_INJECT_FAILURE cause them too).
     #[serde(default)]
     pub events: Vec<Event>,
+    #[serde(default)]
+    pub faults: Faults,
+}
+
+/// Injected faults (none by default).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Faults {
+    /// The FCU's MAVLink link, both ways.
+    #[serde(default)]
+    pub link: link_faults::LinkFaults,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -153,6 +165,8 @@ pub struct RunArgs {
     pub servo_link: Option<String>,
     pub system_id: Option<u8>,
     pub seed: Option<u64>,
+    /// Instead of the file's `[faults.link]`.
+    pub link_faults: Option<link_faults::LinkFaults>,
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -190,6 +204,8 @@ pub struct Summary {
     pub mavlink_bad_datagrams: u64,
     pub ssc32_commands: u64,
     pub ssc32_malformed: u64,
+    /// What injected link faults did: (to the daemon, from it).
+    pub link_faults: Option<(link_faults::FaultCounts, link_faults::FaultCounts)>,
     pub journal: Vec<(f64, String)>,
 }
 
@@ -210,6 +226,16 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         .parse()
         .with_context(|| format!("fcu_address {address:?} is not host:port"))?;
     let mut link = Link::open(&cfg.bind, target, sys)?;
+    let faults = a.link_faults.as_ref().unwrap_or(&cfg.faults.link);
+    faults.check().map_err(|e| anyhow::anyhow!(e))?;
+    anyhow::ensure!(
+        !(faults.active() && a.lockstep),
+        "link faults need real time: lockstep waits for every answer"
+    );
+    if faults.active() {
+        eprintln!("sitl: link faults {faults:?}");
+    }
+    link.inject(faults);
     let servo_link = PathBuf::from(a.servo_link.as_deref().unwrap_or(&cfg.servo_link));
     let pty = Pty::open(&servo_link)?;
     eprintln!(
@@ -334,6 +360,7 @@ fn summarise(
         mavlink_bad_datagrams: link.decoder.bad_datagrams,
         ssc32_commands: v.board.commands,
         ssc32_malformed: v.board.malformed(),
+        link_faults: link.fault_counts(),
         journal: v.fcu.journal.clone(),
     }
 }
