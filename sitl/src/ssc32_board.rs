@@ -176,6 +176,41 @@ impl ServoPhysics {
 mod tests {
     use super::*;
 
+    /// Bounded fuzzing of the emulator's line parser (issue 13): 20 000
+    /// seeded random lines, biased toward the protocol's own characters.
+    #[test]
+    fn random_lines_never_panic_the_board_and_it_still_answers_afterwards() {
+        let mut rng = crate::sim::noise::Rng::new(7);
+        let alphabet = b"#PSTQVOER0123456789 -\r\x1b";
+        let mut b = Board::default();
+        for _ in 0..20_000 {
+            let n = (rng.next_u64() % 80) as usize;
+            let line: Vec<u8> = (0..n)
+                .map(|_| {
+                    let r = rng.next_u64();
+                    if r % 3 == 0 {
+                        r as u8
+                    } else {
+                        alphabet[(r >> 8) as usize % alphabet.len()]
+                    }
+                })
+                .collect();
+            let _ = b.input(&line);
+            b.advance(1e-3);
+            for ch in 0..32 {
+                if let Some(pw) = b.output(ch) {
+                    assert!(
+                        pw.is_finite() && (0.0..=2500.0).contains(&pw),
+                        "ch {ch}: {pw}"
+                    );
+                }
+            }
+        }
+        assert!(b.malformed() > 0);
+        let _ = b.input(b"\r");
+        assert_eq!(b.input(b"VER\r"), b"SSC32-V2.50USB\r");
+    }
+
     #[test]
     fn board_answers_like_the_real_one_and_moves_together() {
         let mut b = Board::default();

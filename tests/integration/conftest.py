@@ -191,6 +191,13 @@ def gcs_peer(port, system, component=190, **kw):
     return c
 
 
+def key_file(tmp, key: bytes):
+    """A signing key file (64 hex digits) in `tmp`."""
+    path = tmp / "signing.key"
+    path.write_text(key.hex())
+    return path
+
+
 def signed_frame(key, system, link_id, timestamp, build):
     """Bytes of one frame signed with `key` (pymavlink's own signing);
     `build(mav)` sends the message."""

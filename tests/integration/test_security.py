@@ -12,7 +12,7 @@ import socket
 import subprocess
 import time
 
-from conftest import BIN, command, free_port, heartbeats, mavutil, recv, signed_frame, wait_for
+from conftest import BIN, command, free_port, heartbeats, key_file, mavutil, recv, signed_frame, wait_for
 from pymavlink.dialects.v20 import common as mavlink2
 
 M = mavutil.mavlink
@@ -116,8 +116,7 @@ def _fcu_heartbeat(conn):
 
 def test_unsigned_network_peers_only_read_and_nobody_changes_the_flight_while_the_companion_flies(rig_factory, tmp_path):
     key = bytes(range(3, 35))
-    kfile = tmp_path / "k"
-    kfile.write_text(key.hex())
+    kfile = key_file(tmp_path, key)
     rig = rig_factory()
     rig.start_sitl()
     net = free_port()
@@ -237,8 +236,7 @@ def _acks_user1(conn, within):
 
 def test_a_signed_frame_is_run_once_across_endpoints_and_restarts(rig_factory, tmp_path):
     key = bytes(range(9, 41))
-    kfile = tmp_path / "k"
-    kfile.write_text(key.hex())
+    kfile = key_file(tmp_path, key)
     rig = rig_factory()
     a, b = free_port(), free_port()
     args = dict(gcs=[f"udpin:127.0.0.1:{a}", f"udpin:127.0.0.1:{b}"], extra=("--signing-key-file", str(kfile)))
@@ -284,8 +282,7 @@ def test_a_signed_frame_is_run_once_across_endpoints_and_restarts(rig_factory, t
 
 def test_spoofed_peers_do_not_lock_out_a_signed_ground_station_and_a_flood_is_held_to_a_rate(rig_factory, tmp_path):
     key = bytes(range(20, 52))
-    kfile = tmp_path / "k"
-    kfile.write_text(key.hex())
+    kfile = key_file(tmp_path, key)
     rig = rig_factory()
     port = free_port()
     # A network endpoint (loopback peers are this computer's and not rate-limited).

@@ -8,7 +8,8 @@ use crate::supervisor::State;
 use mavlink::dialects::common::{MavResult, MavSeverity, COMMAND_LONG_DATA};
 
 pub fn run(c: &mut Companion, cmd: &COMMAND_LONG_DATA, _now: &Now, out: &mut Outbox) -> Reply {
-    if cmd.param1 < 0.0 {
+    // Exactly -1 lists; any other negative or non-number is no index.
+    if cmd.param1 == -1.0 {
         for (i, tr) in c.trajectories.iter().enumerate() {
             let mark = if i == c.cfg.daemon.trajectory_index {
                 "*"
@@ -23,7 +24,8 @@ pub fn run(c: &mut Companion, cmd: &COMMAND_LONG_DATA, _now: &Now, out: &mut Out
         return MavResult::MAV_RESULT_ACCEPTED.into();
     }
     let n = c.trajectories.len();
-    if cmd.param1.fract() != 0.0 || cmd.param1 as usize >= n {
+    let index = cmd.param1 >= 0.0 && cmd.param1.fract() == 0.0 && (cmd.param1 as usize) < n;
+    if !index {
         let why = format!("no trajectory {} (0..{})", cmd.param1, n - 1);
         return refuse(cmd.command, MavResult::MAV_RESULT_DENIED, &why, out);
     }

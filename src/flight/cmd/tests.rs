@@ -318,3 +318,76 @@ fn enumerated_parameters_that_are_not_one_of_their_values_are_denied_and_change_
     }
     assert_eq!(c.state(), State::Idle);
 }
+
+mod fuzz {
+    //! Every command the companion handles, with any parameters (NaN, ±inf,
+    //! huge, fractional), in any FCU state: answered, never a panic, and a
+    //! parameter the command reads that is not a number never makes it act.
+    use super::*;
+    use proptest::prelude::*;
+
+    fn weird() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            Just(f32::NAN),
+            Just(f32::INFINITY),
+            Just(f32::NEG_INFINITY),
+            Just(0.0f32),
+            Just(1.0f32),
+            Just(-1.0f32),
+            Just(0.5f32),
+            Just(1e30f32),
+            Just(-1e30f32),
+            -10.0f32..10.0,
+            0.0f32..3000.0,
+            any::<f32>(),
+        ]
+    }
+
+    /// The parameters each command reads.
+    fn read(c: MavCmd) -> &'static [usize] {
+        match c {
+            MavCmd::MAV_CMD_DO_GRIPPER => &[1],
+            MavCmd::MAV_CMD_DO_PAUSE_CONTINUE | MavCmd::MAV_CMD_USER_1 => &[0],
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => &[0],
+            MavCmd::MAV_CMD_DO_SET_SERVO => &[0, 1],
+            _ => &[],
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig {
+            cases: 2000,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(20_261_220),
+            failure_persistence: None,
+            ..ProptestConfig::default()
+        })]
+        #[test]
+        fn every_command_with_any_parameters_in_any_state_is_answered(
+            which in 0..COMMANDS.len(),
+            p in proptest::array::uniform7(weird()),
+            landed in any::<bool>(),
+            armed in any::<bool>(),
+        ) {
+            let cmd = COMMANDS[which].0;
+            let mut c = companion(Config::embedded());
+            let before = c.state();
+            let (r, _) = run(&mut c, cmd, p, landed, armed);
+            use MavResult::*;
+            prop_assert!(matches!(
+                r.result,
+                MAV_RESULT_ACCEPTED
+                    | MAV_RESULT_IN_PROGRESS
+                    | MAV_RESULT_DENIED
+                    | MAV_RESULT_TEMPORARILY_REJECTED
+                    | MAV_RESULT_FAILED
+            ), "{cmd:?} {p:?}: {:?}", r.result);
+            if read(cmd).iter().any(|&i| !p[i].is_finite()) {
+                prop_assert!(
+                    !matches!(r.result, MAV_RESULT_ACCEPTED | MAV_RESULT_IN_PROGRESS),
+                    "{cmd:?} acted on {p:?}"
+                );
+                prop_assert_eq!(c.state(), before);
+            }
+        }
+    }
+}
