@@ -105,7 +105,7 @@ proptest! {
     }
 
     #[test]
-    fn ssc32_reply_streams_never_panic_the_parser(bytes in proptest::collection::vec(any::<u8>(), 0..300)) {
+    fn ssc32_command_lines_never_panic_the_parser(bytes in proptest::collection::vec(any::<u8>(), 0..300)) {
         let _ = aeromanip::ssc32::parse_command(&bytes);
     }
 
@@ -147,7 +147,16 @@ proptest! {
     }
 
     #[test]
-    fn random_parameter_files_are_refused_or_in_range(text in "([A-Z_]{1,12} [-0-9.eE+naif]{1,12}\n){0,6}(# crc32 [0-9a-f]{8}\n)?") {
+    fn random_parameter_files_are_refused_or_in_range(
+        body in "(([A-Z_]{1,12}|ZETA_KP_X|FS_ACTION|GCS_LOSS_T) [-0-9.eE+naif]{1,12}\n){0,6}",
+        good_crc in any::<bool>(),
+    ) {
+        // With its checksum right half the time, so the lines themselves are parsed.
+        let text = if good_crc {
+            format!("{body}# crc32 {:08x}\n", aeromanip::params::crc32(body.as_bytes()))
+        } else {
+            body.clone()
+        };
         let table = aeromanip::params::ParamTable::new(3);
         if let Ok(values) = aeromanip::params::parse_file(&text, &table) {
             for (k, v) in values {

@@ -51,8 +51,8 @@ pub enum LinkTx {
 impl LinkTx {
     pub async fn send(&self, bytes: &[u8], to: SocketAddr) -> bool {
         match self {
-            // A connected udpout hears "refused" while nobody listens yet:
-            // the datagram went out all the same.
+            // A connected udpout is told "refused" (an earlier datagram's
+            // ICMP error) while nobody listens yet: not a drop of ours.
             LinkTx::Udp(s) => match s.send_to(bytes, to).await {
                 Ok(_) => true,
                 Err(e) => e.kind() == std::io::ErrorKind::ConnectionRefused,

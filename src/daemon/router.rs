@@ -228,6 +228,8 @@ pub struct Router {
     /// the vehicle's id from anywhere else on the FCU link is a spoofer.
     fcu_port: Option<(Port, Instant)>,
     warn: Throttle,
+    /// Refusal texts, per reason and port: each sender hears its reason.
+    refusal_texts: Throttle<(&'static str, Port)>,
     policy: Security,
 }
 
@@ -330,6 +332,7 @@ impl Router {
             replay_failed: Arc::default(),
             fcu_port: None,
             warn: Throttle::new(WARN_EVERY),
+            refusal_texts: Throttle::new(WARN_EVERY),
             policy,
         }
     }
@@ -638,9 +641,7 @@ impl Router {
     ) {
         let (li, remote) = (from.link, from.remote);
         let (sys, comp) = (f.system_id(), f.component_id());
-        if (!self.links[li].is_fcu || remote) && from.trusted {
-            *self.shared.gcs_heard.lock().unwrap() = Some(arrived);
-        }
+
         let f = if f.is_signed() { f.stripped() } else { f };
         let l = &mut self.links[li];
         let is_fcu = l.is_fcu;
@@ -655,7 +656,7 @@ impl Router {
         let setup_signing = matches!(msg, MavMessage::SETUP_SIGNING(_));
         if let (Some(t), false) = (&mut l.tlog, setup_signing) {
             // SETUP_SIGNING carries a secret key: never written down.
-            let _ = t.write_frame(us, &f, false);
+            let _ = t.write_frame(us, arrived, &f, false);
         }
         // The vehicle's own frames only: a forwarded heartbeat of another
         // system must not become "the FCU".
@@ -678,6 +679,13 @@ impl Router {
             (None, _) => None,
         };
         let only_ours = target == Some((own, COMPANION_COMPONENT));
+        // A ground station is heard by its heartbeat, as PX4 counts one
+        // (not by a radio's RADIO_STATUS or a script's commands).
+        if let MavMessage::HEARTBEAT(h) = &msg {
+            if h.mavtype == MavType::MAV_TYPE_GCS && from.trusted && (!is_fcu || remote) {
+                *self.shared.gcs_heard.lock().unwrap() = Some(arrived);
+            }
+        }
         if let (true, MavMessage::HEARTBEAT(h)) = (remote, &msg) {
             if h.mavtype == MavType::MAV_TYPE_GCS {
                 // PX4 forwarding a telemetry radio to its companion port.
@@ -857,6 +865,15 @@ impl Router {
         let what = gcs_policy::what(msg);
         if let Some(held) = self.warn_once(why.reason()) {
             tracing::warn!(from = ?to, port = %port.1, message = %what, reason = why.reason(), held_back = held, "ground-station message refused");
+        }
+        // The reason to each sender once per period: a retrying operator
+        // hears it even while a flood elsewhere has the same reason.
+        let now = self.shared.now();
+        if self
+            .refusal_texts
+            .allow((why.reason(), port), now)
+            .is_some()
+        {
             let text =
                 aeromanip::mav::status_text(MavSeverity::MAV_SEVERITY_WARNING, &why.text(&what));
             let f = self.own_frame(&text);
@@ -1010,6 +1027,7 @@ impl Router {
     /// Send one (unsigned) frame to ports: logged once per link, signed per link.
     async fn send(&mut self, ports: &[Port], f: &RawFrame) {
         let us = unix_us();
+        let now = self.shared.now();
         let mut done: Vec<usize> = Vec::new();
         for &(li, _) in ports {
             if done.contains(&li) {
@@ -1025,7 +1043,7 @@ impl Router {
             };
             let l = &mut self.links[li];
             if let Some(t) = &mut l.tlog {
-                let _ = t.write_frame(us, f, true);
+                let _ = t.write_frame(us, now, f, true);
             }
             for &(lj, addr) in ports.iter().filter(|p| p.0 == li) {
                 debug_assert_eq!(lj, li);

@@ -6,12 +6,18 @@
 //! small and runs share one log directory, so a link's older files are
 //! deleted, oldest first, to keep its logs under a total (mavlink-router's
 //! MaxLogFiles idea, counted in bytes). The FCU's link carries its streams
-//! at control rate (about 16 MB/min at 1 kHz): its log may keep each
-//! message id, each way, at a lower rate (`tlog_fcu_max_hz`).
+//! at control rate (8 MB/min idle at 1 kHz, more in flight): its log may
+//! keep each stream (message id of a system and component, each way) at a
+//! lower rate (`tlog_fcu_max_hz`); commands, acknowledgements, texts and
+//! parameters are always kept.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+
+/// Never thinned: PARAM_VALUE, PARAM_SET, MISSION_ACK, COMMAND_INT,
+/// COMMAND_LONG, COMMAND_ACK, STATUSTEXT.
+const ALWAYS_KEPT: [u32; 7] = [22, 23, 47, 75, 76, 77, 253];
 
 pub struct Tlog {
     dir: PathBuf,
@@ -24,8 +30,8 @@ pub struct Tlog {
     /// 0 keeps everything.
     keep: u64,
     pub records: u64,
-    /// Per (outgoing, message id): at most this often.
-    gate: aeromanip::mav::rate_gate::RateGate<(bool, u32)>,
+    /// Per (outgoing, system, component, message id): at most this often.
+    gate: aeromanip::mav::rate_gate::RateGate<(bool, u8, u8, u32)>,
     /// Frames left out by the gate.
     pub decimated: u64,
 }
@@ -124,17 +130,18 @@ impl Tlog {
         self
     }
 
-    /// One frame, through the decimation gate.
+    /// One frame, through the decimation gate; `now` is the daemon's
+    /// monotonic clock (s), so a step of the wall clock thins nothing.
     pub fn write_frame(
         &mut self,
         unix_us: u64,
+        now: f64,
         f: &aeromanip::mav::frame::RawFrame,
         outgoing: bool,
     ) -> std::io::Result<()> {
-        if !self
-            .gate
-            .pass((outgoing, f.message_id()), unix_us as f64 * 1e-6)
-        {
+        let id = f.message_id();
+        let key = (outgoing, f.system_id(), f.component_id(), id);
+        if !ALWAYS_KEPT.contains(&id) && !self.gate.pass(key, now) {
             self.decimated += 1;
             return Ok(());
         }
@@ -195,13 +202,18 @@ mod tests {
             .unwrap()
             .decimated_to(50.0);
         let t0 = 1_700_000_000_000_000u64;
-        // One second at 1 kHz of one id in, the same id out, and a heartbeat.
+        let s = |i: u64| i as f64 * 1e-3;
+        // One second at 1 kHz of a heartbeat stream in and out, and a text
+        // every 0.1 s (texts, commands, acks, parameters are always kept).
         for i in 0..1000 {
-            t.write_frame(t0 + i * 1000, &frame("in"), false).unwrap();
-            t.write_frame(t0 + i * 1000, &frame("out"), true).unwrap();
+            t.write_frame(t0 + i * 1000, s(i), &hb, false).unwrap();
+            t.write_frame(t0 + i * 1000, s(i), &hb, true).unwrap();
+            if i % 100 == 0 {
+                t.write_frame(t0 + i * 1000, s(i), &frame("kept"), false)
+                    .unwrap();
+            }
         }
-        t.write_frame(t0, &hb, false).unwrap();
-        assert_eq!(t.records, 50 + 50 + 1);
+        assert_eq!(t.records, 50 + 50 + 10);
         assert_eq!(t.decimated, 2 * 950);
     }
 

@@ -95,7 +95,7 @@ pub struct Companion {
     /// Our own stalls, not held against the FCU link.
     stall: super::stall::StallWatch,
     /// The servo controller's state as last reported, and when watching began.
-    servo_up: Option<bool>,
+    pub(super) servo_up: Option<bool>,
     servo_watch_from: Option<f64>,
     /// When a trusted ground station was last heard (the daemon's clock).
     gcs_heard: Option<f64>,
@@ -241,7 +241,7 @@ impl Companion {
                 &format!("companion stalled {gap:.2} s (not the FCU)"),
             );
         }
-        self.watch_servo(k.now, st.servo_link, out);
+        self.watch_servo(k, st.servo_link, out);
         self.watch_gcs(k, st, out);
         self.targets_housekeeping(k.now, out);
         self.check_fcu_params(k.now, v, st.fcu_link, out);
@@ -771,10 +771,17 @@ impl Companion {
 
     /// Say when the servo controller stops or starts answering (not in the
     /// first seconds, while its port opens and the first poll is answered).
-    fn watch_servo(&mut self, now: f64, up: bool, out: &mut Outbox) {
+    fn watch_servo(&mut self, k: &Tick, up: bool, out: &mut Outbox) {
+        let now = k.now;
         let first = *self.servo_watch_from.get_or_insert(now);
         match (self.servo_up, up) {
             (Some(true), false) => {
+                // A streamed target's path stops where it is.
+                if let Follow::Live { path } = &self.follow {
+                    self.follow = Follow::Hold {
+                        at: path.sample(k.t).at_rest(),
+                    };
+                }
                 tracing::warn!(state = %self.sup.state(), "servo controller silent: the arm's commands wait, the track is held");
                 out.say(
                     MavSeverity::MAV_SEVERITY_CRITICAL,

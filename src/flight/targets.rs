@@ -50,7 +50,9 @@ impl Companion {
             Follow::Hold { at } => Some((at.p, at.r, *at)),
             _ => None,
         };
-        let Some((p0, r0, from)) = base.filter(|_| state == State::Hovering) else {
+        // A target moves the end-effector: not with an arm that cannot follow.
+        let arm = self.servo_up == Some(true);
+        let Some((p0, r0, from)) = base.filter(|_| state == State::Hovering && arm) else {
             self.targets.last = None;
             if self
                 .targets
@@ -58,10 +60,12 @@ impl Companion {
                 .is_none_or(|l| t - l > REFUSAL_EVERY)
             {
                 self.targets.last_refused = Some(t);
-                out.say(
-                    MavSeverity::MAV_SEVERITY_WARNING,
-                    &format!("target ignored: only while HOVERING ({state})"),
-                );
+                let why = if state == State::Hovering {
+                    "target ignored: servo controller not answering".to_string()
+                } else {
+                    format!("target ignored: only while HOVERING ({state})")
+                };
+                out.say(MavSeverity::MAV_SEVERITY_WARNING, &why);
             }
             return;
         };

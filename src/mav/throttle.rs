@@ -4,15 +4,16 @@
 //! with the next line. Time is an argument (s).
 
 use std::collections::HashMap;
+use std::hash::Hash;
 
 #[derive(Debug, Clone)]
-pub struct Throttle {
+pub struct Throttle<K = &'static str> {
     every: f64,
     /// Per reason: when its last line went, and how many were held back since.
-    last: HashMap<&'static str, (f64, u64)>,
+    last: HashMap<K, (f64, u64)>,
 }
 
-impl Throttle {
+impl<K: Hash + Eq> Throttle<K> {
     pub fn new(every: f64) -> Self {
         Throttle {
             every,
@@ -22,8 +23,8 @@ impl Throttle {
 
     /// `Some(held back since the last line)` when a line for `reason` may
     /// go now; `None` when it is held back (and counted).
-    pub fn allow(&mut self, reason: &'static str, now: f64) -> Option<u64> {
-        match self.last.get_mut(reason) {
+    pub fn allow(&mut self, reason: K, now: f64) -> Option<u64> {
+        match self.last.get_mut(&reason) {
             Some((t, held)) if now - *t < self.every => {
                 *held += 1;
                 None

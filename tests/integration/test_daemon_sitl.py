@@ -207,32 +207,43 @@ def _sitl_port(rig):
 
 def test_a_dead_servo_line_is_reported_holds_the_track_and_refuses_the_arm(rig_factory):
     rig, gcs = hovering(rig_factory)
-    ack, _ = command(gcs, M.MAV_CMD_MISSION_START)
-    assert ack.result == M.MAV_RESULT_ACCEPTED
     # The world kills the SSC-32's line: the SITL's failure injection (unit
     # 102, servos), sent to the SITL directly as a test bench would.
     world = mavutil.mavlink_connection(f"udpout:127.0.0.1:{_sitl_port(rig)}", source_system=250)
     inject = lambda kind: world.mav.command_long_send(1, 1, 420, 0, 102, kind, 0, 0, 0, 0, 0)  # MAV_CMD_INJECT_FAILURE
+    lost = lambda: recv(gcs, "STATUSTEXT", 5, lambda m: "servo controller silent" in m.text, "the loss reported")
+    back = lambda: recv(gcs, "STATUSTEXT", 5, lambda m: "servo controller answering again" in m.text, "the return reported")
     try:
+        # Hovering: a streamed target and the trajectory wait for the arm.
         inject(1)
-        t0 = time.monotonic()
-        recv(gcs, "STATUSTEXT", 5, lambda m: "servo controller silent" in m.text, "the loss reported")
-        detected = time.monotonic() - t0
-        hb = recv(gcs, "HEARTBEAT", 3, lambda m: m.get_srcComponent() == 191 and m.custom_mode == 4, "HOLDING")
+        lost()
+        gcs.mav.set_position_target_local_ned_send(0, 1, 191, M.MAV_FRAME_LOCAL_NED, 0, 0, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0)
+        recv(gcs, "STATUSTEXT", 5, lambda m: "target ignored: servo controller not answering" in m.text, "the target refused")
         ok = recv(gcs, "NAMED_VALUE_INT", 3, lambda m: m.name == "SERVO_OK")
         assert ok.value == 0
+        ack, texts = command(gcs, M.MAV_CMD_MISSION_START)
+        assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED, (ack, texts)
+        inject(0)
+        back()
+        ack, _ = command(gcs, M.MAV_CMD_MISSION_START)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        # Tracking: the track is held, the gripper and continuing wait.
+        inject(1)
+        t0 = time.monotonic()
+        lost()
+        detected = time.monotonic() - t0
+        recv(gcs, "HEARTBEAT", 3, lambda m: m.get_srcComponent() == 191 and m.custom_mode == 4, "HOLDING")
         for cmd, params in [(M.MAV_CMD_DO_GRIPPER, (1, 1, 0, 0, 0, 0, 0)), (M.MAV_CMD_DO_PAUSE_CONTINUE, (1, 0, 0, 0, 0, 0, 0))]:
             ack, texts = command(gcs, cmd, params)
             assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED, (cmd, ack, texts)
         inject(0)
         t1 = time.monotonic()
-        recv(gcs, "STATUSTEXT", 5, lambda m: "servo controller answering again" in m.text, "the return reported")
-        back = time.monotonic() - t1
+        back()
+        returned = time.monotonic() - t1
         ack, _ = command(gcs, M.MAV_CMD_DO_PAUSE_CONTINUE, (1, 0, 0, 0, 0, 0, 0))
         assert ack.result == M.MAV_RESULT_ACCEPTED
         recv(gcs, "HEARTBEAT", 3, lambda m: m.get_srcComponent() == 191 and m.custom_mode == 3, "TRACKING again")
-        print(f"servo line dead: reported and held in {detected:.2f} s; back in {back:.2f} s")
-        assert hb is not None
+        print(f"servo line dead while tracking: reported and held in {detected:.2f} s; back in {returned:.2f} s")
     finally:
         world.close()
 
@@ -256,14 +267,14 @@ def test_a_lost_ground_station_lands_the_vehicle_when_so_configured(rig_factory,
         alive()
         hb = recv(gcs, "HEARTBEAT", 2, lambda m: m.get_srcComponent() == 191, tick=alive)
         assert hb.custom_mode == 2, hb.custom_mode
-    # The ground station goes quiet (it still listens).
-    quiet = time.monotonic()
+    # The ground station goes quiet (it still listens): timed from its last heartbeat.
+    quiet = gcs._last_hb
     text = recv(gcs, "STATUSTEXT", 10, lambda m: "ground station lost" in m.text, "the loss said")
     took = time.monotonic() - quiet
     assert "Land" in text.text, text.text
     recv(gcs, "HEARTBEAT", 5, lambda m: m.get_srcComponent() == 191 and m.custom_mode == 5, "LANDING")
-    assert 1.5 < took < 4.0, took
-    print(f"ground station silent: landing after {took:.2f} s (GCS_LOSS_T 2 s)")
+    assert 1.95 < took < 3.5, took
+    print(f"ground station silent: landing {took:.2f} s after its last heartbeat (GCS_LOSS_T 2 s)")
 
 
 def test_a_lossy_jittery_corrupting_fcu_link_still_hovers_without_a_failsafe(rig_factory, tmp_path):

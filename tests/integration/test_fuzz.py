@@ -128,7 +128,9 @@ def test_a_hostile_peer_changes_nothing_and_the_heartbeat_goes_on(rig_factory, t
                 gaps.append(now - last_hb)
                 last_hb = now
                 assert m.custom_mode == 0, f"state {m.custom_mode} under fuzz"
-        time.sleep(0.002)
+        # About 250 frames/s a peer: under a network peer's 300/s, so the
+        # hostile frames reach the handlers rather than the flood limit.
+        time.sleep(0.03)
     assert rig.daemon.p.poll() is None, "the daemon died"
     hb = recv(op, "HEARTBEAT", 3, lambda m: m.get_srcComponent() == 191)
     assert hb.custom_mode == 0

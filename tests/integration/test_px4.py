@@ -366,8 +366,10 @@ def test_takeoff_hover_land_cycles_arm_into_offboard_and_stay_level(px4_rig):
     # The second and later take-offs armed straight into OFFBOARD (PX4 goes
     # back to it after landing): each still had its ground phase.
     log = rig.daemon.text()
-    # Every take-off had its ground phase (an impact comes after a lift-off).
-    assert log.count("lift-off") >= CYCLES, log.count("lift-off")
+    # Every take-off had its ground phase and lifted off (an impact comes
+    # after a lift-off; a take-off given up for no lift-off has none).
+    lifted = log.count(" lift-off z=")
+    assert lifted >= CYCLES, lifted
     # At most one take-off in five given up, each one safely.
     assert len(rig.abandoned) <= CYCLES // 5, rig.abandoned
     assert rms < HOVER_EE_RMS, rms

@@ -72,7 +72,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
             jitter_ms: a.link_jitter_ms.unwrap_or(f.jitter_ms),
             duplicate: a.link_duplicate.unwrap_or(f.duplicate),
             corrupt: a.link_corrupt.unwrap_or(f.corrupt),
-            seed: a.seed.unwrap_or(f.seed),
+            seed: f.seed,
         }
     });
     if let Some(f) = &link_faults {

@@ -226,7 +226,15 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         .parse()
         .with_context(|| format!("fcu_address {address:?} is not host:port"))?;
     let mut link = Link::open(&cfg.bind, target, sys)?;
-    let faults = a.link_faults.as_ref().unwrap_or(&cfg.faults.link);
+    let mut faults = a
+        .link_faults
+        .clone()
+        .unwrap_or_else(|| cfg.faults.link.clone());
+    // --seed seeds the faults as it seeds the noise, whichever way they came.
+    if let Some(s) = a.seed {
+        faults.seed = s;
+    }
+    let faults = &faults;
     faults.check().map_err(|e| anyhow::anyhow!(e))?;
     anyhow::ensure!(
         !(faults.active() && a.lockstep),
