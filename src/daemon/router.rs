@@ -682,12 +682,11 @@ impl Router {
         // A ground station is heard by its heartbeat, as PX4 counts one
         // (not by a radio's RADIO_STATUS or a script's commands).
         if let MavMessage::HEARTBEAT(h) = &msg {
-            if h.mavtype == MavType::MAV_TYPE_GCS && from.trusted && (!is_fcu || remote) {
+            let gcs = h.mavtype == MavType::MAV_TYPE_GCS;
+            if gcs && from.trusted && (!is_fcu || remote) {
                 *self.shared.gcs_heard.lock().unwrap() = Some(arrived);
             }
-        }
-        if let (true, MavMessage::HEARTBEAT(h)) = (remote, &msg) {
-            if h.mavtype == MavType::MAV_TYPE_GCS {
+            if gcs && remote {
                 // PX4 forwarding a telemetry radio to its companion port.
                 if self.gcs_behind_fcu.is_none() {
                     tracing::info!(
@@ -842,11 +841,7 @@ impl Router {
         if why == Refusal::Quiet {
             return;
         }
-        let command = match msg {
-            MavMessage::COMMAND_LONG(c) => Some(c.command),
-            MavMessage::COMMAND_INT(c) => Some(c.command),
-            _ => None,
-        };
+        let command = gcs_policy::command(msg).map(|(c, _, _)| c);
         // Only the addressed component answers a command: one for the FCU
         // (or for everybody) gets no COMMAND_ACK from us, only the reason.
         let ours = msg.target_component_id() == Some(COMPANION_COMPONENT);

@@ -84,7 +84,7 @@ impl Refusal {
 }
 
 /// The command of a COMMAND_LONG/INT and its first two parameters.
-fn command(m: &MavMessage) -> Option<(MavCmd, f32, f32)> {
+pub fn command(m: &MavMessage) -> Option<(MavCmd, f32, f32)> {
     match m {
         MavMessage::COMMAND_LONG(c) => Some((c.command, c.param1, c.param2)),
         MavMessage::COMMAND_INT(c) => Some((c.command, c.param1, c.param2)),
