@@ -4,12 +4,12 @@
 //!
 //! Run: `cargo bench --bench mavlink`. Figures go in docs/performance.md.
 
+use aeromanip::mav::dialect::*;
 use aeromanip::mav::frame::{encode_frame, FrameSplitter};
 use aeromanip::mav::routing::RouteTable;
 use aeromanip::mav::signing::{Policy, ReplayTable, SigningKey, Verifier};
 use aeromanip::mav::{MavHeader, MavMessage};
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use mavlink::dialects::common::*;
 
 fn frames(c: &mut Criterion) {
     let imu = MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA {

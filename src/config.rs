@@ -144,6 +144,16 @@ pub struct DaemonSettings {
     pub state_dir: String,
     #[serde(default)]
     pub signing: SigningSettings,
+    /// Set the FCU parameters the daemon cannot fly without (ArduCopter's
+    /// GUID_OPTIONS bit 3: thrust is thrust, not a climb rate) when it
+    /// finds them otherwise; false: refuse to take off instead.
+    #[serde(default = "yes")]
+    pub set_fcu_params: bool,
+    /// ArduPilot: no take-off unless the companion watch script answers
+    /// (AMW_ENABLE = 1): without it a dead companion leaves ArduCopter
+    /// hovering in GUIDED_NOGPS until its battery fails.
+    #[serde(default)]
+    pub require_companion_watch: bool,
 }
 
 /// One ground-station endpoint.

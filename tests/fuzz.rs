@@ -7,10 +7,10 @@
 //! `src/flight/cmd/tests.rs`, the emulator's parsers in the SITL crate.
 
 use aeromanip::config::Config;
+use aeromanip::mav::dialect::*;
 use aeromanip::mav::frame::{encode_frame, FrameSplitter, RawFrame};
 use aeromanip::mav::signing::{Policy, ReplayTable, SigningKey, Verifier};
 use aeromanip::mav::{status_text, MavHeader, MavMessage};
-use mavlink::dialects::common::*;
 use proptest::prelude::*;
 
 fn frame(sys: u8, seq: u8, text: &str) -> RawFrame {

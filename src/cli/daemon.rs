@@ -4,8 +4,8 @@
 use crate::daemon::{self, Options};
 use crate::files::Source;
 use aeromanip::config::{Config, TickSource};
+use aeromanip::mav::dialect::{MavCmd, MavResult};
 use anyhow::{bail, Context, Result};
-use mavlink::dialects::common::{MavCmd, MavResult};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -53,6 +53,9 @@ pub struct RunArgs {
     /// What the FCU is sent instead of daemon.actuation: rates or attitude.
     #[arg(long)]
     pub actuation: Option<String>,
+    /// The FCU's autopilot instead of daemon.profile: px4 or ardupilot.
+    #[arg(long)]
+    pub profile: Option<String>,
 }
 
 pub fn init_tracing() {
@@ -122,6 +125,13 @@ fn apply(cfg: &mut Config, a: &RunArgs) -> Result<()> {
             _ => bail!("--actuation {m:?}: expected rates or attitude"),
         };
     }
+    if let Some(p) = &a.profile {
+        d.profile = match p.as_str() {
+            "px4" => aeromanip::config::Profile::Px4,
+            "ardupilot" => aeromanip::config::Profile::Ardupilot,
+            _ => bail!("--profile {p:?}: expected px4 or ardupilot"),
+        };
+    }
     // The same ranges as the configuration file's (and the parameters').
     if let Some(p) = cfg.check_daemon_keys().first() {
         let flag = match p.key.as_str() {
@@ -173,6 +183,10 @@ pub struct DemoArgs {
     /// GCS address (a ground station may attach here at any time).
     #[arg(long, default_value = "udpout:127.0.0.1:14550")]
     pub gcs: String,
+    /// The emulated FCU's autopilot, and the daemon's profile: px4 or
+    /// ardupilot.
+    #[arg(long, default_value = "px4")]
+    pub autopilot: String,
 }
 
 fn free_udp_port() -> Result<u16> {
@@ -200,6 +214,11 @@ pub fn demo(mut cfg: Config, config_path: &Option<PathBuf>, a: &DemoArgs) -> Res
             sitl.display()
         );
     }
+    cfg.daemon.profile = match a.autopilot.as_str() {
+        "px4" => aeromanip::config::Profile::Px4,
+        "ardupilot" => aeromanip::config::Profile::Ardupilot,
+        other => bail!("--autopilot {other:?}: expected px4 or ardupilot"),
+    };
     let port = free_udp_port()?;
     let servo = out.join("ssc32");
     cfg.daemon.fcu = format!("udpin:127.0.0.1:{port}");
@@ -223,6 +242,7 @@ pub fn demo(mut cfg: Config, config_path: &Option<PathBuf>, a: &DemoArgs) -> Res
             "--servo-link",
         ])
         .arg(&servo)
+        .args(["--autopilot", &a.autopilot])
         .arg("--out")
         .arg(out.join("sitl"));
     if !a.realtime {
@@ -406,7 +426,7 @@ async fn fly_demo(cfg: Config, opts: Options) -> Result<()> {
 }
 
 async fn inject_failure(h: &daemon::Handle) {
-    use mavlink::dialects::common::COMMAND_LONG_DATA;
+    use aeromanip::mav::dialect::COMMAND_LONG_DATA;
     let m = aeromanip::mav::MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
         param1: 101.0, // FAILURE_UNIT_SYSTEM_MOTOR
         param2: 3.0,   // FAILURE_TYPE_SLOW

@@ -6,10 +6,10 @@
 use super::{CommandRequest, ParamRequest};
 use aeromanip::flight::cmd::{self, Now};
 use aeromanip::flight::{Companion, Outbox};
+use aeromanip::mav::dialect::*;
 use aeromanip::mav::retry::{CommandKey, RetryFilter};
 use aeromanip::mav::{MavMessage, COMPANION_COMPONENT};
 use aeromanip::supervisor::State;
-use mavlink::dialects::common::*;
 use tokio::sync::{mpsc, oneshot};
 
 /// A retry later than this after the original is a new command, s.

@@ -147,7 +147,7 @@ impl Leaving {
                 let what = if lands { "land" } else { "hold" };
                 tracing::warn!(request = ?req, "stopping: asking the FCU to {what}");
                 out.say(
-                    mavlink::dialects::common::MavSeverity::MAV_SEVERITY_WARNING,
+                    aeromanip::mav::dialect::MavSeverity::MAV_SEVERITY_WARNING,
                     &format!("companion stopping in flight: FCU asked to {what}"),
                 );
             }
@@ -332,9 +332,15 @@ impl ControlTask {
         // Again while the link is down, or while a stream the loops need
         // arrives below the minimum: an FCU that rebooted (PX4 SITL
         // restarted) is back at its default rates (30 Hz position).
-        let short = to_fcu::starved(v).is_some();
-        let again =
-            now - self.last_stream_request > STREAM_REQUEST_EVERY && (!st.fcu_link || short);
+        let short = to_fcu::starved(v, now);
+        let again = now - self.last_stream_request > STREAM_REQUEST_EVERY
+            && (!st.fcu_link || short.is_some());
+        if self.streams_requested && again && st.fcu_link {
+            tracing::warn!(
+                starved = short.as_deref().unwrap_or(""),
+                "a stream the loops need fell below its minimum: asking for the streams again"
+            );
+        }
         if !self.streams_requested || again {
             self.streams_requested = true;
             self.last_stream_request = now;

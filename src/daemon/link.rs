@@ -229,9 +229,9 @@ fn open_serial(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use aeromanip::mav::dialect::*;
     use aeromanip::mav::frame::FrameSplitter;
     use aeromanip::mav::{encode, Decoder, MavHeader, MavMessage};
-    use mavlink::dialects::common::*;
     use std::io::{Read, Write};
     use std::os::fd::{FromRawFd, OwnedFd};
 

@@ -7,11 +7,11 @@
 
 use super::control::Snapshot;
 use aeromanip::config::Config;
+use aeromanip::mav::dialect::*;
 use aeromanip::mav::{status_text, MavMessage};
 use aeromanip::params::{parse_file, render_file, FlightPhase, ParamTable, ParamType, Refusal};
 use aeromanip::supervisor::State;
 use anyhow::{Context, Result};
-use mavlink::dialects::common::*;
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};

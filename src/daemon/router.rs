@@ -11,6 +11,7 @@ use super::tlog::Tlog;
 use super::{CommandRequest, Shared, TargetUpdate};
 use aeromanip::config::Reach;
 use aeromanip::flight::to_fcu;
+use aeromanip::mav::dialect::*;
 use aeromanip::mav::frame::{encode_frame, FrameSplitter, RawFrame};
 use aeromanip::mav::gcs_policy::{self, Refusal, Sender};
 use aeromanip::mav::peers::{Admission, PeerTable};
@@ -21,7 +22,6 @@ use aeromanip::mav::signing::{
 };
 use aeromanip::mav::throttle::Throttle;
 use aeromanip::mav::{MavHeader, MavMessage, COMPANION_COMPONENT};
-use mavlink::dialects::common::*;
 use mavlink::{Message, MessageData};
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -99,6 +99,8 @@ pub struct LinkStats {
     pub refused: u64,
     /// Over a peer's rate, or no room for a new peer.
     pub flood: u64,
+    /// Frames of message ids the dialect lacks (passed on unchecked).
+    pub unknown: u64,
 }
 
 pub struct Link {
@@ -436,6 +438,7 @@ impl Router {
                 looped = l.stats.looped,
                 refused = l.stats.refused,
                 flood = l.stats.flood,
+                unknown_ids = l.stats.unknown,
                 tlog_decimated = decimated,
                 "link closed"
             );
@@ -642,6 +645,10 @@ impl Router {
         let (li, remote) = (from.link, from.remote);
         let (sys, comp) = (f.system_id(), f.component_id());
 
+        if MavMessage::default_message_from_id(f.message_id()).is_none() {
+            self.take_unknown(from, f, us, arrived).await;
+            return;
+        }
         let f = if f.is_signed() { f.stripped() } else { f };
         let l = &mut self.links[li];
         let is_fcu = l.is_fcu;
@@ -707,6 +714,38 @@ impl Router {
             return;
         }
         self.forward(from, &f, &msg, target).await;
+    }
+
+    /// A frame of a message id this dialect lacks: not decoded, not served,
+    /// logged and passed on as it came (as MAVLink routers do) to the other
+    /// links that do not sign: its CRC cannot be redone without the id's
+    /// CRC_EXTRA, so it can be neither signed nor stripped of a signature.
+    /// From a ground station, only if the sender may command.
+    async fn take_unknown(&mut self, from: &Origin, f: RawFrame, us: u64, arrived: f64) {
+        let li = from.link;
+        let l = &mut self.links[li];
+        l.stats.rx += 1;
+        l.stats.unknown += 1;
+        if let Some(t) = &mut l.tlog {
+            let _ = t.write_frame(us, arrived, &f, false);
+        }
+        let from_vehicle = l.is_fcu && !from.remote;
+        if !self.forward || f.is_signed() || !(from_vehicle || from.trusted) {
+            l.stats.dropped += 1;
+            return;
+        }
+        // What it does is unknown: toward the FCU it is a flight message
+        // (gcs_policy's Flight class), kept from the FCU while we fly.
+        let flying = self.state.borrow().state.streams();
+        let to_fcu = from_vehicle || !flying || self.policy.fcu_commands_while_flying;
+        let dests: Vec<Port> = self
+            .table
+            .destinations(Some(from.port), None, &self.all_ports())
+            .into_iter()
+            .filter(|(lj, _)| *lj != li && self.links[*lj].verifier.policy() == Policy::Off)
+            .filter(|(lj, _)| to_fcu || !self.links[*lj].is_fcu)
+            .collect();
+        self.send(&dests, &f).await;
     }
 
     /// A frame of the vehicle's own on the FCU link, into the FCU view;
@@ -1066,11 +1105,18 @@ impl Router {
             system_status: status,
             mavlink_version: 3,
         });
-        self.send_own_to_gcs(&hb).await;
+        // The FCU hears it too: ArduPilot's companion watch
+        // (scripts/ardupilot/companion_watch.lua) lands on its silence, and
+        // PX4 lists the onboard computer among its link's components.
+        let f = self.own_frame(&hb);
+        let mut ports = self.gcs_ports();
+        ports.extend(self.fcu_ports());
+        self.send(&ports, &f).await;
     }
 
     /// Per-link counters as NAMED_VALUE_INT `L<i>RX`, `L<i>TX`, `L<i>BAD`,
-    /// `L<i>SIG`, `L<i>DROP`, `L<i>POL`, `L<i>FLOOD`, once a second.
+    /// `L<i>SIG`, `L<i>DROP`, `L<i>POL`, `L<i>FLOOD`, `L<i>UNK`, once a
+    /// second.
     async fn link_stats(&mut self) {
         let ms = self.started.elapsed().as_millis() as u32;
         let mut vals = Vec::new();
@@ -1086,6 +1132,7 @@ impl Router {
             ));
             vals.push((format!("L{i}POL"), l.stats.refused));
             vals.push((format!("L{i}FLOOD"), l.stats.flood));
+            vals.push((format!("L{i}UNK"), l.stats.unknown));
         }
         for (name, v) in vals {
             let m = MavMessage::NAMED_VALUE_INT(NAMED_VALUE_INT_DATA {

@@ -177,9 +177,9 @@ impl Tlog {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use aeromanip::mav::dialect::MavSeverity;
     use aeromanip::mav::frame::{encode_frame, FrameSplitter};
     use aeromanip::mav::{status_text, MavHeader};
-    use mavlink::dialects::common::MavSeverity;
 
     #[test]
     fn the_fcu_log_keeps_each_id_each_way_at_its_rate() {

@@ -10,14 +10,14 @@ use super::profile;
 use super::session::{FcuMode, FcuRequest, FcuSession, Stream};
 use super::telemetry::{self, LoopTiming};
 use super::{log, to_fcu};
-use crate::config::{Config, TickSource};
+use crate::config::{Config, Profile, TickSource};
 use crate::control::{ControlLoop, ControlLoopParams, LoopError, LoopOutput, Measurement};
+use crate::mav::dialect::{MavAutopilot, MavCmd, MavResult, MavSeverity};
 use crate::mav::{status_text, MavMessage};
 use crate::params::{FlightPhase, ParamTable};
 use crate::servo::ServoDriver;
 use crate::supervisor::{Progress, State, Status, Supervisor, Transition};
 use crate::trajectory::{EeReference, Trajectory};
-use mavlink::dialects::common::MavSeverity;
 use nalgebra::Vector3;
 
 /// What one call wants sent; the shell drains it.
@@ -59,6 +59,34 @@ struct Flown {
     dob: [f64; 8],
 }
 
+/// An FCU's reason arrives at most this long before its refusal, s.
+const REFUSAL_TEXT_BEFORE: f64 = 0.5;
+
+/// The companion's requests by short names, for a STATUSTEXT's 50 characters.
+fn short_command(c: MavCmd) -> String {
+    match c {
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => "ARM".into(),
+        MavCmd::MAV_CMD_DO_SET_MODE => "MODE".into(),
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => "INTERVAL".into(),
+        c => format!("{c:?}").trim_start_matches("MAV_CMD_").to_string(),
+    }
+}
+
+fn profile_name(p: Profile) -> &'static str {
+    match p {
+        Profile::Px4 => "px4",
+        Profile::Ardupilot => "ardupilot",
+    }
+}
+
+/// LOCAL_POSITION_NED's id, and how old it may be at a take-off, s.
+const LOCAL_POSITION: u32 = 32;
+const POSITION_FRESH: f64 = 0.2;
+/// A profile that does not match the FCU is said again this often, s.
+const MISMATCH_SAY_EVERY: f64 = 10.0;
+/// EXTENDED_SYS_STATE comes at 1 Hz: three missed is unknown.
+const LANDED_STATE_FRESH: f64 = 3.0;
+
 pub struct Companion {
     pub(super) cfg: Config,
     pub(super) trajectories: Vec<Trajectory>,
@@ -79,6 +107,8 @@ pub struct Companion {
     /// The FCU's system id and body position, as last observed.
     pub(super) fcu_system: u8,
     body_now: Vector3<f64>,
+    /// The body's yaw at the last lift-off.
+    yaw_now: f64,
     /// The body's height at the last lift-off.
     liftoff_z: Option<f64>,
     on_ground: bool,
@@ -100,6 +130,16 @@ pub struct Companion {
     /// When a trusted ground station was last heard (the daemon's clock).
     gcs_heard: Option<f64>,
     gcs_loss: super::gcs_loss::GcsLossWatch,
+    /// How old the FCU's position and landed state were at the last
+    /// observation, s (a take-off needs both fresh).
+    observed_at: f64,
+    position_age: f64,
+    landed_state_age: f64,
+    /// The heartbeat's autopilot does not match the profile (said once).
+    mismatch: Option<String>,
+    mismatch_said: f64,
+    /// The FCU's answers to our commands already reported.
+    acks_seen: u64,
 }
 
 impl Companion {
@@ -127,6 +167,7 @@ impl Companion {
             targets: Default::default(),
             fcu_system: 1,
             body_now: Vector3::zeros(),
+            yaw_now: 0.0,
             liftoff_z: None,
             on_ground: false,
             last_servo: f64::NEG_INFINITY,
@@ -140,6 +181,12 @@ impl Companion {
             servo_watch_from: None,
             gcs_heard: None,
             gcs_loss: Default::default(),
+            observed_at: 0.0,
+            position_age: f64::INFINITY,
+            landed_state_age: f64::INFINITY,
+            mismatch: None,
+            mismatch_said: f64::NEG_INFINITY,
+            acks_seen: 0,
         }
     }
 
@@ -200,6 +247,11 @@ impl Companion {
             fcu_link &= silent(105) < timeout;
         }
         self.fcu_system = v.system_id.unwrap_or(1);
+        let (position_age, landed_state_age) =
+            (silent(LOCAL_POSITION), silent(to_fcu::LANDED_STATE));
+        self.observed_at = now;
+        self.position_age = position_age;
+        self.landed_state_age = landed_state_age;
         self.body_now = v.position;
         self.on_ground = v.landed && !v.armed;
         Status {
@@ -287,8 +339,104 @@ impl Companion {
         }
     }
 
+    /// Why a take-off cannot start now, if it cannot: the result and the
+    /// reason (the FCU's autopilot, its parameters, stale or starved
+    /// telemetry).
+    pub fn takeoff_blocker(&self, v: &FcuView) -> Option<(MavResult, String)> {
+        use MavResult::*;
+        if let Some(m) = &self.mismatch {
+            return Some((MAV_RESULT_DENIED, m.clone()));
+        }
+        if self.position_age > POSITION_FRESH {
+            let why = format!("no position ({:.1} s old)", self.position_age);
+            return Some((
+                MAV_RESULT_TEMPORARILY_REJECTED,
+                why.replace("inf s old", "never"),
+            ));
+        }
+        if self.landed_state_age > LANDED_STATE_FRESH {
+            return Some((
+                MAV_RESULT_TEMPORARILY_REJECTED,
+                "landed state unknown".into(),
+            ));
+        }
+        let d = &self.cfg.daemon;
+        if let Some(why) = self.param_check.not_ready_to_fly(d.profile) {
+            return Some((MAV_RESULT_TEMPORARILY_REJECTED, why));
+        }
+        let watched = self.param_check.is_ok("AMW_ENABLE");
+        if d.profile == Profile::Ardupilot && d.require_companion_watch && !watched {
+            let why = "no companion watch (AMW_ENABLE)".to_string();
+            return Some((MAV_RESULT_TEMPORARILY_REJECTED, why));
+        }
+        to_fcu::starved(v, self.observed_at).map(|why| (MAV_RESULT_TEMPORARILY_REJECTED, why))
+    }
+
+    /// An FCU that refused one of our requests (arm, mode, a stream, a
+    /// parameter write) is reported with its reason: the STATUSTEXT it sent
+    /// with the refusal (ArduPilot's way, just before the ACK; PX4's
+    /// events are not MAVLink text).
+    fn report_fcu_refusal(&mut self, v: &FcuView, out: &mut Outbox) {
+        use MavResult::*;
+        let seen = self.acks_seen;
+        self.acks_seen = v.acks;
+        for &(_, cmd, result, at) in v.recent_acks.iter().filter(|a| a.0 > seen) {
+            if matches!(result, MAV_RESULT_ACCEPTED | MAV_RESULT_IN_PROGRESS) {
+                continue;
+            }
+            let why = v
+                .last_text
+                .as_ref()
+                .filter(|(_, t)| (0.0..=REFUSAL_TEXT_BEFORE).contains(&(at - t)))
+                .map_or("", |(t, _)| t.as_str());
+            let name = short_command(cmd);
+            let res = format!("{result:?}")
+                .trim_start_matches("MAV_RESULT_")
+                .to_string();
+            tracing::warn!(command = ?cmd, result = %res, fcu_says = why, "the FCU refused the companion's request");
+            let text = if why.is_empty() {
+                format!("FCU refused {name}: {res}")
+            } else {
+                format!("FCU refused {name}: {why}")
+            };
+            out.say(MavSeverity::MAV_SEVERITY_WARNING, &text);
+        }
+    }
+
+    /// The profile against the heartbeat's autopilot: PX4's numbers mean
+    /// other modes on ArduPilot (OFFBOARD's is RTL), so a mismatch flies
+    /// nothing, and says so (every MISMATCH_SAY_EVERY).
+    fn check_autopilot(&mut self, now: f64, v: &FcuView, out: &mut Outbox) {
+        let profile = self.cfg.daemon.profile;
+        let expected = match profile {
+            Profile::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+            Profile::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+        };
+        let Some(a) = v.autopilot else { return };
+        let mismatch = (a != expected).then(|| {
+            let name = match a {
+                MavAutopilot::MAV_AUTOPILOT_PX4 => "PX4".to_string(),
+                MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => "ArduPilot".to_string(),
+                other => format!("{other:?}"),
+            };
+            format!("FCU is {name}, profile {}", profile_name(profile))
+        });
+        if let Some(text) = &mismatch {
+            if self.mismatch.is_none() {
+                tracing::error!(autopilot = ?a, ?profile, "{text}: no take-off (set [daemon] profile)");
+            }
+            // Again now and then: a ground station may connect later.
+            if now - self.mismatch_said >= MISMATCH_SAY_EVERY {
+                self.mismatch_said = now;
+                out.say(MavSeverity::MAV_SEVERITY_CRITICAL, text);
+            }
+        }
+        self.mismatch = mismatch;
+    }
+
     /// Ask for the FCU's failsafe parameters and report them, once per
-    /// connection (an FCU that comes back may have been reconfigured).
+    /// connection (an FCU that comes back may have been reconfigured);
+    /// set the ones the daemon needs where it may.
     fn check_fcu_params(&mut self, now: f64, v: &FcuView, link: bool, out: &mut Outbox) {
         if link && !self.fcu_link {
             self.param_check = Default::default();
@@ -297,6 +445,8 @@ impl Companion {
         if !link {
             return;
         }
+        self.check_autopilot(now, v, out);
+        self.report_fcu_refusal(v, out);
         let (ask, found) = self
             .param_check
             .step(now, self.cfg.daemon.profile, &v.params);
@@ -311,6 +461,18 @@ impl Companion {
             } else {
                 tracing::info!(%text, "FCU failsafe parameter");
                 out.say(MavSeverity::MAV_SEVERITY_INFO, &f.short_text());
+            }
+            if !self.cfg.daemon.set_fcu_params {
+                continue;
+            }
+            if let Some((name, value)) = self.param_check.fix(now, self.cfg.daemon.profile, &f) {
+                tracing::warn!(param = name, to = value, "setting the FCU parameter the daemon needs (set_fcu_params = false to refuse instead)");
+                out.say(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("setting FCU {name}={value}"),
+                );
+                out.to_fcu
+                    .push(to_fcu::param_set_int(self.fcu_system, name, value));
             }
         }
     }
@@ -426,6 +588,7 @@ impl Companion {
                     "lift-off"
                 );
                 self.body_now = v.position;
+                self.yaw_now = m.q[3];
                 self.liftoff_z = Some(m.q[2]);
                 self.follow = Follow::Takeoff {
                     path: self.takeoff_path(),
@@ -646,13 +809,15 @@ impl Companion {
     fn takeoff_path(&self) -> Trajectory {
         let start = self.trajectory.sample(0.0);
         let tp = crate::tracker::TrackerParams::from_config(&self.cfg);
-        let body_start = ControlLoop::plan_at_rest(&tp, &start)
-            .map(|(_, q)| Vector3::new(q[0], q[1], q[2]))
-            .unwrap_or(start.p);
+        let (body_start, yaw_start) = ControlLoop::plan_at_rest(&tp, &start)
+            .map(|(_, q)| (Vector3::new(q[0], q[1], q[2]), q[3]))
+            .unwrap_or((start.p, self.yaw_now));
+        let turn = crate::rotation::wrap_pi(self.yaw_now - yaw_start);
         takeoff_path(
             &start,
             body_start,
             self.body_now,
+            turn,
             self.cfg.daemon.takeoff_speed,
         )
     }

@@ -6,9 +6,9 @@ use crate::control::mixer::euler_to_body_rates;
 use crate::control::Measurement;
 use crate::frames;
 use crate::kinematics::Q8;
+use crate::mav::dialect::*;
 use crate::mav::{MavHeader, MavMessage, Px4Mode};
 use crate::rotation::euler_zyx_to_matrix;
-use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 use std::collections::BTreeMap;
 
@@ -24,6 +24,8 @@ pub struct Seen {
 #[derive(Debug, Clone)]
 pub struct FcuView {
     pub system_id: Option<u8>,
+    /// The heartbeat's autopilot (PX4, ArduPilot), once heard.
+    pub autopilot: Option<MavAutopilot>,
     pub armed: bool,
     pub mode: Px4Mode,
     pub custom_mode: u32,
@@ -50,8 +52,19 @@ pub struct FcuView {
     /// The FCU's parameters it has told us (PARAM_VALUE), by name: the
     /// value and when it arrived (the caller's clock).
     pub params: BTreeMap<String, (f32, f64)>,
+    /// The FCU's answers to the companion's own commands: how many, and
+    /// the newest `RECENT_ACKS` (number, command, result, arrival).
+    pub acks: u64,
+    pub recent_acks: std::collections::VecDeque<(u64, MavCmd, MavResult, f64)>,
+    /// The FCU's newest STATUSTEXT and when it arrived (ArduPilot says why
+    /// it refused there: "Arm: LAND mode not armable").
+    pub last_text: Option<(String, f64)>,
     gravity: f64,
 }
+
+/// The FCU's answers kept for the companion to read (a burst of stream
+/// requests gets four at once).
+pub const RECENT_ACKS: usize = 16;
 
 /// Below this frequency the velocity follows the position, rad/s: above the
 /// position loops' bandwidth (about 2 rad/s), so what they act on is
@@ -109,6 +122,7 @@ impl FcuView {
     pub fn new(gravity: f64) -> Self {
         FcuView {
             system_id: None,
+            autopilot: None,
             armed: false,
             mode: Px4Mode::Other(0),
             custom_mode: 0,
@@ -126,6 +140,9 @@ impl FcuView {
             seen: BTreeMap::new(),
             velocity_bias: VelocityBias::default(),
             params: BTreeMap::new(),
+            acks: 0,
+            recent_acks: Default::default(),
+            last_text: None,
             gravity,
         }
     }
@@ -159,11 +176,24 @@ impl FcuView {
                     return false; // another companion, not the FCU
                 }
                 self.system_id = Some(h.system_id as u8);
+                self.autopilot = Some(d.autopilot);
                 self.armed = d
                     .base_mode
                     .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                 self.custom_mode = d.custom_mode;
                 self.mode = Px4Mode::from_custom_mode(d.custom_mode);
+            }
+            MavMessage::COMMAND_ACK(a) if a.target_component == crate::mav::COMPANION_COMPONENT => {
+                self.acks += 1;
+                if self.recent_acks.len() == RECENT_ACKS {
+                    self.recent_acks.pop_front();
+                }
+                self.recent_acks
+                    .push_back((self.acks, a.command, a.result, now));
+            }
+            MavMessage::STATUSTEXT(t) => {
+                let text = t.text.to_str().unwrap_or("").to_string();
+                self.last_text = Some((text, now));
             }
             MavMessage::PARAM_VALUE(d) => {
                 if let Ok(name) = d.param_id.to_str() {

@@ -6,9 +6,9 @@
 use super::liftoff::Liftoff;
 use crate::trajectory::live_target::TargetPath;
 use crate::trajectory::{
-    EeReference, OrientationPath, PositionPath, PositionWaypoints, Trajectory,
+    EeReference, OrientationPath, OrientationWaypoints, PositionPath, PositionWaypoints, Trajectory,
 };
-use nalgebra::Vector3;
+use nalgebra::{Rotation3, Vector3};
 
 #[derive(Debug, Clone)]
 pub enum Follow {
@@ -74,19 +74,38 @@ const QUINTIC_PEAK_OVER_MEAN: f64 = 1.875;
 /// The shortest climb, s.
 const MIN_TAKEOFF: f64 = 3.0;
 
+/// The yaw rate a take-off turns at, at most (peak), rad/s.
+pub const TAKEOFF_YAW_RATE: f64 = 0.5;
+
 /// The take-off climb: the end-effector from where it is now (the body at
-/// `body_now`, the arm as planned for the start) to the trajectory's start,
-/// on a quintic with the start's orientation whose peak speed is `speed`.
+/// `body_now`, turned `yaw_now` from the plan's start yaw, the arm as
+/// planned for the start) to the trajectory's start, on quintics whose peak
+/// speed is `speed` and peak yaw rate [`TAKEOFF_YAW_RATE`]: a vehicle left
+/// at another heading (a crash left one at −0.515 rad) turns smoothly in
+/// the climb instead of being asked for the whole turn at once.
 /// `body_start` is the body position the plan puts at the start.
 pub fn takeoff_path(
     start: &EeReference,
     body_start: Vector3<f64>,
     body_now: Vector3<f64>,
+    yaw_now: f64,
     speed: f64,
 ) -> Trajectory {
-    let from = start.p + (body_now - body_start);
+    let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw_now).into_inner();
+    let from = body_now + turn * (start.p - body_start);
     let dist = (start.p - from).norm();
-    let duration = (dist / speed * QUINTIC_PEAK_OVER_MEAN).max(MIN_TAKEOFF);
+    let duration = (dist / speed * QUINTIC_PEAK_OVER_MEAN)
+        .max(yaw_now.abs() / TAKEOFF_YAW_RATE * QUINTIC_PEAK_OVER_MEAN)
+        .max(MIN_TAKEOFF);
+    let orientation = if yaw_now.abs() < 1e-6 {
+        OrientationPath::Fixed(start.r)
+    } else {
+        OrientationPath::Waypoints(OrientationWaypoints::new(
+            vec![turn * start.r, start.r],
+            vec![duration],
+            0.0,
+        ))
+    };
     Trajectory {
         name: "takeoff".into(),
         base_duration: duration,
@@ -95,7 +114,7 @@ pub fn takeoff_path(
             vec![duration],
             0.0,
         )),
-        orientation: OrientationPath::Fixed(start.r),
+        orientation,
         speed: 1.0,
     }
 }
@@ -121,7 +140,7 @@ mod tests {
         let start = at(Vector3::new(0.1, 0.0, 1.2));
         let body_start = Vector3::new(0.0, 0.0, 1.0);
         let body_now = Vector3::new(0.02, -0.03, 0.05);
-        let path = takeoff_path(&start, body_start, body_now, 0.3);
+        let path = takeoff_path(&start, body_start, body_now, 0.0, 0.3);
         let s0 = path.sample(0.0);
         assert!((s0.p - (start.p + body_now - body_start)).norm() < 1e-12);
         assert!((path.sample(path.duration()).p - start.p).norm() < 1e-9);
@@ -130,14 +149,45 @@ mod tests {
             .fold(0.0, f64::max);
         assert!(peak <= 0.3 + 1e-9 && peak > 0.3 * 0.999, "peak {peak}");
         // A short hop still takes the minimum time.
-        let hop = takeoff_path(&start, body_start, body_start, 0.3);
+        let hop = takeoff_path(&start, body_start, body_start, 0.0, 0.3);
         assert_eq!(hop.duration(), MIN_TAKEOFF);
+    }
+
+    #[test]
+    fn a_vehicle_at_another_heading_turns_smoothly_in_the_climb() {
+        let start = at(Vector3::new(0.3, 0.0, 1.2));
+        let body_start = Vector3::new(0.0, 0.0, 1.0);
+        let yaw_now = -0.515;
+        let path = takeoff_path(&start, body_start, Vector3::zeros(), yaw_now, 0.3);
+        let yaw = |r: &Matrix3<f64>| r[(1, 0)].atan2(r[(0, 0)]);
+        let s0 = path.sample(0.0);
+        assert!(
+            (yaw(&s0.r) - yaw_now).abs() < 1e-9,
+            "starts at the current yaw"
+        );
+        // The end effector starts ahead of the body along its own heading.
+        assert!((s0.p.y - 0.3 * yaw_now.sin()).abs() < 1e-9, "{}", s0.p);
+        let end = path.sample(path.duration());
+        assert!((end.r - start.r).abs().max() < 1e-9);
+        let peak = (0..=1000)
+            .map(|k| path.sample(path.duration() * k as f64 / 1000.0).w.norm())
+            .fold(0.0, f64::max);
+        let quintic_peak = yaw_now.abs() / path.duration() * QUINTIC_PEAK_OVER_MEAN;
+        assert!(
+            (peak - quintic_peak).abs() < 1e-3 && peak <= TAKEOFF_YAW_RATE,
+            "{peak}"
+        );
+        // A turn long for its climb sets the climb's time.
+        let hop = takeoff_path(&start, body_start, body_start, 3.0, 0.3);
+        let rates = (0..=1000).map(|k| hop.sample(hop.duration() * k as f64 / 1000.0).w.norm());
+        let peak = rates.fold(0.0, f64::max);
+        assert!((peak - TAKEOFF_YAW_RATE).abs() < 1e-3, "{peak}");
     }
 
     #[test]
     fn the_takeoff_clock_starts_on_first_sample_and_reports_progress() {
         let start = at(Vector3::new(0.0, 0.0, 1.0));
-        let traj = takeoff_path(&start, Vector3::zeros(), Vector3::zeros(), 1.0);
+        let traj = takeoff_path(&start, Vector3::zeros(), Vector3::zeros(), 0.0, 1.0);
         let mut f = Follow::Takeoff {
             path: traj.clone(),
             t0: None,

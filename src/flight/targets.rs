@@ -6,13 +6,13 @@ use super::companion::{Companion, Outbox};
 use super::follow::Follow;
 use crate::control::ControlLoop;
 use crate::frames;
+use crate::mav::dialect::*;
 use crate::mav::MavMessage;
 use crate::rotation::{quaternion_to_matrix, rotation_angle_between};
 use crate::supervisor::State;
 use crate::tracker::TrackerParams;
 use crate::trajectory::live_target::{TargetLimits, TargetPath};
 use crate::trajectory::EeReference;
-use mavlink::dialects::common::*;
 use nalgebra::{Matrix3, Vector3};
 
 /// Streamed targets older than this no longer count as a stream, s.

@@ -8,11 +8,11 @@ use crate::config::Config;
 use crate::control::Measurement;
 use crate::frames;
 use crate::kinematics::{ee_motion, fk, Q8};
+use crate::mav::dialect::*;
 use crate::mav::MavMessage;
 use crate::rotation::{matrix_to_euler_zyx, matrix_to_quaternion, so3_log};
 use crate::supervisor::State;
 use crate::trajectory::EeReference;
-use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 
 /// One tick's worth of what the telemetry reports.

@@ -21,14 +21,16 @@ pub fn companion(cfg: Config) -> Companion {
     Companion::new(cfg, trajectories())
 }
 
-/// An FCU heard from at `now` (heartbeat, attitude, position, IMU).
+/// A PX4 FCU heard from at `now` (heartbeat, landed state, attitude,
+/// position, IMU).
 pub fn view_at(now: f64, landed: bool, armed: bool, custom_mode: u32) -> FcuView {
     let mut v = FcuView::new(9.81);
     v.system_id = Some(1);
+    v.autopilot = Some(crate::mav::dialect::MavAutopilot::MAV_AUTOPILOT_PX4);
     v.landed = landed;
     v.armed = armed;
     v.custom_mode = custom_mode;
-    for id in [0, 30, 32, 105] {
+    for id in [0, 30, 32, 105, 245] {
         v.seen.insert(
             id,
             Seen {

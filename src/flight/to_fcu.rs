@@ -4,9 +4,9 @@
 use super::session::FcuRequest;
 use crate::control::Setpoint;
 use crate::frames;
+use crate::mav::dialect::*;
 use crate::mav::{MavMessage, AUTOPILOT_COMPONENT};
 use crate::rotation::matrix_to_quaternion;
-use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 
 /// ATTITUDE, LOCAL_POSITION_NED, HIGHRES_IMU: what the loop needs.
@@ -40,11 +40,25 @@ const NEEDED: [(u32, &str); 3] = [
     (105, "HIGHRES_IMU"),
 ];
 
-/// The first needed stream delivered below the minimum, said (a take-off
-/// waits for it; the streams are asked for again).
-pub fn starved(v: &super::FcuView) -> Option<String> {
+/// A needed stream silent this long is starved whatever its last rate,
+/// s: longer than a lockstep SITL's pauses, shorter than the gap of a
+/// stream a ground station cut to 4 Hz.
+pub const STARVED_SILENCE: f64 = 0.2;
+
+/// The first needed stream delivered below the minimum at `now`, said (a
+/// take-off waits for it; the streams are asked for again). A stream that
+/// stopped or slowed counts by its silence at once, not by the smoothed
+/// rate it had (updated only when one arrives, and slowly).
+pub fn starved(v: &super::FcuView, now: f64) -> Option<String> {
     NEEDED.iter().find_map(|&(id, name)| {
-        let rate = v.seen.get(&id).map_or(0.0, |s| s.rate);
+        let rate = v.seen.get(&id).map_or(0.0, |s| {
+            let silent = now - s.last;
+            if silent > STARVED_SILENCE {
+                s.rate.min(1.0 / silent)
+            } else {
+                s.rate
+            }
+        });
         (rate < MIN_TELEMETRY_HZ).then(|| format!("{name} {rate:.0} Hz < {MIN_TELEMETRY_HZ:.0}"))
     })
 }
@@ -56,6 +70,18 @@ pub fn param_read(target: u8, name: &str) -> MavMessage {
         target_system: target,
         target_component: AUTOPILOT_COMPONENT,
         param_id: name.into(),
+    })
+}
+
+/// PARAM_SET of one of the FCU's integer parameters (ArduPilot's encoding:
+/// the value as a float, not bytewise).
+pub fn param_set_int(target: u8, name: &str, value: f32) -> MavMessage {
+    MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: value,
+        target_system: target,
+        target_component: AUTOPILOT_COMPONENT,
+        param_id: name.into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_INT32,
     })
 }
 

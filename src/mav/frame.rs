@@ -175,14 +175,31 @@ fn frame_layout(b: &[u8]) -> Option<(usize, usize, usize)> {
     }
 }
 
+impl Default for FrameSplitter {
+    fn default() -> Self {
+        FrameSplitter {
+            buf: Vec::new(),
+            frames: 0,
+            errors: FrameErrors::default(),
+            resyncing: false,
+            unknown_ids: 0,
+            at_frame_end: true,
+        }
+    }
+}
+
 /// Splits a byte stream (serial) or datagrams (UDP) into frames.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct FrameSplitter {
     buf: Vec<u8>,
     pub frames: u64,
     pub errors: FrameErrors,
     /// Inside a bad stretch (a CRC failed since the last good frame).
     resyncing: bool,
+    /// Frames of message ids this dialect lacks, passed on unchecked.
+    pub unknown_ids: u64,
+    /// The buffer starts where the last good frame ended.
+    at_frame_end: bool,
 }
 
 impl FrameSplitter {
@@ -209,6 +226,7 @@ impl FrameSplitter {
         let mut out = Vec::new();
         let mut i = 0;
         let b = &self.buf;
+        let mut at_boundary = complete || self.at_frame_end;
         loop {
             // Find a start byte.
             let start = match b[i..].iter().position(|&c| c == STX_V1 || c == STX_V2) {
@@ -220,11 +238,13 @@ impl FrameSplitter {
                 }
             };
             self.errors.garbage_bytes += (start - i) as u64;
+            at_boundary &= start == i;
             i = start;
             let (hdr, len, total) = match frame_layout(&b[i..]) {
                 Some(l) if b.len() >= i + l.2 => l,
                 _ if !complete => break,
                 _ => {
+                    at_boundary = false;
                     // Cut short, or a stray start byte: counted once per
                     // stretch, and searched on from the next byte.
                     if !self.resyncing {
@@ -243,7 +263,33 @@ impl FrameSplitter {
                 u32::from(f[5])
             };
             let crc = frame_crc(&f[1..hdr + len], msgid);
-            if crc.to_le_bytes() == [f[hdr + len], f[hdr + len + 1]] {
+            // A message id this dialect lacks has no CRC_EXTRA to check
+            // against: passed on unchecked, as MAVLink routers do, but only
+            // a MAVLink 2 frame where one is due (at a datagram's start or
+            // right after a good frame, never inside garbage) with flags
+            // this implementation knows and a frame start (or the
+            // datagram's end) right after it.
+            let crc_ok = crc.to_le_bytes() == [f[hdr + len], f[hdr + len + 1]];
+            // What follows must be a frame start or the datagram's end.
+            let next = match b.get(i + total) {
+                Some(&c) => Some(c == STX_V1 || c == STX_V2),
+                None if complete => Some(true),
+                None => None,
+            };
+            let plausible = f[0] == STX_V2 && f[2] & !IFLAG_SIGNED == 0 && f[3] == 0;
+            if !crc_ok && at_boundary && plausible && next.is_none() {
+                // An unknown id's frame may end here: wait for one more byte.
+                break;
+            }
+            let unknown = !crc_ok
+                && at_boundary
+                && plausible
+                && next == Some(true)
+                && MavMessage::default_message_from_id(msgid).is_none();
+            if unknown {
+                self.unknown_ids += 1;
+            }
+            if crc_ok || unknown {
                 if f[0] == STX_V2 && f[2] & !IFLAG_SIGNED != 0 {
                     self.errors.unknown_flags += 1;
                 } else {
@@ -251,9 +297,11 @@ impl FrameSplitter {
                     self.frames += 1;
                 }
                 self.resyncing = false;
+                at_boundary = true;
                 i += total;
             } else {
                 // Not a frame after all: resynchronise one byte later.
+                at_boundary = false;
                 if !self.resyncing {
                     self.errors.bad_crc += 1;
                     self.resyncing = true;
@@ -262,6 +310,9 @@ impl FrameSplitter {
                 i += 1;
             }
         }
+        // The bytes kept start where a frame is due only if nothing was
+        // skipped before them.
+        self.at_frame_end = at_boundary;
         self.buf.drain(..i);
         out
     }
@@ -270,7 +321,7 @@ impl FrameSplitter {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::dialects::common::*;
+    use crate::mav::dialect::*;
 
     fn hb() -> MavMessage {
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -288,6 +339,55 @@ mod tests {
             component_id: 191,
             sequence: seq,
         }
+    }
+
+    /// A MAVLink 2 frame of a message id no dialect here knows.
+    fn unknown_frame(seq: u8) -> Vec<u8> {
+        let id: u32 = 300_000;
+        let payload = [1u8, 2, 3, 4];
+        let mut b = vec![STX_V2, payload.len() as u8, 0, 0, seq, 7, 1];
+        b.extend_from_slice(&id.to_le_bytes()[..3]);
+        b.extend_from_slice(&payload);
+        // Its CRC_EXTRA, which only its own dialect knows.
+        let crc = crc_accumulate(crc_accumulate(0xffff, &b[1..]), &[77]);
+        b.extend_from_slice(&crc.to_le_bytes());
+        b
+    }
+
+    #[test]
+    fn a_frame_of_an_unknown_id_passes_where_a_frame_is_due_only() {
+        let known = encode_frame(h(1), &hb()).bytes;
+        // At a datagram's start and right after a good frame: passed.
+        let mut s = FrameSplitter::default();
+        let dgram = [unknown_frame(0), known.clone(), unknown_frame(2)].concat();
+        let out = s.push_datagram(&dgram);
+        assert_eq!(out.len(), 3);
+        assert_eq!(out[0].message_id(), 300_000);
+        assert!(out[0].decode().is_err());
+        assert_eq!(s.unknown_ids, 2);
+        // In a stream split anywhere, the same; the last waits for the
+        // next frame's start byte to show where it ends.
+        let mut st = FrameSplitter::default();
+        let mut n = 0;
+        for chunk in dgram.chunks(5) {
+            n += st.push_stream(chunk).len();
+        }
+        assert_eq!((n, st.unknown_ids), (2, 1));
+        n += st.push_stream(&known).len();
+        assert_eq!((n, st.unknown_ids), (4, 2));
+        // After garbage, an unknown id cannot be told from garbage: dropped.
+        let mut g = FrameSplitter::default();
+        let out =
+            g.push_datagram(&[[0x55u8, 0x13].to_vec(), unknown_frame(0), known.clone()].concat());
+        assert_eq!(out.len(), 1);
+        assert_eq!(g.unknown_ids, 0);
+        // A known id with a bad CRC is still bad, wherever it is.
+        let mut bad = known.clone();
+        let last = bad.len() - 1;
+        bad[last] ^= 0xff;
+        let mut k = FrameSplitter::default();
+        assert!(k.push_datagram(&bad).is_empty());
+        assert_eq!(k.errors.bad_crc, 1);
     }
 
     #[test]

@@ -6,7 +6,7 @@
 //! has the policy this implements.
 
 use super::MavMessage;
-use mavlink::dialects::common::MavCmd;
+use crate::mav::dialect::MavCmd;
 
 /// PX4's and ArduPilot's magic value in COMPONENT_ARM_DISARM param2:
 /// disarm even in flight.
@@ -51,6 +51,8 @@ pub enum Refusal {
     /// REQUEST_DATA_STREAM: it sets the rates of the FCU's link to the
     /// companion (ArduPilot), which the control loop owns.
     StreamGroups,
+    /// A write of ArduPilot's SRn_ stream-rate parameters: the same rates.
+    StreamRateParam,
     /// A watcher's link upkeep toward the FCU: dropped without a word.
     Quiet,
 }
@@ -65,6 +67,7 @@ impl Refusal {
             Refusal::BadMessageId(_) => "bad_message_id",
             Refusal::NotThatWay(_) => "not_that_way",
             Refusal::StreamGroups => "stream_groups",
+            Refusal::StreamRateParam => "stream_rate_param",
             Refusal::Quiet => "quiet",
         }
     }
@@ -78,6 +81,7 @@ impl Refusal {
             Refusal::BadMessageId(p) => format!("message id {p} is not an id: refused"),
             Refusal::NotThatWay(id) => format!("message {id}: telemetry goes to GCS links only"),
             Refusal::StreamGroups => "REQUEST_DATA_STREAM: the companion sets rates".into(),
+            Refusal::StreamRateParam => "SRn_ parameters: the companion sets rates".into(),
             Refusal::Quiet => String::new(),
         }
     }
@@ -184,6 +188,10 @@ fn stream_refusal(m: &MavMessage, needed: impl Fn(u32) -> bool) -> Option<Refusa
     if matches!(m, MavMessage::REQUEST_DATA_STREAM(_)) {
         return Some(Refusal::StreamGroups);
     }
+    if let MavMessage::PARAM_SET(p) = m {
+        return is_stream_rate_param(p.param_id.to_str().unwrap_or(""))
+            .then_some(Refusal::StreamRateParam);
+    }
     let (MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, p1, _) = command(m)? else {
         return None;
     };
@@ -192,6 +200,13 @@ fn stream_refusal(m: &MavMessage, needed: impl Fn(u32) -> bool) -> Option<Refusa
     }
     let id = p1 as u32;
     (id == 0 || needed(id)).then_some(Refusal::ControlStream(id))
+}
+
+/// ArduPilot's per-port stream rates, SR0_EXTRA1 and the like: a ground
+/// station's write there cut ArduCopter's ATTITUDE from 245 to 4 Hz.
+fn is_stream_rate_param(name: &str) -> bool {
+    let b = name.as_bytes();
+    b.len() > 4 && b[0] == b'S' && b[1] == b'R' && b[2].is_ascii_digit() && b[3] == b'_'
 }
 
 /// The facts a verdict depends on.
@@ -237,7 +252,7 @@ pub fn to_companion(m: &MavMessage, from: Sender) -> Result<(), Refusal> {
 #[allow(deprecated)]
 mod tests {
     use super::*;
-    use mavlink::dialects::common::*;
+    use crate::mav::dialect::*;
 
     fn cmd(c: MavCmd, p1: f32, p2: f32) -> MavMessage {
         MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
@@ -404,6 +419,27 @@ mod tests {
             to_fcu(&groups, TRUSTED, false, true, ours),
             Err(Refusal::StreamGroups)
         );
+        // ... and so do its SRn_ parameters; other parameters are flight's.
+        let param = |name: &str| {
+            MavMessage::PARAM_SET(PARAM_SET_DATA {
+                param_id: name.into(),
+                ..Default::default()
+            })
+        };
+        for name in ["SR0_EXTRA1", "SR2_POSITION"] {
+            assert_eq!(
+                to_fcu(&param(name), TRUSTED, false, true, ours),
+                Err(Refusal::StreamRateParam),
+                "{name}"
+            );
+        }
+        for name in ["SR_X", "SRX_EXTRA1", "GUID_OPTIONS", "SERIAL2_BAUD"] {
+            assert_eq!(
+                to_fcu(&param(name), TRUSTED, false, true, ours),
+                Ok(()),
+                "{name}"
+            );
+        }
     }
 
     #[test]
@@ -427,6 +463,7 @@ mod tests {
             Refusal::InControl,
             Refusal::BadMessageId(f32::NAN),
             Refusal::StreamGroups,
+            Refusal::StreamRateParam,
             Refusal::ControlStream(16_777_215),
         ] {
             assert!(r.text("command 31010").len() <= 50, "{r:?}");

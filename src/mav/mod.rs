@@ -2,7 +2,11 @@
 //! frames to and from datagram bytes (rust-mavlink's codec, no transport),
 //! and PX4's custom_mode encoding. Frame conversions live in [`crate::frames`].
 
-pub use mavlink::dialects::common::MavMessage;
+pub use dialect::MavMessage;
+/// The dialect both ends speak: ArduPilot's, which contains common (PX4's)
+/// and ArduPilot's own messages (AHRS2, EKF_STATUS_REPORT, ...), so the
+/// router checks and forwards them instead of counting them as bad.
+pub use mavlink::dialects::ardupilotmega as dialect;
 pub use mavlink::MavHeader;
 use mavlink::MavlinkVersion;
 
@@ -126,9 +130,9 @@ impl Px4Mode {
 /// A COMMAND_INT as the COMMAND_LONG it stands for: x and y (integers,
 /// scaled positions) become param5 and param6 as numbers.
 pub fn command_int_as_long(
-    c: &mavlink::dialects::common::COMMAND_INT_DATA,
-) -> mavlink::dialects::common::COMMAND_LONG_DATA {
-    mavlink::dialects::common::COMMAND_LONG_DATA {
+    c: &crate::mav::dialect::COMMAND_INT_DATA,
+) -> crate::mav::dialect::COMMAND_LONG_DATA {
+    crate::mav::dialect::COMMAND_LONG_DATA {
         param1: c.param1,
         param2: c.param2,
         param3: c.param3,
@@ -144,12 +148,12 @@ pub fn command_int_as_long(
 }
 
 /// A STATUSTEXT body, cut to the 50 characters the message holds.
-pub fn status_text(severity: mavlink::dialects::common::MavSeverity, text: &str) -> MavMessage {
+pub fn status_text(severity: crate::mav::dialect::MavSeverity, text: &str) -> MavMessage {
     let mut t: String = text.chars().take(50).collect();
     while t.len() > 50 {
         t.pop();
     }
-    MavMessage::STATUSTEXT(mavlink::dialects::common::STATUSTEXT_DATA {
+    MavMessage::STATUSTEXT(crate::mav::dialect::STATUSTEXT_DATA {
         severity,
         text: t.as_str().into(),
         id: 0,
@@ -160,7 +164,7 @@ pub fn status_text(severity: mavlink::dialects::common::MavSeverity, text: &str)
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mavlink::dialects::common::*;
+    use crate::mav::dialect::*;
 
     #[test]
     fn frames_round_trip_and_garbage_is_counted() {

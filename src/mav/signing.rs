@@ -320,7 +320,7 @@ mod tests {
     use super::super::frame::encode_frame;
     use super::super::{status_text, MavHeader};
     use super::*;
-    use mavlink::dialects::common::MavSeverity;
+    use crate::mav::dialect::MavSeverity;
 
     fn frame(sys: u8) -> RawFrame {
         encode_frame(

@@ -120,6 +120,18 @@ def vehicle_config(tmp, edits):
     return path
 
 
+def score(tmp):
+    """`aeromanip-sitl score` of a rig's run in `tmp` (truth against the
+    daemon's log, no events): its metrics.json."""
+    import json
+    out = tmp / "score"
+    r = subprocess.run([str(BIN / "aeromanip-sitl"), "score", "--no-events", "--truth", str(tmp / "sitl" / "truth.csv"),
+                        "--daemon-log", str(tmp / "daemon" / "daemon.csv"), "--out", str(out)],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return json.loads((out / "metrics.json").read_text())
+
+
 def wait_for(pred, timeout, what):
     end = time.monotonic() + timeout
     while time.monotonic() < end:

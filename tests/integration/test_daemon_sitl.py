@@ -10,7 +10,7 @@ import termios
 import time
 import tty
 
-from conftest import BIN, REPO, Proc, command, heartbeats, mavutil, recv, vehicle_config, wait_for
+from conftest import BIN, REPO, Proc, command, heartbeats, mavutil, recv, score, vehicle_config, wait_for
 
 M = mavutil.mavlink
 
@@ -101,12 +101,7 @@ def test_full_flight_tracks_the_helix_and_lands(rig_factory, tmp_path):
     assert final.result == M.MAV_RESULT_ACCEPTED
     assert rig.daemon.stop() == 0
     rig.sitl.stop()
-    out = tmp_path / "score"
-    r = subprocess.run([str(BIN / "aeromanip-sitl"), "score", "--no-events", "--truth", str(tmp_path / "sitl" / "truth.csv"),
-                        "--daemon-log", str(tmp_path / "daemon" / "daemon.csv"), "--out", str(out)],
-                       capture_output=True, text=True, cwd=REPO)
-    assert r.returncode == 0, r.stdout + r.stderr
-    m = json.loads((out / "metrics.json").read_text())
+    m = score(tmp_path)
     assert m["tracking"]["pos_rms_m"] < 0.03, m["tracking"]
     assert m["tracking"]["ori_rms_deg"] < 3.0, m["tracking"]
     assert m["max_rotor_force_n"] < 6.0

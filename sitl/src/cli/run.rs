@@ -47,6 +47,9 @@ pub struct Args {
     /// Probability one byte of a datagram is flipped.
     #[arg(long)]
     link_corrupt: Option<f64>,
+    /// The autopilot the FCU behaves as, instead of the file's `autopilot`.
+    #[arg(long, value_enum)]
+    autopilot: Option<aeromanip_sitl::fcu::Personality>,
 }
 
 pub fn run(a: Args) -> Result<(), Failure> {
@@ -89,6 +92,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         system_id: a.system_id,
         seed: a.seed,
         link_faults,
+        autopilot: a.autopilot,
     };
     let s = run_live(&cfg, &vehicle, &args).map_err(Failure::Run)?;
     println!("{}", serde_json::to_string(&s).expect("serialises"));

@@ -2,14 +2,15 @@
 //! stream rules, commands and their acknowledgements, the telemetry schedule.
 //! The MAVLink sockets are in [`crate::live`]; this is the logic.
 
+pub mod ardupilot;
 pub mod control;
 pub mod estimate;
 pub mod px4_mode;
 pub mod setpoint;
 
+use aeromanip::mav::dialect::*;
 use aeromanip::mav::{status_text, AUTOPILOT_COMPONENT};
 use control::{FcuController, FcuState};
-use mavlink::dialects::common::*;
 use nalgebra::Vector3;
 use serde::Deserialize;
 use std::collections::BTreeMap;
@@ -17,6 +18,15 @@ use std::collections::BTreeMap;
 pub use px4_mode::Px4Mode;
 use setpoint::setpoint_of;
 pub use setpoint::Setpoint;
+
+/// Which autopilot the FCU behaves as.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Personality {
+    #[default]
+    Px4,
+    Ardupilot,
+}
 
 /// What PX4 does when the offboard stream stops (COM_OBL_RC_ACT).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -87,6 +97,12 @@ pub struct Fcu {
     /// Mode and arming changes, for the log.
     pub journal: Vec<(f64, String)>,
     pub injected: Vec<Injected>,
+    /// ArduCopter's own state, when the FCU behaves as ArduCopter.
+    pub ap: Option<ardupilot::ArduState>,
+    /// The message being handled came on the link telemetry streams to
+    /// (the daemon's); a REQUEST_DATA_STREAM from elsewhere sets the rates
+    /// of that other link, which is not streamed.
+    pub on_streamed_link: bool,
 }
 
 /// On the ground and still this long is landed, s.
@@ -95,6 +111,8 @@ pub const LAND_DETECT: f64 = 0.5;
 /// COM_DISARM_PRFLT defaults, s.
 pub const DISARM_LAND: f64 = 2.0;
 pub const DISARM_PREFLIGHT: f64 = 10.0;
+/// ArduCopter's LAND disarms this long after its land detector, s.
+pub const AP_LAND_DISARM: f64 = 0.5;
 
 fn ack(command: MavCmd, result: MavResult, to: (u8, u8)) -> MavMessage {
     MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
@@ -140,7 +158,32 @@ impl Fcu {
             outbox: Vec::new(),
             journal: Vec::new(),
             injected: Vec::new(),
+            ap: None,
+            on_streamed_link: true,
         }
+    }
+
+    /// The same FCU behaving as ArduCopter: booted in STABILIZE, nothing
+    /// streamed but the heartbeat until asked.
+    pub fn ardupilot(mut self, spec: ardupilot::ArduSpec) -> Self {
+        self.mode = Px4Mode::Manual;
+        self.intervals = ardupilot::initial_intervals();
+        self.ap = Some(ardupilot::ArduState::new(spec));
+        self
+    }
+
+    /// The mode's name in the autopilot's own words.
+    pub fn mode_name(&self, m: Px4Mode) -> &'static str {
+        if self.ap.is_some() {
+            ardupilot::name(m)
+        } else {
+            m.name()
+        }
+    }
+
+    /// LOCAL_POSITION_NED can be sent (ArduCopter: once the EKF has an origin).
+    pub fn has_position(&self, t: f64) -> bool {
+        self.ap.as_ref().is_none_or(|a| a.has_origin(t))
     }
 
     fn say(&mut self, t: f64, severity: MavSeverity, text: String) {
@@ -153,7 +196,11 @@ impl Fcu {
             self.say(
                 t,
                 MavSeverity::MAV_SEVERITY_INFO,
-                format!("mode {} -> {}", self.mode.name(), m.name()),
+                format!(
+                    "mode {} -> {}",
+                    self.mode_name(self.mode),
+                    self.mode_name(m)
+                ),
             );
         }
         if m.holds() || m == Px4Mode::AutoLand {
@@ -185,7 +232,13 @@ impl Fcu {
         if !(self.armed && self.landed) {
             return;
         }
-        let why = if self.flew && self.ground_time >= LAND_DETECT + DISARM_LAND {
+        // ArduCopter disarms as soon as LAND has landed, and stays in LAND.
+        let ap_landed = self.ap.is_some() && self.mode == Px4Mode::AutoLand && self.flew;
+        let why = if ap_landed && self.ground_time >= LAND_DETECT + AP_LAND_DISARM {
+            "Disarming: landed"
+        } else if ap_landed {
+            return;
+        } else if self.flew && self.ground_time >= LAND_DETECT + DISARM_LAND {
             "Landing detected, disarmed"
         } else if !self.flew && t - self.armed_at >= DISARM_PREFLIGHT {
             "Disarmed: no takeoff"
@@ -195,9 +248,15 @@ impl Fcu {
         self.armed = false;
         self.journal.push((t, "disarmed".into()));
         self.say(t, MavSeverity::MAV_SEVERITY_INFO, why.into());
-        if let (Px4Mode::AutoLand, Some(m)) = (self.mode, self.before_land.take()) {
-            self.journal
-                .push((t, format!("mode {} -> {}", self.mode.name(), m.name())));
+        if let (Px4Mode::AutoLand, Some(m), None) = (self.mode, self.before_land.take(), &self.ap) {
+            self.journal.push((
+                t,
+                format!(
+                    "mode {} -> {}",
+                    self.mode_name(self.mode),
+                    self.mode_name(m)
+                ),
+            ));
             self.mode = m;
         }
         self.announce();
@@ -245,7 +304,59 @@ impl Fcu {
                 let c = aeromanip::mav::command_int_as_long(c);
                 self.reply(t, from, &c, s)
             }
+            _ if self.ap.is_some() => self.handle_ardupilot(t, from, msg),
             _ => vec![],
+        }
+    }
+
+    /// What only ArduCopter takes: the companion's heartbeat (for the
+    /// watch script), its parameters, REQUEST_DATA_STREAM (deprecated, and
+    /// ArduPilot's stream mechanism still).
+    #[allow(deprecated)]
+    fn handle_ardupilot(&mut self, t: f64, from: (u8, u8), msg: &MavMessage) -> Vec<MavMessage> {
+        let sys = self.system_id;
+        let Some(ap) = self.ap.as_mut() else {
+            return vec![];
+        };
+        match msg {
+            MavMessage::HEARTBEAT(_) if from == (sys, aeromanip::mav::COMPANION_COMPONENT) => {
+                ap.companion_seen = Some(t);
+                vec![]
+            }
+            MavMessage::REQUEST_DATA_STREAM(r)
+                if r.target_system == sys && self.on_streamed_link =>
+            {
+                let hz = if r.start_stop == 0 {
+                    0.0
+                } else {
+                    f64::from(r.req_message_rate)
+                };
+                ap.note_rate(r.req_stream_id as u8, hz);
+                let ids = ardupilot::group(r.req_stream_id as u8);
+                self.set_rates(t, &ids, hz);
+                vec![]
+            }
+            MavMessage::PARAM_REQUEST_READ(_)
+            | MavMessage::PARAM_REQUEST_LIST(_)
+            | MavMessage::PARAM_SET(_) => {
+                let (out, streams) = ap.parameters(msg);
+                if let Some((ids, hz)) = streams {
+                    let ids = ids.to_vec();
+                    self.set_rates(t, &ids, hz);
+                }
+                out
+            }
+            _ => vec![],
+        }
+    }
+
+    /// A stream group's rate, as REQUEST_DATA_STREAM or an SRx_ parameter
+    /// sets it (over any SET_MESSAGE_INTERVAL: what cut ArduCopter's
+    /// ATTITUDE to 4 Hz when MAVProxy asked for its streams).
+    fn set_rates(&mut self, t: f64, ids: &[u32], hz: f64) {
+        for id in ids {
+            let iv = (hz > 0.0).then(|| (1.0 / hz).max(fastest(*id)));
+            self.intervals.insert(*id, (iv, t));
         }
     }
 
@@ -285,9 +396,14 @@ impl Fcu {
                     } else if !self.landed {
                         (MAV_RESULT_DENIED, Some("Arming denied: not landed".into()))
                     } else if let Some(why) = self.not_armable(t) {
-                        // PX4 says why in an event, not a STATUSTEXT.
-                        self.journal.push((t, why));
-                        (MAV_RESULT_TEMPORARILY_REJECTED, None)
+                        if self.ap.is_some() {
+                            // ArduCopter says why in a STATUSTEXT.
+                            (MAV_RESULT_FAILED, Some(why))
+                        } else {
+                            // PX4 says why in an event, not a STATUSTEXT.
+                            self.journal.push((t, why));
+                            (MAV_RESULT_TEMPORARILY_REJECTED, None)
+                        }
                     } else {
                         self.armed = true;
                         self.announce();
@@ -378,6 +494,9 @@ impl Fcu {
     /// and in OFFBOARD with a setpoint stream, and answers
     /// TEMPORARILY_REJECTED in AUTO.LAND, POSCTL and OFFBOARD without one.
     fn not_armable(&self, t: f64) -> Option<String> {
+        if let Some(ap) = &self.ap {
+            return ardupilot_not_armable(ap, self.mode, t);
+        }
         match self.mode {
             Px4Mode::AutoLoiter | Px4Mode::AutoTakeoff | Px4Mode::AutoMission => None,
             Px4Mode::Offboard if self.stream_ok(t) => None,
@@ -400,7 +519,16 @@ impl Fcu {
         use MavResult::*;
         let custom = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits();
         if !c.param1.is_finite() || (c.param1 as u8) & custom == 0 || !c.param2.is_finite() {
-            return (MAV_RESULT_ACCEPTED, None);
+            // PX4: ACCEPTED, nothing changes; ArduCopter: DENIED.
+            let r = if self.ap.is_some() {
+                MAV_RESULT_DENIED
+            } else {
+                MAV_RESULT_ACCEPTED
+            };
+            return (r, None);
+        }
+        if self.ap.is_some() {
+            return self.ardupilot_set_mode(t, c.param2, s);
         }
         let m = Px4Mode::from_main_sub(c.param2, c.param3);
         match m {
@@ -417,6 +545,32 @@ impl Fcu {
                 Some(format!("Mode {} not emulated", m.name())),
             ),
         }
+    }
+
+    /// ArduCopter's DO_SET_MODE: the custom mode in param2; GUIDED needs a
+    /// position; an unknown or unemulated mode FAILED.
+    fn ardupilot_set_mode(
+        &mut self,
+        t: f64,
+        custom: f32,
+        s: &FcuState,
+    ) -> (MavResult, Option<String>) {
+        use MavResult::*;
+        let whole = custom.fract() == 0.0 && (0.0..=255.0).contains(&custom);
+        let Some(m) = whole.then(|| ardupilot::behaviour(custom as u32)).flatten() else {
+            return (
+                MAV_RESULT_FAILED,
+                Some(format!("Mode {custom} not emulated")),
+            );
+        };
+        if m == Px4Mode::AutoLoiter && !self.has_position(t) {
+            return (
+                MAV_RESULT_FAILED,
+                Some("Mode change to GUIDED failed: requires position".into()),
+            );
+        }
+        self.set_mode(t, m, s);
+        (MAV_RESULT_ACCEPTED, None)
     }
 
     /// Message ids due at `t`.
@@ -467,8 +621,14 @@ impl Fcu {
         if !self.armed {
             return [0.0; 4];
         }
-        // Offboard loss.
-        if self.mode == Px4Mode::Offboard && self.setpoint_age(t) > self.loss_timeout {
+        if self.ap.is_some() {
+            self.companion_watch(t, s);
+        }
+        // Offboard loss (ArduCopter has none: GUID_TIMEOUT only levels it).
+        if self.ap.is_none()
+            && self.mode == Px4Mode::Offboard
+            && self.setpoint_age(t) > self.loss_timeout
+        {
             let to = match self.loss_action {
                 LossAction::Hold => Px4Mode::AutoLoiter,
                 LossAction::Land => Px4Mode::AutoLand,
@@ -482,6 +642,7 @@ impl Fcu {
         }
         let idle = 0.05;
         let (w_sp, throttle) = match self.mode {
+            Px4Mode::Offboard if self.ap.is_some() => self.guided_nogps(t, dt, s, idle),
             Px4Mode::Offboard => match self.setpoint.clone() {
                 Some((_, Setpoint::Rates { w, throttle })) => (w, throttle),
                 Some((_, Setpoint::Attitude { r, throttle })) => {
@@ -520,15 +681,64 @@ impl Fcu {
         self.ctl.rates(s, w_sp, throttle.max(idle), dt)
     }
 
+    /// The companion watch script: LAND when the companion's heartbeat
+    /// stops while it flies the vehicle.
+    fn companion_watch(&mut self, t: f64, s: &FcuState) {
+        let lost = self.ap.as_ref().is_some_and(|a| a.companion_lost(t));
+        if lost && self.armed && !self.landed && self.mode == Px4Mode::Offboard {
+            self.say(
+                t,
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "AMW: companion lost, LAND".into(),
+            );
+            self.set_mode(t, Px4Mode::AutoLand, s);
+        }
+    }
+
+    /// ArduCopter's GUIDED_NOGPS: the setpoint's attitude or rates, its
+    /// thrust as a climb rate unless GUID_OPTIONS bit 3; after GUID_TIMEOUT
+    /// without one, level at the current yaw holding the height.
+    fn guided_nogps(&mut self, t: f64, dt: f64, s: &FcuState, idle: f64) -> (Vector3<f64>, f64) {
+        let Some(ap) = self.ap.as_ref() else {
+            return (Vector3::zeros(), idle);
+        };
+        let (thrust_is_thrust, timeout) = (ap.thrust_is_thrust(), ap.guid_timeout());
+        let yaw = control::yaw_of(&s.r);
+        let level = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).into_inner();
+        let (w, throttle, climb) = match self.setpoint.clone() {
+            Some((at, _)) if t - at > timeout => (self.ctl.attitude_rates(s, &level), 0.5, true),
+            // No setpoint yet: idle on the ground, the height held in the air.
+            None if self.landed => (self.ctl.attitude_rates(s, &level), 0.0, false),
+            None => (self.ctl.attitude_rates(s, &level), 0.5, true),
+            Some((_, Setpoint::Rates { w, throttle })) => (w, throttle, !thrust_is_thrust),
+            Some((_, Setpoint::Attitude { r, throttle })) => {
+                (self.ctl.attitude_rates(s, &r), throttle, !thrust_is_thrust)
+            }
+        };
+        if !climb {
+            return (w, throttle);
+        }
+        let vz = ardupilot::ArduState::climb_rate(throttle);
+        let (_, thr) = self.ctl.position(s, &s.p, Some(vz), yaw, self.gravity, dt);
+        (w, thr)
+    }
+
     pub fn heartbeat(&self) -> MavMessage {
         let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
         if self.armed {
             base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
         }
+        let (custom_mode, autopilot) = match self.ap {
+            Some(_) => (
+                ardupilot::custom_mode(self.mode),
+                MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            ),
+            None => (self.mode.custom_mode(), MavAutopilot::MAV_AUTOPILOT_PX4),
+        };
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: self.mode.custom_mode(),
+            custom_mode,
             mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            autopilot,
             base_mode: base,
             system_status: if self.armed {
                 MavState::MAV_STATE_ACTIVE
@@ -550,6 +760,18 @@ impl Fcu {
                 MavLandedState::MAV_LANDED_STATE_IN_AIR
             },
         })
+    }
+}
+
+/// Why ArduCopter (no RC) refuses to arm now, if it does.
+fn ardupilot_not_armable(ap: &ardupilot::ArduState, mode: Px4Mode, t: f64) -> Option<String> {
+    if !ap.ready_to_arm(t) {
+        return Some("PreArm: AHRS: waiting for home".into());
+    }
+    match mode {
+        Px4Mode::AutoLand => Some("Arm: LAND mode not armable".into()),
+        Px4Mode::AutoLoiter if !ap.has_origin(t) => Some("Arm: GUIDED requires position".into()),
+        _ => None,
     }
 }
 
@@ -811,15 +1033,18 @@ mod tests {
         assert_eq!(f.mode, Px4Mode::AutoLand);
     }
 
-    fn arm_result(f: &mut Fcu, t: f64) -> MavResult {
-        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+    fn arm_command() -> MavMessage {
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
             param1: 1.0,
             command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             target_system: 1,
             target_component: 1,
             ..Default::default()
-        });
-        result(&f.handle(t, (255, 190), &msg, &still()))
+        })
+    }
+
+    fn arm_result(f: &mut Fcu, t: f64) -> MavResult {
+        result(&f.handle(t, (255, 190), &arm_command(), &still()))
     }
 
     #[test]
@@ -895,5 +1120,187 @@ mod tests {
             panic!("no rate setpoint")
         };
         assert!((got - w).norm() < 1e-6, "{got}");
+    }
+
+    fn ap() -> Fcu {
+        fcu().ardupilot(ardupilot::ArduSpec {
+            companion_watch: true,
+            ..Default::default()
+        })
+    }
+
+    fn ap_heartbeat(f: &Fcu) -> HEARTBEAT_DATA {
+        let MavMessage::HEARTBEAT(h) = f.heartbeat() else {
+            panic!()
+        };
+        h
+    }
+
+    #[test]
+    fn as_arducopter_it_boots_in_stabilize_streaming_nothing_but_its_heartbeat() {
+        let mut f = ap();
+        let h = ap_heartbeat(&f);
+        assert_eq!(h.autopilot, MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA);
+        assert_eq!(h.custom_mode, ardupilot::STABILIZE);
+        let due: Vec<u32> = (0..2000).flat_map(|k| f.due(k as f64 * 1e-3)).collect();
+        assert!(due.iter().all(|&id| id == 0), "{due:?}");
+        assert!(due.len() >= 2);
+        // Asked by SET_MESSAGE_INTERVAL: streamed.
+        let ask = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: 30.0,
+            param2: 10_000.0,
+            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        });
+        f.handle(2.0, (255, 190), &ask, &still());
+        assert_eq!(f.interval(30), Some(0.01));
+        // A ground station's REQUEST_DATA_STREAM overrides it (as MAVProxy's
+        // 4 Hz did on ArduCopter).
+        #[allow(deprecated)]
+        let rds = MavMessage::REQUEST_DATA_STREAM(REQUEST_DATA_STREAM_DATA {
+            req_message_rate: 4,
+            target_system: 1,
+            target_component: 1,
+            req_stream_id: MavDataStream::MAV_DATA_STREAM_EXTRA1,
+            start_stop: 1,
+        });
+        f.handle(3.0, (255, 190), &rds, &still());
+        assert_eq!(f.interval(30), Some(0.25));
+        // The position only once the EKF has an origin.
+        assert!(!f.has_position(4.9));
+        assert!(f.has_position(5.0));
+    }
+
+    #[test]
+    fn as_arducopter_it_refuses_to_arm_before_prearm_and_in_land() {
+        use MavResult::*;
+        let mut f = ap();
+        assert_eq!(arm_result(&mut f, 1.0), MAV_RESULT_FAILED, "before pre-arm");
+        f.handle(4.0, (255, 190), &set_mode(1.0, 9.0, 0.0), &still());
+        assert_eq!(ap_heartbeat(&f).custom_mode, ardupilot::LAND);
+        let out = f.handle(4.0, (255, 190), &arm_command(), &still());
+        assert_eq!(result(&out), MAV_RESULT_FAILED);
+        assert!(
+            out.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(t)
+                if t.text.to_str().unwrap_or("").contains("LAND mode not armable"))),
+            "{out:?}"
+        );
+        // GUIDED_NOGPS arms without a stream; PX4's AUTO.LAND pair (4, 6)
+        // is GUIDED here, refused without a position.
+        let out = f.handle(4.0, (255, 190), &set_mode(1.0, 4.0, 6.0), &still());
+        assert_eq!(result(&out), MAV_RESULT_FAILED);
+        f.handle(4.0, (255, 190), &set_mode(1.0, 20.0, 0.0), &still());
+        assert_eq!(arm_result(&mut f, 4.0), MAV_RESULT_ACCEPTED);
+        assert_eq!(ap_heartbeat(&f).custom_mode, ardupilot::GUIDED_NOGPS);
+    }
+
+    fn thrust_target(throttle: f32) -> MavMessage {
+        MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+            q: [1.0, 0.0, 0.0, 0.0],
+            thrust: throttle,
+            target_system: 1,
+            target_component: AUTOPILOT_COMPONENT,
+            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+            ..Default::default()
+        })
+    }
+
+    /// Mean rotor force over `n` ticks of a setpoint at `throttle`.
+    fn force_of(f: &mut Fcu, t0: f64, throttle: f32, n: usize) -> f64 {
+        let dt = 0.01;
+        let mut sum = 0.0;
+        for k in 0..n {
+            let t = t0 + k as f64 * dt;
+            f.handle(t, (1, 191), &thrust_target(throttle), &still());
+            sum += f.control(t, dt, &still(), 0).iter().sum::<f64>();
+        }
+        sum / n as f64
+    }
+
+    #[test]
+    fn as_arducopter_thrust_is_a_climb_rate_unless_guid_options_bit_3() {
+        let flying = |opts: f32| {
+            let mut f = ap();
+            f.handle(4.0, (255, 190), &set_mode(1.0, 20.0, 0.0), &still());
+            arm(&mut f, 4.0);
+            let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
+                param_value: opts,
+                target_system: 1,
+                target_component: 1,
+                param_id: "GUID_OPTIONS".into(),
+                param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+            });
+            f.handle(4.0, (255, 190), &set, &still());
+            f
+        };
+        // Bit 3 set: a thrust of 0.2 and 0.8 give very different forces.
+        let mut f = flying(8.0);
+        let (lo, hi) = (
+            force_of(&mut f, 5.0, 0.2, 20),
+            force_of(&mut f, 6.0, 0.8, 20),
+        );
+        assert!(hi > 3.0 * lo, "{lo} {hi}");
+        // Stock (0): 0.5 is "hold the height", about the hover thrust, and
+        // 0.8 asks for a climb (more), not for 80 %.
+        let mut g = flying(0.0);
+        let hold = force_of(&mut g, 5.0, 0.5, 20);
+        let climb = force_of(&mut g, 6.0, 0.8, 20);
+        let hover = g.ctl.curve.thrust(g.ctl.gains.hover_throttle);
+        assert!((hold - hover).abs() < 0.2 * hover, "{hold} vs {hover}");
+        assert!(climb > hold, "{climb} {hold}");
+    }
+
+    #[test]
+    fn as_arducopter_setpoint_loss_levels_it_in_guided_nogps_and_the_watch_lands_it() {
+        let mut f = ap();
+        f.handle(4.0, (255, 190), &set_mode(1.0, 20.0, 0.0), &still());
+        arm(&mut f, 4.0);
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        f.handle(4.0, (1, 191), &hb, &still());
+        force_of(&mut f, 4.0, 0.6, 50); // in the air from here
+        assert!(!f.landed);
+        // No watch heard for... : the companion's heartbeat stops at 4 s.
+        let dt = 0.01;
+        let mut t = 4.5;
+        while t < 5.0 {
+            f.control(t, dt, &still(), 0);
+            t += dt;
+        }
+        assert_eq!(f.mode, Px4Mode::Offboard, "within AMW_TIMEOUT");
+        f.control(6.6, dt, &still(), 0);
+        assert_eq!(f.mode, Px4Mode::AutoLand);
+        assert_eq!(ap_heartbeat(&f).custom_mode, ardupilot::LAND);
+        // Without the script: GUIDED_NOGPS forever, level.
+        let mut g = fcu().ardupilot(Default::default());
+        g.handle(4.0, (255, 190), &set_mode(1.0, 20.0, 0.0), &still());
+        arm(&mut g, 4.0);
+        force_of(&mut g, 4.0, 0.6, 50);
+        let mut t = 4.5;
+        while t < 20.0 {
+            g.control(t, dt, &still(), 0);
+            t += dt;
+        }
+        assert_eq!(g.mode, Px4Mode::Offboard);
+        assert!(g.armed);
+    }
+
+    #[test]
+    fn as_arducopter_land_disarms_on_the_ground_and_stays_in_land() {
+        let mut f = ap();
+        f.handle(4.0, (255, 190), &set_mode(1.0, 20.0, 0.0), &still());
+        arm(&mut f, 4.0);
+        force_of(&mut f, 4.0, 0.6, 50);
+        f.handle(5.0, (1, 191), &set_mode(1.0, 9.0, 0.0), &still());
+        let dt = 0.01;
+        let mut t = 5.0;
+        while f.armed && t < 20.0 {
+            f.control(t, dt, &still(), 4);
+            t += dt;
+        }
+        assert!(!f.armed);
+        assert!(t < 5.0 + LAND_DETECT + AP_LAND_DISARM + 0.1, "{t}");
+        assert_eq!(ap_heartbeat(&f).custom_mode, ardupilot::LAND);
     }
 }

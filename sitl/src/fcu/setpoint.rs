@@ -7,7 +7,7 @@
 //! setpoint, so an ignored throttle is no thrust, not the last one).
 
 use crate::ned;
-use mavlink::dialects::common::{AttitudeTargetTypemask as Mask, SET_ATTITUDE_TARGET_DATA};
+use aeromanip::mav::dialect::{AttitudeTargetTypemask as Mask, SET_ATTITUDE_TARGET_DATA};
 use nalgebra::{Matrix3, Vector3};
 
 #[derive(Debug, Clone)]

@@ -115,6 +115,9 @@ impl Link {
             if let MavMessage::SET_ATTITUDE_TARGET(d) = &msg {
                 answered = Some(d.time_boot_ms);
             }
+            // ArduPilot's stream requests set the rates of the link they
+            // arrive on: only the daemon's is streamed here.
+            v.fcu.on_streamed_link = from == self.target;
             for reply in v.receive(t, (h.system_id as u8, h.component_id), &msg) {
                 self.send_to(&reply, from);
             }

@@ -51,6 +51,9 @@ pub struct SitlConfig {
     pub start: Start,
     pub noise: NoiseSpec,
     pub ground: Ground,
+    /// Which autopilot the emulated FCU behaves as (`--autopilot`).
+    #[serde(default)]
+    pub autopilot: crate::fcu::Personality,
     pub fcu: FcuSpec,
     pub servos: ServoSpec,
     pub payload: PayloadSpec,
@@ -96,6 +99,9 @@ pub struct FcuSpec {
     /// (none by default: the paper's white noise only).
     #[serde(default)]
     pub estimate_drift: Option<crate::fcu::estimate::DriftSpec>,
+    /// ArduCopter's timings and parameters (with `autopilot = "ardupilot"`).
+    #[serde(default)]
+    pub ardupilot: crate::fcu::ardupilot::ArduSpec,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -167,6 +173,8 @@ pub struct RunArgs {
     pub seed: Option<u64>,
     /// Instead of the file's `[faults.link]`.
     pub link_faults: Option<link_faults::LinkFaults>,
+    /// Instead of the file's `autopilot`.
+    pub autopilot: Option<crate::fcu::Personality>,
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -257,7 +265,10 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
             format!("real time x{}", a.speed)
         }
     );
-    let mut v = Vehicle::new(cfg, vehicle, sys, a.seed.unwrap_or(cfg.noise.seed));
+    let mut cfg = cfg.clone();
+    cfg.autopilot = a.autopilot.unwrap_or(cfg.autopilot);
+    eprintln!("sitl: the FCU behaves as {:?}", cfg.autopilot);
+    let mut v = Vehicle::new(&cfg, vehicle, sys, a.seed.unwrap_or(cfg.noise.seed));
     let mut truth = truth_log(a.out.as_deref())?;
     let truth_every = ((cfg.rate_hz / cfg.truth_rate_hz).round() as u64).max(1);
     let started = Instant::now();

@@ -9,8 +9,8 @@
 
 use crate::fcu::control::FcuState;
 use crate::ned::{from_zyx, ned, zyx, T};
+use aeromanip::mav::dialect::*;
 use aeromanip::mav::MavMessage;
-use mavlink::dialects::common::*;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 /// The plant's true state, world NWU / body FLU.
@@ -130,6 +130,12 @@ impl Sensed {
             }
             _ => return None,
         })
+    }
+
+    /// ArduPilot's AHRS2 from the same estimate (NED angles, height up).
+    pub fn ahrs2(&self) -> MavMessage {
+        let (yaw, pitch, roll) = zyx(&(T * self.r * T));
+        crate::fcu::ardupilot::ahrs2(roll as f32, pitch as f32, yaw as f32, self.p.z as f32)
     }
 
     pub fn highres_imu(&self, t: f64) -> MavMessage {

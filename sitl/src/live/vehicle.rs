@@ -7,7 +7,7 @@ use super::telemetry::{self, Sensed};
 use super::{FcuSpec, ServoSpec, SitlConfig};
 use crate::fcu::control::{FcuController, FcuState};
 use crate::fcu::estimate::Drift;
-use crate::fcu::{Fcu, Injected};
+use crate::fcu::{ardupilot, Fcu, Injected, Personality};
 use crate::plant::{Plant, PlantParams};
 use crate::sim::noise::Noise;
 use crate::sim::scenario::Event;
@@ -112,6 +112,10 @@ impl Vehicle {
             ctl,
             vehicle.environment.gravity,
         );
+        let fcu = match cfg.autopilot {
+            Personality::Px4 => fcu,
+            Personality::Ardupilot => fcu.ardupilot(cfg.fcu.ardupilot.clone()),
+        };
         let s = &vehicle.servos;
         let servo = servo_physics(&cfg.servos, vehicle);
         Vehicle {
@@ -244,6 +248,11 @@ impl Vehicle {
             match id {
                 0 => out.push(self.fcu.heartbeat()),
                 245 => out.push(self.fcu.extended_sys_state()),
+                32 if !self.fcu.has_position(t) => {}
+                ardupilot::AHRS2 => out.push(self.sensed.ahrs2()),
+                ardupilot::EKF_STATUS_REPORT => {
+                    out.push(ardupilot::ekf_status(self.fcu.has_position(t)))
+                }
                 105 => imu = true,
                 id => out.extend(self.sensed.message(id, t)),
             }
@@ -289,7 +298,7 @@ impl Vehicle {
             p.payload(),
             p.actuator_loss(),
             self.fcu.armed as u8,
-            self.fcu.mode.name(),
+            self.fcu.mode_name(self.fcu.mode),
             p.contacts()
         );
         s

@@ -12,12 +12,12 @@ use aeromanip::flight::cmd::Now;
 use aeromanip::flight::telemetry::LoopTiming;
 use aeromanip::flight::tick_clock::TickClock;
 use aeromanip::flight::{log, to_fcu, Companion, FcuView, Outbox};
+use aeromanip::mav::dialect::*;
 use aeromanip::mav::{MavHeader, MavMessage, COMPANION_COMPONENT};
 use aeromanip::rotation::rotation_angle_between;
 use aeromanip::supervisor::State;
 use aeromanip::trajectory::Trajectory;
 use anyhow::{bail, Result};
-use mavlink::dialects::common::*;
 use std::fmt::Write;
 
 /// How the flight goes.

@@ -3,8 +3,8 @@
 
 use super::{one_of, Now, Reply};
 use crate::flight::companion::{Companion, Outbox};
+use crate::mav::dialect::{MavResult, COMMAND_LONG_DATA};
 use crate::supervisor::Command;
-use mavlink::dialects::common::{MavResult, COMMAND_LONG_DATA};
 
 pub fn run(c: &mut Companion, cmd: &COMMAND_LONG_DATA, now: &Now, out: &mut Outbox) -> Reply {
     // GRIPPER_ACTION_RELEASE 0, GRIPPER_ACTION_GRAB 1.

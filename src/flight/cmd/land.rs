@@ -3,8 +3,8 @@
 
 use super::{Now, Reply};
 use crate::flight::companion::{Companion, Outbox};
+use crate::mav::dialect::COMMAND_LONG_DATA;
 use crate::supervisor::Command;
-use mavlink::dialects::common::COMMAND_LONG_DATA;
 
 pub fn run(c: &mut Companion, cmd: &COMMAND_LONG_DATA, now: &Now, out: &mut Outbox) -> Reply {
     c.supervise(cmd.command, Command::Land, now, out)

@@ -3,9 +3,9 @@
 
 use super::{one_of, refuse, Now, Reply};
 use crate::flight::companion::{Companion, Outbox};
+use crate::mav::dialect::{MavResult, COMMAND_LONG_DATA};
 use crate::rotation::rotation_angle_between;
 use crate::supervisor::{Command, State};
-use mavlink::dialects::common::{MavResult, COMMAND_LONG_DATA};
 
 /// How far from the trajectory's start MISSION_START may begin.
 const START_DISTANCE: f64 = 0.02;

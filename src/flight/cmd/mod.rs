@@ -16,8 +16,8 @@ pub use request_message::autopilot_version;
 use super::companion::{Companion, Outbox};
 use super::fcu_view::FcuView;
 use super::telemetry::LoopTiming;
+use crate::mav::dialect::{MavCmd, MavResult, MavSeverity, COMMAND_LONG_DATA};
 use crate::supervisor::{Command as SupCmd, Decision, Status};
-use mavlink::dialects::common::{MavCmd, MavResult, MavSeverity, COMMAND_LONG_DATA};
 
 /// What a command sees of the moment it runs.
 pub struct Now<'a> {

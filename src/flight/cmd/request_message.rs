@@ -4,8 +4,8 @@
 use super::{refuse, Now, Reply};
 use crate::flight::companion::{Companion, Outbox};
 use crate::flight::telemetry;
+use crate::mav::dialect::*;
 use crate::mav::MavMessage;
-use mavlink::dialects::common::*;
 
 /// HEARTBEAT.
 const HEARTBEAT: u32 = 0;

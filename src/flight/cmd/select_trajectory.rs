@@ -4,8 +4,8 @@
 
 use super::{refuse, Now, ParamWrite, Reply};
 use crate::flight::companion::{Companion, Outbox};
+use crate::mav::dialect::{MavResult, MavSeverity, COMMAND_LONG_DATA};
 use crate::supervisor::State;
-use mavlink::dialects::common::{MavResult, MavSeverity, COMMAND_LONG_DATA};
 
 pub fn run(c: &mut Companion, cmd: &COMMAND_LONG_DATA, _now: &Now, out: &mut Outbox) -> Reply {
     // Exactly -1 lists; any other negative or non-number is no index.

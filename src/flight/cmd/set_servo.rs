@@ -5,8 +5,8 @@
 
 use super::{refuse, Now, Reply};
 use crate::flight::companion::{Companion, Outbox};
+use crate::mav::dialect::{MavResult, COMMAND_LONG_DATA};
 use crate::supervisor::State;
-use mavlink::dialects::common::{MavResult, COMMAND_LONG_DATA};
 
 /// The SSC-32's channels.
 const CHANNELS: std::ops::RangeInclusive<f32> = 0.0..=31.0;

@@ -3,6 +3,7 @@
 use super::*;
 use crate::config::{Config, Profile};
 use crate::flight::testing::{companion, texts, view_at};
+use crate::mav::dialect::MavAutopilot;
 use crate::mav::MavMessage;
 use crate::supervisor::State;
 
@@ -56,6 +57,146 @@ fn takeoff_waits_for_the_streams_the_loops_need() {
         vec!["NAV_TAKEOFF rejected: LOCAL_POSITION 12 Hz < 50"]
     );
     assert_eq!(c.state(), crate::supervisor::State::Idle);
+}
+
+#[test]
+fn takeoff_waits_for_a_fresh_position_and_a_known_landed_state() {
+    let mut c = companion(Config::embedded());
+    // ArduCopter before its EKF has an origin: no LOCAL_POSITION_NED yet.
+    let mut v = view_at(1.0, true, false, 0);
+    v.seen.remove(&32);
+    let (r, out) = run_with(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, &v);
+    assert_eq!(r.result, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+    assert_eq!(
+        texts(&out),
+        vec!["NAV_TAKEOFF rejected: no position (never)"]
+    );
+    // A position that stopped half a second ago.
+    let mut v = view_at(1.0, true, false, 0);
+    v.seen.get_mut(&32).unwrap().last = 0.5;
+    let (r, out) = run_with(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, &v);
+    assert_eq!(r.result, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+    assert_eq!(
+        texts(&out),
+        vec!["NAV_TAKEOFF rejected: no position (0.5 s old)"]
+    );
+    // No EXTENDED_SYS_STATE (ArduCopter streams it only when asked).
+    let mut v = view_at(1.0, true, false, 0);
+    v.seen.remove(&245);
+    let (r, out) = run_with(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, &v);
+    assert_eq!(r.result, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+    assert!(
+        texts(&out)[0].contains("landed state unknown"),
+        "{:?}",
+        texts(&out)
+    );
+    assert_eq!(c.state(), State::Idle);
+}
+
+#[test]
+fn takeoff_is_denied_when_the_autopilot_is_not_the_profiles() {
+    // Profile px4 against ArduCopter: OFFBOARD's numbers are its RTL.
+    let mut c = companion(Config::embedded());
+    let mut v = view_at(1.0, true, false, 0);
+    v.autopilot = Some(MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA);
+    let mut out = Outbox::default();
+    let k = crate::flight::Tick {
+        t: 1.0,
+        dt: 0.004,
+        now: 1.0,
+        fresh: false,
+    };
+    let st = c.observe(&v, 1.0, true);
+    c.tick(&k, &v, &st, &mut out);
+    assert!(
+        texts(&out).contains(&"FCU is ArduPilot, profile px4".to_string()),
+        "{:?}",
+        texts(&out)
+    );
+    let (r, out) = run_with(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, &v);
+    assert_eq!(r.result, MavResult::MAV_RESULT_DENIED);
+    assert_eq!(
+        texts(&out),
+        vec!["NAV_TAKEOFF denied: FCU is ArduPilot, profile px4"]
+    );
+}
+
+#[test]
+fn ardupilot_takeoff_waits_for_guid_options_and_the_daemon_sets_bit_3() {
+    let mut cfg = Config::embedded();
+    cfg.daemon.profile = Profile::Ardupilot;
+    let mut c = companion(cfg);
+    let mut v = view_at(1.0, true, false, 0);
+    v.autopilot = Some(MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA);
+    let tick = |c: &mut Companion, v: &FcuView, t: f64| {
+        let mut out = Outbox::default();
+        let st = c.observe(v, t, true);
+        c.tick(
+            &crate::flight::Tick {
+                t,
+                dt: 0.004,
+                now: t,
+                fresh: false,
+            },
+            v,
+            &st,
+            &mut out,
+        );
+        out
+    };
+    let out = tick(&mut c, &v, 1.0);
+    assert!(out
+        .to_fcu
+        .iter()
+        .any(|m| matches!(m, MavMessage::PARAM_REQUEST_READ(r)
+        if r.param_id.to_str().unwrap() == "GUID_OPTIONS")));
+    let (r, out) = run_with(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, &v);
+    assert_eq!(r.result, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+    assert_eq!(
+        texts(&out),
+        vec!["NAV_TAKEOFF rejected: GUID_OPTIONS not read yet"]
+    );
+    // Stock 0: set to 8, and still no take-off until the FCU confirms.
+    v.params.insert("GUID_OPTIONS".into(), (0.0, 1.05));
+    let out = tick(&mut c, &v, 1.1);
+    let set: Vec<f32> = out
+        .to_fcu
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::PARAM_SET(p) if p.param_id.to_str().unwrap() == "GUID_OPTIONS" => {
+                Some(p.param_value)
+            }
+            _ => None,
+        })
+        .collect();
+    assert_eq!(set, vec![8.0]);
+    let (r, _) = run_with(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, &v);
+    assert_eq!(r.result, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+    v.params.insert("GUID_OPTIONS".into(), (8.0, 1.15));
+    tick(&mut c, &v, 1.2);
+    let (r, _) = run_with(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, &v);
+    assert_eq!(r.result, MavResult::MAV_RESULT_IN_PROGRESS);
+    // With set_fcu_params = false the daemon only refuses.
+    let mut cfg = Config::embedded();
+    cfg.daemon.profile = Profile::Ardupilot;
+    cfg.daemon.set_fcu_params = false;
+    let mut c = companion(cfg);
+    let mut v = view_at(1.0, true, false, 0);
+    v.autopilot = Some(MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA);
+    tick(&mut c, &v, 1.0);
+    v.params.insert("GUID_OPTIONS".into(), (0.0, 1.05));
+    let out = tick(&mut c, &v, 1.1);
+    assert!(!out
+        .to_fcu
+        .iter()
+        .any(|m| matches!(m, MavMessage::PARAM_SET(_))));
+    let (r, out) = run_with(&mut c, MavCmd::MAV_CMD_NAV_TAKEOFF, P0, &v);
+    assert_eq!(r.result, MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+    assert!(
+        texts(&out)[0].contains("GUID_OPTIONS=0 bit 3 unset"),
+        "{:?}",
+        texts(&out)
+    );
 }
 
 #[test]

@@ -22,7 +22,7 @@ fn set_modes(out: &Outbox) -> Vec<(f32, f32)> {
         .iter()
         .filter_map(|m| match m {
             MavMessage::COMMAND_LONG(d)
-                if d.command == mavlink::dialects::common::MavCmd::MAV_CMD_DO_SET_MODE =>
+                if d.command == crate::mav::dialect::MavCmd::MAV_CMD_DO_SET_MODE =>
             {
                 Some((d.param2, d.param3))
             }
@@ -131,4 +131,57 @@ fn stopping_asks_for_the_failsafe_actions_mode_in_the_air_and_landing_on_the_gro
             )))
         );
     }
+}
+
+#[test]
+fn an_fcu_refusing_our_request_is_reported_with_its_own_reason_once() {
+    use crate::mav::dialect::{MavCmd, MavResult};
+    let mut c = companion(Config::embedded());
+    let mut v = view_at(1.0, true, false, 0);
+    tick(&mut c, &v, 1.0);
+    let ack = |v: &mut FcuView, cmd, result, at| {
+        v.acks += 1;
+        let n = v.acks;
+        v.recent_acks.push_back((n, cmd, result, at));
+    };
+    // ArduCopter: why in a STATUSTEXT just before the FAILED.
+    v.last_text = Some(("Arm: LAND mode not armable".into(), 1.05));
+    ack(
+        &mut v,
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        MavResult::MAV_RESULT_FAILED,
+        1.06,
+    );
+    let out = tick(&mut c, &v, 1.1);
+    assert_eq!(
+        texts(&out),
+        vec!["FCU refused ARM: Arm: LAND mode not armable".to_string()]
+    );
+    // Once per answer.
+    assert!(!texts(&tick(&mut c, &v, 1.2))
+        .iter()
+        .any(|t| t.starts_with("FCU refused")));
+    // A burst: the refusal among accepted ones is not lost; an old text is
+    // not its reason.
+    for (cmd, r) in [
+        (
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            MavResult::MAV_RESULT_ACCEPTED,
+        ),
+        (
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            MavResult::MAV_RESULT_DENIED,
+        ),
+        (
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            MavResult::MAV_RESULT_ACCEPTED,
+        ),
+    ] {
+        ack(&mut v, cmd, r, 5.0);
+    }
+    let refused: Vec<String> = texts(&tick(&mut c, &v, 5.1))
+        .into_iter()
+        .filter(|t| t.starts_with("FCU refused"))
+        .collect();
+    assert_eq!(refused, vec!["FCU refused INTERVAL: DENIED".to_string()]);
 }
