@@ -8,7 +8,8 @@
 use super::control::Snapshot;
 use aeromanip::config::Config;
 use aeromanip::mav::dialect::*;
-use aeromanip::mav::{status_text, MavMessage};
+use aeromanip::mav::param_encoding::{self, Encoding};
+use aeromanip::mav::{status_texts, MavMessage};
 use aeromanip::params::{parse_file, render_file, FlightPhase, ParamTable, ParamType, Refusal};
 use aeromanip::supervisor::State;
 use anyhow::{Context, Result};
@@ -149,8 +150,13 @@ pub struct ParamService {
 impl ParamService {
     fn value_msg(&self, i: usize) -> MavMessage {
         let d = &self.table.defs()[i];
+        let v = self.table.value(i, &self.cfg);
+        let param_value = match d.ty {
+            ParamType::Int32 => Encoding::of(self.cfg.daemon.profile).encode_int(v),
+            ParamType::Real32 => v,
+        };
         MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
-            param_value: self.table.value(i, &self.cfg),
+            param_value,
             param_count: self.table.len() as u16,
             param_index: i as u16,
             param_id: d.id.as_str().into(),
@@ -159,7 +165,9 @@ impl ParamService {
     }
 
     async fn say(&self, sev: MavSeverity, text: &str) {
-        let _ = self.to_gcs.send(status_text(sev, text)).await;
+        for m in status_texts(sev, text) {
+            let _ = self.to_gcs.send(m).await;
+        }
     }
 
     pub async fn run(
@@ -276,9 +284,11 @@ impl ParamService {
                 expected: self.table.defs()[i].ty.name(),
                 got,
             }),
-            Ok(t) => self
-                .table
-                .set(&mut trial, &id, s.param_value, Some(t), phase),
+            Ok(t) => {
+                // Either encoding of an integer is read.
+                let v = param_encoding::decode(s.param_value, s.param_type);
+                self.table.set(&mut trial, &id, v, Some(t), phase)
+            }
         };
         match result {
             Err(why) => {

@@ -705,6 +705,14 @@ impl Router {
                 self.gcs_behind_fcu = Some(now);
             }
         }
+        if setup_signing && (!is_fcu || remote) {
+            // Keys are set on the companion's disk (`aeromanip keygen`):
+            // refused, said to the sender and counted, never silently.
+            self.links[li].stats.refused += 1;
+            let why = Refusal::SetupSigning;
+            self.refuse(&msg, why, (sys, comp), from.port).await;
+            return;
+        }
         // The vehicle's own messages are not requests to us.
         if (!is_fcu || remote) && self.serve(&msg, target, (sys, comp), from).await {
             // Refused (and answered) once: not forwarded to be refused again.

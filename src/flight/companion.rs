@@ -13,7 +13,7 @@ use super::{log, to_fcu};
 use crate::config::{Config, Profile, TickSource};
 use crate::control::{ControlLoop, ControlLoopParams, LoopError, LoopOutput, Measurement};
 use crate::mav::dialect::{MavAutopilot, MavCmd, MavResult, MavSeverity};
-use crate::mav::{status_text, MavMessage};
+use crate::mav::{status_texts, MavMessage};
 use crate::params::{FlightPhase, ParamTable};
 use crate::servo::ServoDriver;
 use crate::supervisor::{Progress, State, Status, Supervisor, Transition};
@@ -34,8 +34,9 @@ pub struct Outbox {
 }
 
 impl Outbox {
+    /// A STATUSTEXT for the ground stations, in chunks if long.
     pub fn say(&mut self, severity: MavSeverity, text: &str) {
-        self.to_gcs.push(status_text(severity, text));
+        self.to_gcs.extend(status_texts(severity, text));
     }
 }
 
@@ -414,12 +415,13 @@ impl Companion {
         };
         let Some(a) = v.autopilot else { return };
         let mismatch = (a != expected).then(|| {
-            let name = match a {
-                MavAutopilot::MAV_AUTOPILOT_PX4 => "PX4".to_string(),
-                MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => "ArduPilot".to_string(),
-                other => format!("{other:?}"),
+            let (name, right) = match a {
+                MavAutopilot::MAV_AUTOPILOT_PX4 => ("PX4".to_string(), "px4"),
+                MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => ("ArduPilot".to_string(), "ardupilot"),
+                other => (format!("{other:?}"), "?"),
             };
-            format!("FCU is {name}, profile {}", profile_name(profile))
+            let p = profile_name(profile);
+            format!("FCU is {name}, profile {p}: set [daemon] profile = \"{right}\" (--profile {right})")
         });
         if let Some(text) = &mismatch {
             if self.mismatch.is_none() {

@@ -44,12 +44,19 @@ pub fn view_at(now: f64, landed: bool, armed: bool, custom_mode: u32) -> FcuView
 }
 
 /// The STATUSTEXTs an outbox holds for the ground stations.
+/// (A long text's chunks joined, as a ground station joins them.)
 pub fn texts(out: &Outbox) -> Vec<String> {
-    out.to_gcs
-        .iter()
-        .filter_map(|m| match m {
-            MavMessage::STATUSTEXT(s) => Some(s.text.to_str().unwrap_or("").to_string()),
-            _ => None,
-        })
-        .collect()
+    let mut all: Vec<(u16, String)> = Vec::new();
+    for m in &out.to_gcs {
+        let MavMessage::STATUSTEXT(s) = m else {
+            continue;
+        };
+        let len = s.text.iter().position(|&b| b == 0).unwrap_or(s.text.len());
+        let text = String::from_utf8_lossy(&s.text[..len]).to_string();
+        match all.last_mut() {
+            Some((id, t)) if s.id != 0 && *id == s.id && s.chunk_seq > 0 => t.push_str(&text),
+            _ => all.push((s.id, text)),
+        }
+    }
+    all.into_iter().map(|(_, t)| t).collect()
 }

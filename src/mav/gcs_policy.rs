@@ -53,6 +53,9 @@ pub enum Refusal {
     StreamGroups,
     /// A write of ArduPilot's SRn_ stream-rate parameters: the same rates.
     StreamRateParam,
+    /// SETUP_SIGNING: keys are set on the companion's own disk, never over
+    /// a link (where whoever can send could set one).
+    SetupSigning,
     /// A watcher's link upkeep toward the FCU: dropped without a word.
     Quiet,
 }
@@ -68,6 +71,7 @@ impl Refusal {
             Refusal::NotThatWay(_) => "not_that_way",
             Refusal::StreamGroups => "stream_groups",
             Refusal::StreamRateParam => "stream_rate_param",
+            Refusal::SetupSigning => "setup_signing",
             Refusal::Quiet => "quiet",
         }
     }
@@ -82,6 +86,7 @@ impl Refusal {
             Refusal::NotThatWay(id) => format!("message {id}: telemetry goes to GCS links only"),
             Refusal::StreamGroups => "REQUEST_DATA_STREAM: the companion sets rates".into(),
             Refusal::StreamRateParam => "SRn_ parameters: the companion sets rates".into(),
+            Refusal::SetupSigning => "SETUP_SIGNING refused: use aeromanip keygen".into(),
             Refusal::Quiet => String::new(),
         }
     }
@@ -464,6 +469,7 @@ mod tests {
             Refusal::BadMessageId(f32::NAN),
             Refusal::StreamGroups,
             Refusal::StreamRateParam,
+            Refusal::SetupSigning,
             Refusal::ControlStream(16_777_215),
         ] {
             assert!(r.text("command 31010").len() <= 50, "{r:?}");

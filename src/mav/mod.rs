@@ -12,6 +12,7 @@ use mavlink::MavlinkVersion;
 
 pub mod frame;
 pub mod gcs_policy;
+pub mod param_encoding;
 pub mod peers;
 pub mod rate_gate;
 pub mod retry;
@@ -148,6 +149,56 @@ pub fn command_int_as_long(
 }
 
 /// A STATUSTEXT body, cut to the 50 characters the message holds.
+/// STATUSTEXT's text field, bytes.
+pub const STATUSTEXT_LEN: usize = 50;
+/// A long text is sent in at most this many chunks (the rest is cut).
+pub const STATUSTEXT_CHUNKS: usize = 8;
+
+/// A text for the ground stations as STATUSTEXTs: one if it fits 50
+/// bytes, else MAVLink 2 chunks as PX4 sends long texts (QGroundControl
+/// and MAVProxy join them): `id` not 0, `chunk_seq` 0, 1, …, the last
+/// shorter than 50 bytes (an empty one after a full last chunk), cut at
+/// character boundaries. The id is the text's own hash, so it needs no
+/// state: the same text twice has the same id, which joins the same.
+pub fn status_texts(severity: crate::mav::dialect::MavSeverity, text: &str) -> Vec<MavMessage> {
+    if text.len() <= STATUSTEXT_LEN {
+        return vec![status_text(severity, text)];
+    }
+    let mut chunks: Vec<&str> = Vec::new();
+    let mut rest = text;
+    while !rest.is_empty() && chunks.len() < STATUSTEXT_CHUNKS {
+        let mut cut = rest.len().min(STATUSTEXT_LEN);
+        while !rest.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        chunks.push(&rest[..cut]);
+        rest = &rest[cut..];
+    }
+    if chunks.last().is_some_and(|c| c.len() == STATUSTEXT_LEN) && chunks.len() < STATUSTEXT_CHUNKS
+    {
+        chunks.push("");
+    }
+    // FNV-1a, folded to 16 bits; 0 means "not chunked".
+    let h = text.bytes().fold(0x811c_9dc5u32, |h, b| {
+        (h ^ u32::from(b)).wrapping_mul(0x0100_0193)
+    });
+    let id = ((h >> 16) ^ (h & 0xffff)) as u16;
+    let id = if id == 0 { 1 } else { id };
+    chunks
+        .iter()
+        .enumerate()
+        .map(|(k, c)| {
+            MavMessage::STATUSTEXT(crate::mav::dialect::STATUSTEXT_DATA {
+                severity,
+                text: (*c).into(),
+                id,
+                chunk_seq: k as u8,
+            })
+        })
+        .collect()
+}
+
+/// One STATUSTEXT, the text cut at 50 bytes (for a text known to be short).
 pub fn status_text(severity: crate::mav::dialect::MavSeverity, text: &str) -> MavMessage {
     let mut t: String = text.chars().take(50).collect();
     while t.len() > 50 {
@@ -219,5 +270,46 @@ mod tests {
         if let MavMessage::STATUSTEXT(s) = status_text(MavSeverity::MAV_SEVERITY_INFO, &long) {
             assert_eq!(s.text.to_str().unwrap().len(), 50);
         }
+    }
+
+    fn chunks(text: &str) -> Vec<(String, u16, u8)> {
+        status_texts(MavSeverity::MAV_SEVERITY_INFO, text)
+            .into_iter()
+            .map(|m| match m {
+                MavMessage::STATUSTEXT(s) => {
+                    let len = s.text.iter().position(|&b| b == 0).unwrap_or(50);
+                    (
+                        String::from_utf8(s.text[..len].to_vec()).unwrap(),
+                        s.id,
+                        s.chunk_seq,
+                    )
+                }
+                _ => panic!(),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_long_text_goes_in_chunks_that_join_to_it_and_a_short_one_whole() {
+        let short = chunks("FCU refused ARM: Arm: LAND mode not armable");
+        assert_eq!(short.len(), 1);
+        assert_eq!(short[0].1, 0, "id 0: not chunked");
+        // 120 bytes with a 3-byte character across the 50-byte cut.
+        let long = format!("{}€{}", "a".repeat(49), "b".repeat(68));
+        let c = chunks(&long);
+        assert_eq!(c.len(), 3);
+        assert!(c.iter().all(|x| x.1 == c[0].1 && x.1 != 0));
+        assert_eq!(c.iter().map(|x| x.2).collect::<Vec<_>>(), vec![0, 1, 2]);
+        assert_eq!(c[0].0.len(), 49, "cut before the character, not through it");
+        assert_eq!(c.iter().map(|x| x.0.as_str()).collect::<String>(), long);
+        // A full last chunk is followed by an empty one (the terminator).
+        let c = chunks(&"z".repeat(100));
+        assert_eq!(
+            c.iter().map(|x| x.0.len()).collect::<Vec<_>>(),
+            vec![50, 50, 0]
+        );
+        // Another text, another id; at most STATUSTEXT_CHUNKS chunks.
+        assert_ne!(chunks(&"y".repeat(100))[0].1, c[0].1);
+        assert_eq!(chunks(&"q".repeat(5000)).len(), STATUSTEXT_CHUNKS);
     }
 }

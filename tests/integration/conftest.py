@@ -120,6 +120,18 @@ def vehicle_config(tmp, edits):
     return path
 
 
+def param_number(m):
+    """A PARAM_VALUE's value as a number: the companion of a PX4 vehicle
+    sends INT32 parameters bytewise, as PX4 does (AUTOPILOT_VERSION says
+    so); an ArduPilot one casts them."""
+    import struct
+    if m.param_type == M.MAV_PARAM_TYPE_INT32:
+        v = m.param_value
+        if v != v or (v != 0 and abs(v) < 1.1754943508222875e-38):
+            return float(struct.unpack("<i", struct.pack("<f", v))[0])
+    return m.param_value
+
+
 def score(tmp):
     """`aeromanip-sitl score` of a rig's run in `tmp` (truth against the
     daemon's log, no events): its metrics.json."""

@@ -160,7 +160,17 @@ def test_the_profile_must_match_the_autopilot_and_ardupilots_messages_pass(rig_f
     peer.settimeout(0.2)
     second = f"udpout:127.0.0.1:{peer.getsockname()[1]}"
     gcs = start(rig, tmp_path, profile="px4", gcs=[f"udpout:127.0.0.1:{rig.gcs_port}", second])
-    recv(gcs, "STATUSTEXT", 10, lambda m: "FCU is ArduPilot, profile px4" in m.text, "the mismatch said")
+    # Said in full, in MAVLink 2 chunks (id, chunk_seq) that join to it.
+    first = recv(gcs, "STATUSTEXT", 10, lambda m: "FCU is ArduPilot, profile px4" in m.text, "the mismatch said")
+    assert first.id != 0 and first.chunk_seq == 0, first
+    parts = [first.text]
+    while True:
+        m = recv(gcs, "STATUSTEXT", 5, lambda m: m.id == first.id, "the next chunk")
+        assert m.chunk_seq == len(parts), (m.chunk_seq, parts)
+        parts.append(m.text)
+        if len(m.text) < 50:
+            break
+    assert "".join(parts) == 'FCU is ArduPilot, profile px4: set [daemon] profile = "ardupilot" (--profile ardupilot)', parts
     ack, texts = command(gcs, M.MAV_CMD_NAV_TAKEOFF)
     assert ack.result == M.MAV_RESULT_DENIED and any("profile px4" in t for t in texts), texts
     # ArduPilot's own messages (ardupilotmega dialect) are checked and passed.

@@ -6,11 +6,12 @@ import io
 import math
 import signal
 import socket
+import struct
 import subprocess
 import time
 
-from conftest import (BIN, REPO, command, free_port, gcs_peer, heartbeats, mavutil, recv, signed_frame,
-                      vehicle_config, wait_for)
+from conftest import (BIN, REPO, command, free_port, gcs_peer, heartbeats, mavutil, param_number, recv,
+                      signed_frame, vehicle_config, wait_for)
 from pymavlink.dialects.v20 import common as mavlink2
 
 M = mavutil.mavlink
@@ -86,9 +87,27 @@ def test_parameters_list_read_set_refuse_and_survive_restarts_and_sigkill(rig_fa
     ans, texts = set_param(gcs, "ZETA_KP_X", 9, ptype=M.MAV_PARAM_TYPE_INT32)
     assert ans.param_type == M.MAV_PARAM_TYPE_REAL32 and math.isclose(ans.param_value, new, rel_tol=1e-6)
     ans, _ = set_param(gcs, "FS_ACTION", 1, ptype=M.MAV_PARAM_TYPE_REAL32)
-    assert ans.param_type == M.MAV_PARAM_TYPE_INT32 and ans.param_value == 1
+    assert ans.param_type == M.MAV_PARAM_TYPE_INT32 and param_number(ans) == 1
+    # The PX4 profile answers an integer bytewise, as PX4 (and QGroundControl
+    # and MAVSDK with it) encode them.
+    assert struct.pack("<f", ans.param_value) == struct.pack("<i", 1)
     ans, _ = set_param(gcs, "FS_ACTION", 0.5, ptype=M.MAV_PARAM_TYPE_REAL32)
-    assert ans.param_value == 1
+    assert param_number(ans) == 1
+    # A bytewise write, as MAVSDK's set_param_int sends it, is read as such.
+    zero_bytes = struct.unpack("<f", struct.pack("<i", 0))[0]
+    ans, _ = set_param(gcs, "FS_ACTION", zero_bytes, ptype=M.MAV_PARAM_TYPE_INT32)
+    assert param_number(ans) == 0
+    ans, _ = set_param(gcs, "FS_ACTION", struct.unpack("<f", struct.pack("<i", 1))[0], ptype=M.MAV_PARAM_TYPE_INT32)
+    assert param_number(ans) == 1
+    # AUTOPILOT_VERSION says which encoding (REQUEST_MESSAGE and the older
+    # REQUEST_AUTOPILOT_CAPABILITIES both ask for it).
+    for cmd, p in ((M.MAV_CMD_REQUEST_MESSAGE, (148, 0, 0, 0, 0, 0, 0)), (M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, (1, 0, 0, 0, 0, 0, 0))):
+        ack, _ = command(gcs, cmd, p)
+        assert ack.result == M.MAV_RESULT_ACCEPTED, cmd
+        v = recv(gcs, "AUTOPILOT_VERSION", 5, lambda m: m.get_srcComponent() == 191)
+        # PARAM_ENCODE_BYTEWISE (16, "PARAM_UNION" in this pymavlink), not
+        # PARAM_ENCODE_C_CAST (4096).
+        assert v.capabilities & 16 and not v.capabilities & 4096, v.capabilities
     # A clean restart keeps the value.
     assert rig.daemon.stop() == 0
     rig.start_daemon(log="daemon2.log")
@@ -239,7 +258,7 @@ def test_commands_set_servo_select_trajectory_request_message_and_retries(rig_fa
     assert ack.result == M.MAV_RESULT_IN_PROGRESS
     final = recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_USER_1 and m.result != M.MAV_RESULT_IN_PROGRESS)
     assert final.result == M.MAV_RESULT_ACCEPTED
-    assert read_param(gcs, "TRAJ_INDEX").param_value == 1
+    assert param_number(read_param(gcs, "TRAJ_INDEX")) == 1
     assert "TRAJ_INDEX 1" in (rig.tmp / "state" / "aeromanip.params").read_text()
     ack, _ = command(gcs, M.MAV_CMD_USER_1, (7, 0, 0, 0, 0, 0, 0))
     assert ack.result == M.MAV_RESULT_DENIED

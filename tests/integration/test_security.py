@@ -215,6 +215,11 @@ def test_a_udpout_endpoint_hears_only_its_ground_station(rig_factory):
         # The ground station itself is heard.
         ack, _ = command(gcs, M.MAV_CMD_USER_1)
         assert ack.command == M.MAV_CMD_USER_1
+        # SETUP_SIGNING (MAVProxy's `signing setup`) is refused aloud, not
+        # dropped in silence: keys are set on the companion's disk.
+        gcs.mav.setup_signing_send(1, 191, bytes(32), 0)
+        recv(gcs, "STATUSTEXT", 5, lambda m: "SETUP_SIGNING refused: use aeromanip keygen" in m.text, "the refusal said")
+        wait_for(lambda: "reason=\"setup_signing\"" in rig.daemon.text() or "reason=setup_signing" in rig.daemon.text(), 5, "the refusal logged")
     finally:
         gcs.close()
 

@@ -62,12 +62,17 @@ pub const COMMANDS: &[(MavCmd, Handler)] = &[
     (MavCmd::MAV_CMD_DO_SET_SERVO, set_servo::run),
     (MavCmd::MAV_CMD_USER_1, select_trajectory::run),
     (MavCmd::MAV_CMD_REQUEST_MESSAGE, request_message::run),
+    (REQUEST_CAPABILITIES, request_message::capabilities),
 ];
+
+/// Superseded by REQUEST_MESSAGE 148; older ground stations still send it.
+#[allow(deprecated)]
+const REQUEST_CAPABILITIES: MavCmd = MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES;
 
 /// Commands a retry runs again rather than answering from the retry cache.
 pub fn idempotent(c: MavCmd) -> bool {
     // A retried REQUEST_MESSAGE means the message was lost too: send again.
-    c == MavCmd::MAV_CMD_REQUEST_MESSAGE
+    c == MavCmd::MAV_CMD_REQUEST_MESSAGE || c == REQUEST_CAPABILITIES
 }
 
 impl Companion {

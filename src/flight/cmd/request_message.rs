@@ -19,7 +19,7 @@ pub fn run(c: &mut Companion, cmd: &COMMAND_LONG_DATA, now: &Now, out: &mut Outb
     let whole = id.fract() == 0.0 && id >= 0.0;
     let msgs: Vec<MavMessage> = match id as u32 {
         _ if !whole => Vec::new(),
-        AUTOPILOT_VERSION => vec![autopilot_version()],
+        AUTOPILOT_VERSION => vec![autopilot_version(c.cfg.daemon.profile)],
         HEARTBEAT => vec![MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode: telemetry::state_number(c.sup.state()) as u32,
             mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
@@ -45,8 +45,16 @@ pub fn run(c: &mut Companion, cmd: &COMMAND_LONG_DATA, now: &Now, out: &mut Outb
     MavResult::MAV_RESULT_ACCEPTED.into()
 }
 
-/// AUTOPILOT_VERSION of the companion: what it speaks, and its version.
-pub fn autopilot_version() -> MavMessage {
+/// MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (superseded by REQUEST_MESSAGE
+/// 148, still sent by older ground stations): AUTOPILOT_VERSION after the ACK.
+pub fn capabilities(c: &mut Companion, _: &COMMAND_LONG_DATA, _: &Now, out: &mut Outbox) -> Reply {
+    out.to_gcs.push(autopilot_version(c.cfg.daemon.profile));
+    MavResult::MAV_RESULT_ACCEPTED.into()
+}
+
+/// AUTOPILOT_VERSION of the companion: what it speaks (integer parameters
+/// in its vehicle's encoding), and its version.
+pub fn autopilot_version(profile: crate::config::Profile) -> MavMessage {
     let v: Vec<u32> = env!("CARGO_PKG_VERSION")
         .split('.')
         .map(|x| x.parse().unwrap_or(0))
@@ -61,7 +69,7 @@ pub fn autopilot_version() -> MavMessage {
             | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
             | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
             | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
-            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
+            | crate::mav::param_encoding::Encoding::of(profile).capability(),
         uid: 0,
         flight_sw_version: sw,
         middleware_sw_version: sw,

@@ -3,7 +3,7 @@
 use super::*;
 use crate::config::{Config, Profile};
 use crate::flight::testing::{companion, texts, view_at};
-use crate::mav::dialect::MavAutopilot;
+use crate::mav::dialect::{MavAutopilot, MavProtocolCapability};
 use crate::mav::MavMessage;
 use crate::supervisor::State;
 
@@ -109,7 +109,7 @@ fn takeoff_is_denied_when_the_autopilot_is_not_the_profiles() {
     let st = c.observe(&v, 1.0, true);
     c.tick(&k, &v, &st, &mut out);
     assert!(
-        texts(&out).contains(&"FCU is ArduPilot, profile px4".to_string()),
+        texts(&out).contains(&"FCU is ArduPilot, profile px4: set [daemon] profile = \"ardupilot\" (--profile ardupilot)".to_string()),
         "{:?}",
         texts(&out)
     );
@@ -117,7 +117,7 @@ fn takeoff_is_denied_when_the_autopilot_is_not_the_profiles() {
     assert_eq!(r.result, MavResult::MAV_RESULT_DENIED);
     assert_eq!(
         texts(&out),
-        vec!["NAV_TAKEOFF denied: FCU is ArduPilot, profile px4"]
+        vec!["NAV_TAKEOFF denied: FCU is ArduPilot, profile px4: set [daemon] profile = \"ardupilot\" (--profile ardupilot)"]
     );
 }
 
@@ -384,6 +384,40 @@ fn request_message_sends_what_exists_after_the_ack_and_refuses_the_rest() {
     for bad in [f32::NAN, 9999.0, 148.5, -3.0] {
         let (r, _) = run(&mut c, MavCmd::MAV_CMD_REQUEST_MESSAGE, p(bad), true, false);
         assert_eq!(r.result, MavResult::MAV_RESULT_DENIED, "{bad}");
+    }
+}
+
+#[test]
+fn autopilot_version_says_the_parameter_encoding_of_the_vehicle() {
+    use MavProtocolCapability as Cap;
+    for (profile, has, hasnt) in [
+        (
+            Profile::Px4,
+            Cap::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
+            Cap::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
+        ),
+        (
+            Profile::Ardupilot,
+            Cap::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST,
+            Cap::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
+        ),
+    ] {
+        let mut cfg = Config::embedded();
+        cfg.daemon.profile = profile;
+        let mut c = companion(cfg);
+        #[allow(deprecated)]
+        let old = MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES;
+        for (cmd, p1) in [(MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0), (old, 1.0)] {
+            let (r, out) = run(&mut c, cmd, [p1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], true, false);
+            assert_eq!(r.result, MavResult::MAV_RESULT_ACCEPTED, "{cmd:?}");
+            let [MavMessage::AUTOPILOT_VERSION(v)] = &out.to_gcs[..] else {
+                panic!("{:?}", out.to_gcs)
+            };
+            assert!(
+                v.capabilities.contains(has) && !v.capabilities.contains(hasnt),
+                "{profile:?}"
+            );
+        }
     }
 }
 
