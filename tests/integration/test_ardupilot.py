@@ -15,9 +15,13 @@ M = mavutil.mavlink
 GUIDED, LAND, GUIDED_NOGPS = 4, 9, 20
 
 
-def ap_config(tmp, **spec):
-    """config/sitl.toml with an [fcu.ardupilot] section."""
+def ap_config(tmp, yaw_deg=None, **spec):
+    """config/sitl.toml with an [fcu.ardupilot] section (and the vehicle
+    standing at `yaw_deg`)."""
     text = (REPO / "config" / "sitl.toml").read_text()
+    if yaw_deg is not None:
+        assert "yaw_deg = 0.0" in text
+        text = text.replace("yaw_deg = 0.0", f"yaw_deg = {yaw_deg}", 1)
     lines = [f"{k} = {str(v).lower() if isinstance(v, bool) else v}" for k, v in spec.items()]
     path = tmp / "sitl-ardupilot.toml"
     path.write_text(text + "\n[fcu.ardupilot]\n" + "\n".join(lines) + "\n")
@@ -121,8 +125,18 @@ def sitl_port(rig):
 def test_a_ground_station_cannot_starve_the_loop_and_a_dead_companion_is_landed(rig_factory, tmp_path):
     rig = rig_factory(lockstep=False)
     # As docs/usage.md says to set it up: the watch, and GUID_TIMEOUT 0.5 s.
-    gcs = start(rig, tmp_path, companion_watch=True, guid_timeout=0.5)
+    # The vehicle stands at -29.5 deg (where a crash once left one) and the
+    # trajectory starts at 0: it turns in the climb, smoothly.
+    gcs = start(rig, tmp_path, companion_watch=True, guid_timeout=0.5, yaw_deg=-29.5)
     take_off(gcs)
+    # truth.csv is still being written (buffered): whole rows only.
+    rows = [r for r in csv.DictReader(open(tmp_path / "sitl" / "truth.csv")) if r.get("contacts") not in (None, "")]
+    psi = [(float(r["t"]), float(r["psi"])) for r in rows]
+    assert psi[0][1] < -0.5, psi[0]
+    rates = [abs(b[1] - a[1]) / (b[0] - a[0]) for a, b in zip(psi, psi[1:]) if b[0] > a[0]]
+    assert abs(psi[-1][1]) < 0.05, f"heading at the start {psi[-1][1]:.3f} rad"
+    assert max(rates) < 0.8, f"yaw rate up to {max(rates):.2f} rad/s"  # the climb's peak is 0.5 rad/s
+    print(f"take-off from {psi[0][1]:.3f} rad: heading {psi[-1][1]:.3f} rad at the start, yaw rate at most {max(rates):.2f} rad/s")
     assert "FCU AMW_ENABLE = 1: ok" in rig.daemon.text()
     # MAVProxy's way through the companion: its SRn_ rates refused.
     gcs.mav.param_set_send(1, 1, b"SR0_EXTRA1", 4, M.MAV_PARAM_TYPE_INT16)
