@@ -32,6 +32,23 @@ pub enum Profile {
     Ardupilot,
 }
 
+impl Profile {
+    /// Its name in the configuration and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Profile::Px4 => "px4",
+            Profile::Ardupilot => "ardupilot",
+        }
+    }
+
+    /// From that name (`--profile`, `--autopilot`).
+    pub fn parse(s: &str) -> Option<Self> {
+        [Profile::Px4, Profile::Ardupilot]
+            .into_iter()
+            .find(|p| p.name() == s)
+    }
+}
+
 /// What the control loop sends the FCU (docs/control.md, "Actuation modes").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]

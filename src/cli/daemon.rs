@@ -126,11 +126,8 @@ fn apply(cfg: &mut Config, a: &RunArgs) -> Result<()> {
         };
     }
     if let Some(p) = &a.profile {
-        d.profile = match p.as_str() {
-            "px4" => aeromanip::config::Profile::Px4,
-            "ardupilot" => aeromanip::config::Profile::Ardupilot,
-            _ => bail!("--profile {p:?}: expected px4 or ardupilot"),
-        };
+        d.profile = aeromanip::config::Profile::parse(p)
+            .with_context(|| format!("--profile {p:?}: expected px4 or ardupilot"))?;
     }
     // The same ranges as the configuration file's (and the parameters').
     if let Some(p) = cfg.check_daemon_keys().first() {
@@ -214,11 +211,8 @@ pub fn demo(mut cfg: Config, config_path: &Option<PathBuf>, a: &DemoArgs) -> Res
             sitl.display()
         );
     }
-    cfg.daemon.profile = match a.autopilot.as_str() {
-        "px4" => aeromanip::config::Profile::Px4,
-        "ardupilot" => aeromanip::config::Profile::Ardupilot,
-        other => bail!("--autopilot {other:?}: expected px4 or ardupilot"),
-    };
+    cfg.daemon.profile = aeromanip::config::Profile::parse(&a.autopilot)
+        .with_context(|| format!("--autopilot {:?}: expected px4 or ardupilot", a.autopilot))?;
     let port = free_udp_port()?;
     let servo = out.join("ssc32");
     cfg.daemon.fcu = format!("udpin:127.0.0.1:{port}");

@@ -73,13 +73,6 @@ fn short_command(c: MavCmd) -> String {
     }
 }
 
-fn profile_name(p: Profile) -> &'static str {
-    match p {
-        Profile::Px4 => "px4",
-        Profile::Ardupilot => "ardupilot",
-    }
-}
-
 /// LOCAL_POSITION_NED's id, and how old it may be at a take-off, s.
 const LOCAL_POSITION: u32 = 32;
 const POSITION_FRESH: f64 = 0.2;
@@ -349,11 +342,11 @@ impl Companion {
             return Some((MAV_RESULT_DENIED, m.clone()));
         }
         if self.position_age > POSITION_FRESH {
-            let why = format!("no position ({:.1} s old)", self.position_age);
-            return Some((
-                MAV_RESULT_TEMPORARILY_REJECTED,
-                why.replace("inf s old", "never"),
-            ));
+            let why = match self.position_age {
+                age if age.is_finite() => format!("no position ({age:.1} s old)"),
+                _ => "no position (never)".to_string(),
+            };
+            return Some((MAV_RESULT_TEMPORARILY_REJECTED, why));
         }
         if self.landed_state_age > LANDED_STATE_FRESH {
             return Some((
@@ -409,18 +402,15 @@ impl Companion {
     /// nothing, and says so (every MISMATCH_SAY_EVERY).
     fn check_autopilot(&mut self, now: f64, v: &FcuView, out: &mut Outbox) {
         let profile = self.cfg.daemon.profile;
-        let expected = match profile {
-            Profile::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
-            Profile::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-        };
         let Some(a) = v.autopilot else { return };
-        let mismatch = (a != expected).then(|| {
-            let (name, right) = match a {
-                MavAutopilot::MAV_AUTOPILOT_PX4 => ("PX4".to_string(), "px4"),
-                MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => ("ArduPilot".to_string(), "ardupilot"),
-                other => (format!("{other:?}"), "?"),
+        let mismatch = (a != profile::autopilot(profile)).then(|| {
+            let name = match a {
+                MavAutopilot::MAV_AUTOPILOT_PX4 => "PX4".to_string(),
+                MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => "ArduPilot".to_string(),
+                other => format!("{other:?}"),
             };
-            let p = profile_name(profile);
+            let right = profile::of_autopilot(a).map_or("?", Profile::name);
+            let p = profile.name();
             format!("FCU is {name}, profile {p}: set [daemon] profile = \"{right}\" (--profile {right})")
         });
         if let Some(text) = &mismatch {

@@ -2,6 +2,7 @@
 //! the numbers it asks for and the numbers it recognises.
 
 use crate::config::Profile;
+use crate::mav::dialect::MavAutopilot;
 use crate::mav::Px4Mode;
 
 /// ArduCopter's custom modes the companion uses (ArduCopter's `mode.h`).
@@ -75,6 +76,21 @@ pub fn hold(p: Profile) -> ModeRequest {
     }
 }
 
+/// The heartbeat autopilot of a profile's FCU.
+pub fn autopilot(p: Profile) -> MavAutopilot {
+    match p {
+        Profile::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+        Profile::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+    }
+}
+
+/// The profile that flies an FCU of this heartbeat autopilot, if any.
+pub fn of_autopilot(a: MavAutopilot) -> Option<Profile> {
+    [Profile::Px4, Profile::Ardupilot]
+        .into_iter()
+        .find(|&p| autopilot(p) == a)
+}
+
 /// Whether the heartbeat's custom mode is the offboard (guided) mode.
 pub fn is_offboard(p: Profile, custom_mode: u32) -> bool {
     match p {
@@ -129,6 +145,12 @@ mod tests {
         assert_eq!(land(Profile::Ardupilot).main, 9.0);
         assert_eq!(offboard(Profile::Px4).main, 6.0);
         assert_eq!(offboard(Profile::Ardupilot).main, 20.0);
+        for p in [Profile::Px4, Profile::Ardupilot] {
+            assert_eq!(of_autopilot(autopilot(p)), Some(p));
+            assert_eq!(Profile::parse(p.name()), Some(p));
+        }
+        assert_eq!(of_autopilot(MavAutopilot::MAV_AUTOPILOT_GENERIC), None);
+        assert_eq!(Profile::parse("PX4"), None);
         // PX4's AUTO.LAND main mode is ArduCopter's GUIDED: never landing there.
         assert!(!is_landing(Profile::Ardupilot, ardupilot::GUIDED));
         assert!(!is_offboard(Profile::Px4, ardupilot::GUIDED_NOGPS));
