@@ -23,6 +23,8 @@ pub struct Board {
     pub channels: [Channel; 32],
     parser: LineReader,
     pub commands: u64,
+    /// Group moves taken (lockstep waits for the ones the daemon wrote).
+    pub moves: u64,
 }
 
 impl Board {
@@ -37,6 +39,7 @@ impl Board {
             self.commands += 1;
             match cmd {
                 Command::GroupMove { moves, time_ms } => {
+                    self.moves += 1;
                     // All channels of a group arrive together: the slowest
                     // sets the time, T is a lower bound.
                     let mut duration: f64 = time_ms.map(|t| f64::from(t) * 1e-3).unwrap_or(0.0);

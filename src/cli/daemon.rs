@@ -4,7 +4,7 @@
 use crate::daemon::{self, Options};
 use crate::files::Source;
 use aeromanip::config::{Config, TickSource};
-use aeromanip::mav::dialect::{MavCmd, MavResult};
+use aeromanip::flight::demo_flight::DemoFlight;
 use anyhow::{bail, Context, Result};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -147,6 +147,7 @@ pub fn run(mut cfg: Config, config_path: &Option<PathBuf>, a: &RunArgs) -> Resul
     let opts = Options {
         source: Source::of(config_path.as_deref()),
         log_dir: PathBuf::from(&cfg.daemon.log_dir),
+        script: None,
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -240,8 +241,8 @@ pub fn demo(mut cfg: Config, config_path: &Option<PathBuf>, a: &DemoArgs) -> Res
         .arg("--out")
         .arg(out.join("sitl"));
     if !a.realtime {
-        // Lockstep while setpoints stream; the quiet phases (before take-off,
-        // the landing) run 10x real time.
+        // Lockstep once the daemon answers the samples (every tick from
+        // then on, setpoints or not); until then 10x real time.
         cmd.args(["--lockstep", "--speed", "10"]);
     }
     let log = std::fs::File::create(out.join("sitl.log"))?;
@@ -254,6 +255,7 @@ pub fn demo(mut cfg: Config, config_path: &Option<PathBuf>, a: &DemoArgs) -> Res
     let opts = Options {
         source: Source::of(config_path.as_deref()),
         log_dir: out.clone(),
+        script: Some(DemoFlight::new(DEMO_TAKEOFF_AT)),
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -297,138 +299,53 @@ pub fn demo(mut cfg: Config, config_path: &Option<PathBuf>, a: &DemoArgs) -> Res
     })
 }
 
-/// The demo flight: wait for the links, take off, fly the trajectory with
-/// the paper's events, land, stop.
+/// The demo's flight (`flight::demo_flight`) starts at this flight time, s:
+/// the take-off is asked for then, and again while it is not ready.
+const DEMO_TAKEOFF_AT: f64 = 2.0;
+
+/// The demo flight: the control task flies the script; this waits for its
+/// end, showing the progress.
 async fn fly_demo(cfg: Config, opts: Options) -> Result<()> {
     let (h, joined) = daemon::start(cfg, opts).await?;
     let tty = std::io::stderr().is_terminal();
-    let wait = |what: &'static str,
-                limit: f64,
-                pred: Box<dyn Fn(&daemon::control::Snapshot) -> bool + Send>| {
-        let mut rx = h.state.clone();
-        async move {
-            let start = Instant::now();
-            loop {
-                if pred(&rx.borrow()) {
-                    return Ok(());
-                }
-                if start.elapsed().as_secs_f64() > limit {
-                    bail!("demo: timed out waiting for {what}");
-                }
-                let _ = tokio::time::timeout(Duration::from_millis(200), rx.changed()).await;
+    let mut rx = h.state.clone();
+    let mut last_print = Instant::now();
+    let started = Instant::now();
+    let result = loop {
+        let s = *rx.borrow();
+        match s.script_ended {
+            Some(true) => break Ok(()),
+            Some(false) => {
+                break Err(anyhow::anyhow!(
+                    "demo: the flight failed (the log says why)"
+                ))
+            }
+            None => {}
+        }
+        if started.elapsed() > Duration::from_secs(600) {
+            break Err(anyhow::anyhow!(
+                "demo: no end in 600 s ({} at t = {:.1} s)",
+                s.state,
+                s.time
+            ));
+        }
+        if last_print.elapsed() > Duration::from_millis(500) {
+            last_print = Instant::now();
+            if tty {
+                eprint!(
+                    "\rdemo: {} trajectory {:5.1} / {:.0} s  ",
+                    s.state, s.trajectory_time, s.trajectory_duration
+                );
+            } else {
+                tracing::info!(state = %s.state, trajectory_time = s.trajectory_time, "demo progress");
             }
         }
+        let _ = tokio::time::timeout(Duration::from_millis(100), rx.changed()).await;
     };
-    let result: Result<()> = async {
-        wait(
-            "the FCU and the servo controller",
-            30.0,
-            Box::new(|s| s.fcu_system.is_some() && s.servo_alive),
-        )
-        .await?;
-        // "Ask again" until the streams the loops need arrive at rate.
-        let asked = Instant::now();
-        let r = loop {
-            let r = h.command(MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0; 7]).await;
-            if r != MavResult::MAV_RESULT_TEMPORARILY_REJECTED || asked.elapsed().as_secs() > 10 {
-                break r;
-            }
-            tokio::time::sleep(Duration::from_millis(200)).await;
-        };
-        anyhow::ensure!(
-            r == MavResult::MAV_RESULT_ACCEPTED,
-            "takeoff refused: {r:?}"
-        );
-        wait(
-            "the take-off",
-            120.0,
-            Box::new(|s| s.state == aeromanip::supervisor::State::Hovering),
-        )
-        .await?;
-        let r = h.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]).await;
-        anyhow::ensure!(
-            r == MavResult::MAV_RESULT_ACCEPTED,
-            "mission start refused: {r:?}"
-        );
-        // The paper's events, on trajectory time.
-        let mut fired = [false; 3];
-        let mut rx = h.state.clone();
-        let mut last_print = Instant::now();
-        let mut tracked = false;
-        loop {
-            let s = *rx.borrow();
-            tracked |= s.state == aeromanip::supervisor::State::Tracking;
-            if tracked && s.state == aeromanip::supervisor::State::Hovering {
-                break;
-            }
-            if s.state == aeromanip::supervisor::State::Failsafe
-                || s.state == aeromanip::supervisor::State::Idle
-            {
-                bail!("demo: the flight ended in {}", s.state);
-            }
-            let tt = s.trajectory_time;
-            if tt >= 15.0 && !fired[0] {
-                fired[0] = true;
-                inject_failure(&h).await;
-            }
-            if tt >= 20.0 && !fired[1] {
-                fired[1] = true;
-                h.command(
-                    MavCmd::MAV_CMD_DO_GRIPPER,
-                    [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                )
-                .await;
-            }
-            if tt >= 40.0 && !fired[2] {
-                fired[2] = true;
-                h.command(
-                    MavCmd::MAV_CMD_DO_GRIPPER,
-                    [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                )
-                .await;
-            }
-            if last_print.elapsed() > Duration::from_millis(500) {
-                last_print = Instant::now();
-                if tty {
-                    eprint!(
-                        "\rdemo: {} trajectory {:5.1} / {:.0} s  ",
-                        s.state, tt, s.trajectory_duration
-                    );
-                } else {
-                    tracing::info!(state = %s.state, trajectory_time = tt, "demo progress");
-                }
-            }
-            let _ = tokio::time::timeout(Duration::from_millis(100), rx.changed()).await;
-        }
-        if tty {
-            eprintln!();
-        }
-        let r = h.command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]).await;
-        anyhow::ensure!(r == MavResult::MAV_RESULT_ACCEPTED, "land refused: {r:?}");
-        wait(
-            "landing and disarm",
-            120.0,
-            Box::new(|s| s.state == aeromanip::supervisor::State::Idle),
-        )
-        .await?;
-        Ok(())
+    if tty {
+        eprintln!();
     }
-    .await;
     let _ = h.shutdown.send(true);
     joined.await??;
     result
-}
-
-async fn inject_failure(h: &daemon::Handle) {
-    use aeromanip::mav::dialect::COMMAND_LONG_DATA;
-    let m = aeromanip::mav::MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: 101.0, // FAILURE_UNIT_SYSTEM_MOTOR
-        param2: 3.0,   // FAILURE_TYPE_SLOW
-        command: MavCmd::MAV_CMD_INJECT_FAILURE,
-        target_system: 0,
-        target_component: 1,
-        ..Default::default()
-    });
-    let _ = h.to_fcu.send(m).await;
-    tracing::info!("actuator loss injected");
 }

@@ -58,28 +58,38 @@ fn fk_json(cfg: &Config, q: [f64; 8]) -> anyhow::Result<String> {
 fn stream(
     mut answer: impl FnMut(&str) -> Result<String, (bool, String)>,
 ) -> anyhow::Result<ExitCode> {
-    let stdin = std::io::stdin();
+    // Our own buffer, so that we can see when the next read would wait:
+    // the answers are flushed then (a pipe's writer sees them at once) and
+    // at the end, not after every line.
+    let mut input = std::io::BufReader::with_capacity(1 << 16, std::io::stdin());
     let stdout = std::io::stdout();
-    let mut out = std::io::BufWriter::new(stdout.lock());
+    let mut out = std::io::BufWriter::with_capacity(1 << 16, stdout.lock());
     let mut bad = 0usize;
-    for (n, line) in stdin.lock().lines().enumerate() {
-        let line = line.context("reading stdin")?;
-        if line.trim().is_empty() {
-            continue;
+    let mut line = String::new();
+    for n in 0.. {
+        line.clear();
+        if input.read_line(&mut line).context("reading stdin")? == 0 {
+            break;
         }
-        match answer(&line) {
-            Ok(s) => writeln!(out, "{s}")?,
-            Err((bad_input, msg)) => {
-                bad += usize::from(bad_input);
-                writeln!(
-                    out,
-                    "{}",
-                    json!({ "error": format!("line {}: {msg}", n + 1) })
-                )?;
+        let text = line.trim_end_matches(['\n', '\r']);
+        if !text.trim().is_empty() {
+            match answer(text) {
+                Ok(s) => writeln!(out, "{s}")?,
+                Err((bad_input, msg)) => {
+                    bad += usize::from(bad_input);
+                    writeln!(
+                        out,
+                        "{}",
+                        json!({ "error": format!("line {}: {msg}", n + 1) })
+                    )?;
+                }
             }
         }
-        out.flush()?;
+        if input.buffer().is_empty() {
+            out.flush()?;
+        }
     }
+    out.flush()?;
     if bad > 0 {
         eprintln!("aeromanip: {bad} input line(s) were malformed");
         return Ok(ExitCode::from(EXIT_BAD_INPUT));

@@ -9,11 +9,14 @@ use super::commands::Desk;
 use super::{CommandRequest, ParamRequest, Shared, TargetUpdate};
 use aeromanip::config::{Config, TickSource};
 use aeromanip::flight::cmd::Now;
+use aeromanip::flight::demo_flight::{self, DemoFlight};
 use aeromanip::flight::session::FcuRequest;
 use aeromanip::flight::telemetry::{self, LoopTiming};
 use aeromanip::flight::tick_clock::TickClock;
 use aeromanip::flight::{log, profile, to_fcu, Companion, FcuView, Outbox, Tick};
+use aeromanip::mav::dialect::{MavCmd, MavResult, COMMAND_LONG_DATA};
 use aeromanip::mav::MavMessage;
+use aeromanip::mav::{AUTOPILOT_COMPONENT, COMPANION_COMPONENT};
 use aeromanip::supervisor::{State, Status};
 use aeromanip::trajectory::Trajectory;
 use anyhow::{Context, Result};
@@ -40,6 +43,9 @@ pub struct Snapshot {
     /// The FCU's view: armed, and landed.
     pub fcu_armed: bool,
     pub fcu_landed: bool,
+    /// The scripted flight: None while it runs (or without one), then
+    /// whether it ended well.
+    pub script_ended: Option<bool>,
 }
 
 impl Snapshot {
@@ -63,6 +69,7 @@ impl Default for Snapshot {
             servo_alive: false,
             fcu_armed: false,
             fcu_landed: false,
+            script_ended: None,
         }
     }
 }
@@ -90,6 +97,8 @@ struct Stepped {
 
 /// Stream requests to a silent FCU are repeated this often, s.
 const STREAM_REQUEST_EVERY: f64 = 5.0;
+/// In lockstep, how long a move may take to reach the servo port.
+const SERVO_WAIT: Duration = Duration::from_millis(20);
 /// In lockstep, wake up this often without a sample to keep commands going.
 const IDLE_WAKE: Duration = Duration::from_millis(50);
 
@@ -98,6 +107,8 @@ pub struct Links {
     pub to_gcs: mpsc::Sender<MavMessage>,
     pub servo_tx: std::sync::mpsc::Sender<aeromanip::ssc32::Command>,
     pub servo_alive: Arc<AtomicBool>,
+    pub servo_handled: Arc<std::sync::atomic::AtomicU64>,
+    pub servo_written: Arc<std::sync::atomic::AtomicU64>,
     pub state_tx: watch::Sender<Snapshot>,
     pub cfg_rx: watch::Receiver<Config>,
     pub params_tx: mpsc::Sender<ParamRequest>,
@@ -171,6 +182,31 @@ pub struct ControlTask {
     last_telemetry: f64,
     last_stream_request: f64,
     streams_requested: bool,
+    /// The sample the last lockstep answer was for.
+    answered: Option<u32>,
+    /// Moves were written with no answer to count them in yet.
+    servo_count_due: bool,
+    /// The demo's flight, run inside the ticks, and the replies it waits for.
+    script: Option<DemoFlight>,
+    script_replies: Vec<(MavCmd, tokio::sync::oneshot::Receiver<MavResult>)>,
+    /// Whether it ended well, once it has ended.
+    script_ended: Option<bool>,
+}
+
+fn command_long(command: MavCmd, p: [f32; 7], sys: u8, comp: u8) -> COMMAND_LONG_DATA {
+    COMMAND_LONG_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: p[3],
+        param5: p[4],
+        param6: p[5],
+        param7: p[6],
+        command,
+        target_system: sys,
+        target_component: comp,
+        confirmation: 0,
+    }
 }
 
 impl ControlTask {
@@ -180,6 +216,7 @@ impl ControlTask {
         log_dir: &Path,
         shared: Arc<Shared>,
         links: Links,
+        script: Option<DemoFlight>,
     ) -> Result<Self> {
         std::fs::create_dir_all(log_dir)
             .with_context(|| format!("{}: cannot create", log_dir.display()))?;
@@ -205,6 +242,11 @@ impl ControlTask {
             last_telemetry: f64::NEG_INFINITY,
             last_stream_request: f64::NEG_INFINITY,
             streams_requested: false,
+            answered: None,
+            servo_count_due: false,
+            script,
+            script_replies: Vec::new(),
+            script_ended: None,
         })
     }
 
@@ -240,10 +282,13 @@ impl ControlTask {
                 let view = shared.view.lock().unwrap();
                 let mut s = self.step(&view, shared.now(), lockstep, &mut cmds, &mut targets);
                 let done = leaving.step(&self.core, &view, s.fcu_system, shared.now(), &mut s.out);
+                if lockstep {
+                    self.answer_sample(&view, &mut s.out);
+                }
                 (s, done)
             };
             if done {
-                self.send(std::mem::take(&mut s.out)).await;
+                self.send(std::mem::take(&mut s.out), lockstep).await;
                 break;
             }
             if self.core.config().daemon.rate_hz != rate {
@@ -254,7 +299,7 @@ impl ControlTask {
                 );
             }
             let flew = s.out.flew;
-            let queued = self.send(s.out).await;
+            let queued = self.send(s.out, lockstep).await;
             if let (true, Some(arrived)) = (flew, s.sample_arrived) {
                 self.latency(queued - arrived);
             }
@@ -294,12 +339,30 @@ impl ControlTask {
         let tick = self.clock.next(t, 1.0 / self.core.tick_rate(), now);
         let mut out = Outbox::default();
         self.request_streams(view, &status, now, &mut out);
+        if lockstep && self.answered.is_none() && !alive {
+            // Lockstep holds the SITL at t = 0 until the first answer: the
+            // core starts once the servo controller answers (judged on the
+            // wall clock), so that every run starts from the same state.
+            return Stepped {
+                out,
+                tick,
+                status,
+                sample_arrived: None,
+                fcu_system: view.system_id,
+            };
+        }
         while let Ok(req) = cmds.try_recv() {
             let n = self.now(&tick, &status, view);
             self.desk.handle(req, &mut self.core, &n, now, &mut out);
         }
         while let Ok(u) = targets.try_recv() {
             self.core.target(&u.msg, u.from, tick.t, now, &mut out);
+        }
+        // Before the tick, so that its commands to the FCU reach it before
+        // the tick's answer does.
+        if tick.fresh && self.script.is_some() {
+            let n = self.now(&tick, &status, view);
+            self.run_script(&n, now, &mut out);
         }
         self.core.tick(&tick, view, &status, &mut out);
         self.desk.progress(&self.core, tick.t, now, &mut out);
@@ -311,6 +374,85 @@ impl ControlTask {
             sample_arrived: view.seen.get(&105).map(|s| s.last),
             fcu_system: view.system_id,
         }
+    }
+
+    /// The scripted flight's step: the results of its commands, then what
+    /// it asks for now, issued as a ground station's commands would be.
+    fn run_script(&mut self, n: &Now, wall: f64, out: &mut Outbox) {
+        let Some(script) = self.script.as_mut() else {
+            return;
+        };
+        self.script_replies
+            .retain_mut(|(cmd, rx)| match rx.try_recv() {
+                Ok(r) => {
+                    script.result(*cmd, r);
+                    false
+                }
+                Err(tokio::sync::oneshot::error::TryRecvError::Empty) => true,
+                Err(_) => false,
+            });
+        let state = self.core.state();
+        let tt = self.core.trajectory_time(n.t);
+        for action in script.step(n.t, state, tt) {
+            tracing::info!(t = n.t, ?action, "scripted flight");
+            match action {
+                demo_flight::Action::Companion(command, p) => {
+                    let (tx, rx) = tokio::sync::oneshot::channel();
+                    self.script_replies.push((command, rx));
+                    let req = CommandRequest {
+                        cmd: command_long(command, p, 0, COMPANION_COMPONENT),
+                        from: (255, 0),
+                        reply: Some(tx),
+                        int: false,
+                    };
+                    self.desk.handle(req, &mut self.core, n, wall, out);
+                }
+                demo_flight::Action::Fcu(command, p) => {
+                    let sys = n.view.system_id.unwrap_or(1);
+                    out.to_fcu.push(MavMessage::COMMAND_LONG(command_long(
+                        command,
+                        p,
+                        sys,
+                        AUTOPILOT_COMPONENT,
+                    )));
+                }
+            }
+        }
+        if script.finished() && self.script_ended.is_none() {
+            let ok = script.phase == demo_flight::Phase::Done;
+            match &script.phase {
+                demo_flight::Phase::Failed(why) => {
+                    tracing::error!(t = n.t, why = %why, "scripted flight failed")
+                }
+                _ => tracing::info!(t = n.t, "scripted flight done"),
+            }
+            self.script_ended = Some(ok);
+        }
+    }
+
+    /// Lockstep: the tick's answer to a new sample goes last, after
+    /// everything else the tick sends the FCU (which the SITL then takes at
+    /// this tick, every run): its setpoint, or the LOCKSTEP marker when it
+    /// sent none, so that the SITL's plant waits for every tick.
+    fn answer_sample(&mut self, v: &FcuView, out: &mut Outbox) {
+        if !v.seen.contains_key(&105) || self.answered == Some(v.sample_ms) {
+            return;
+        }
+        if self.answered.is_none() && !self.links.servo_alive.load(Ordering::Relaxed) {
+            return;
+        }
+        self.answered = Some(v.sample_ms);
+        let setpoint = out.to_fcu.iter().position(
+            |m| matches!(m, MavMessage::SET_ATTITUDE_TARGET(d) if d.time_boot_ms == v.sample_ms),
+        );
+        let answer = match setpoint {
+            Some(i) => out.to_fcu.remove(i),
+            None => to_fcu::lockstep_answer(
+                v.sample_ms,
+                self.links.servo_written.load(Ordering::Acquire),
+            ),
+        };
+        out.to_fcu.push(answer);
     }
 
     /// A new parameter set (live ones now), and what waited for the ground.
@@ -394,7 +536,26 @@ impl ControlTask {
 
     /// Everything the core asked for, in order; returns when the FCU's
     /// messages were queued (the daemon's clock).
-    async fn send(&mut self, out: Outbox) -> f64 {
+    async fn send(&mut self, mut out: Outbox, lockstep: bool) -> f64 {
+        // The move first: in lockstep it is on the port before the tick's
+        // answer, and the count of moves written goes just before the
+        // answer, so that the SITL takes it at the same tick every run.
+        let moved = out.servo.is_some();
+        if let Some(s) = out.servo.take() {
+            let before = self.links.servo_handled.load(Ordering::Acquire);
+            let _ = self.links.servo_tx.send(s);
+            if lockstep {
+                let start = Instant::now();
+                while self.links.servo_handled.load(Ordering::Acquire) == before
+                    && start.elapsed() < SERVO_WAIT
+                {
+                    std::thread::yield_now();
+                }
+            }
+        }
+        if lockstep && (moved || self.servo_count_due) {
+            self.count_moves(&mut out);
+        }
         for m in out.to_fcu {
             let _ = self.links.to_fcu.send(m).await;
         }
@@ -403,13 +564,35 @@ impl ControlTask {
             // Ground stations never hold up the loop: a full queue drops.
             let _ = self.links.to_gcs.try_send(m);
         }
-        if let Some(s) = out.servo {
-            let _ = self.links.servo_tx.send(s);
-        }
         if let (Some(row), Some(log)) = (out.log, self.log.as_mut()) {
             let _ = writeln!(log, "{row}");
         }
         queued
+    }
+
+    /// Lockstep: the LOCKSTEP marker with the moves written so far, just
+    /// before the tick's answer (or as the answer, when that is a marker).
+    fn count_moves(&mut self, out: &mut Outbox) {
+        let written = self.links.servo_written.load(Ordering::Acquire);
+        let Some(last) = out.to_fcu.last_mut() else {
+            // No answer this tick (an idle wake-up): say it with the next.
+            self.servo_count_due = true;
+            return;
+        };
+        self.servo_count_due = false;
+        let ms = match last {
+            MavMessage::NAMED_VALUE_INT(d) if to_fcu::is_lockstep_answer(d) => {
+                d.value = written as i32;
+                return;
+            }
+            MavMessage::SET_ATTITUDE_TARGET(d) => d.time_boot_ms,
+            _ => {
+                self.servo_count_due = true;
+                return;
+            }
+        };
+        let at = out.to_fcu.len() - 1;
+        out.to_fcu.insert(at, to_fcu::lockstep_answer(ms, written));
     }
 
     /// From the sample's arrival to its setpoint queued for the FCU, s.
@@ -434,6 +617,7 @@ impl ControlTask {
         snap.servo_alive = st.servo_link;
         snap.fcu_armed = st.armed;
         snap.fcu_landed = st.landed;
+        snap.script_ended = self.script_ended;
         if tick.fresh {
             let took = started.elapsed().as_secs_f64();
             self.ticks += 1;

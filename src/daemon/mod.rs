@@ -31,7 +31,7 @@ use aeromanip::config::Config;
 use aeromanip::flight::FcuView;
 use aeromanip::mav::dialect::*;
 use aeromanip::mav::signing::{SigningKey, Verifier};
-use aeromanip::mav::{MavMessage, COMPANION_COMPONENT};
+use aeromanip::mav::MavMessage;
 use aeromanip::params::ParamTable;
 use anyhow::{Context, Result};
 use std::path::PathBuf;
@@ -71,44 +71,8 @@ pub struct ParamRequest {
 /// Things the running daemon exposes to an embedding (the demo).
 #[derive(Clone)]
 pub struct Handle {
-    pub commands: mpsc::Sender<CommandRequest>,
     pub state: watch::Receiver<control::Snapshot>,
     pub shutdown: watch::Sender<bool>,
-    pub to_fcu: mpsc::Sender<MavMessage>,
-}
-
-impl Handle {
-    /// Send a command as if from a GCS and wait for its final result.
-    pub async fn command(&self, command: MavCmd, params: [f32; 7]) -> MavResult {
-        let (tx, rx) = oneshot::channel();
-        let cmd = COMMAND_LONG_DATA {
-            param1: params[0],
-            param2: params[1],
-            param3: params[2],
-            param4: params[3],
-            param5: params[4],
-            param6: params[5],
-            param7: params[6],
-            command,
-            target_system: 0,
-            target_component: COMPANION_COMPONENT,
-            confirmation: 0,
-        };
-        if self
-            .commands
-            .send(CommandRequest {
-                cmd,
-                from: (255, 0),
-                reply: Some(tx),
-                int: false,
-            })
-            .await
-            .is_err()
-        {
-            return MavResult::MAV_RESULT_FAILED;
-        }
-        rx.await.unwrap_or(MavResult::MAV_RESULT_FAILED)
-    }
 }
 
 /// Where the daemon runs, beyond its configuration.
@@ -117,6 +81,8 @@ pub struct Options {
     /// Where the configuration came from: its relative paths lead there.
     pub source: Source,
     pub log_dir: PathBuf,
+    /// A flight the control task flies by itself (the demo's).
+    pub script: Option<aeromanip::flight::demo_flight::DemoFlight>,
 }
 
 pub struct Shared {
@@ -252,10 +218,13 @@ pub async fn start(
             to_gcs: to_gcs_tx.clone(),
             servo_tx: servo.tx.clone(),
             servo_alive: servo.alive.clone(),
+            servo_handled: servo.handled.clone(),
+            servo_written: servo.written.clone(),
             state_tx,
             cfg_rx,
             params_tx: params_for_control,
         },
+        opts.script.clone(),
     )?;
     // The control task is asked to stop first (in the air it first hands
     // the vehicle to the FCU); when it ends, everything else stops.
@@ -263,10 +232,8 @@ pub async fn start(
     let control_task = tokio::spawn(ctl.run(cmd_rx, target_rx, stop_control_rx));
 
     let handle = Handle {
-        commands: cmd_tx,
         state: state_rx,
         shutdown: stop_control_tx,
-        to_fcu: to_fcu_tx,
     };
     let stop_all = shutdown_tx.clone();
     let joined = tokio::spawn(async move {

@@ -4,7 +4,7 @@
 
 use aeromanip::ssc32::{encode, Command};
 use std::io::{Read, Write};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -12,6 +12,11 @@ use std::time::{Duration, Instant};
 pub struct ServoPort {
     pub tx: mpsc::Sender<Command>,
     pub alive: Arc<AtomicBool>,
+    /// Moves handled (written, or dropped with the port closed): lockstep
+    /// waits for it so that a move reaches the port before the tick's answer.
+    pub handled: Arc<AtomicU64>,
+    /// Moves written to the port.
+    pub written: Arc<AtomicU64>,
     pub handle: std::thread::JoinHandle<()>,
 }
 
@@ -20,6 +25,10 @@ pub fn spawn(path: String, baud: u32, channels: Vec<u8>) -> ServoPort {
     let (tx, rx) = mpsc::channel::<Command>();
     let alive = Arc::new(AtomicBool::new(false));
     let flag = alive.clone();
+    let handled = Arc::new(AtomicU64::new(0));
+    let count = handled.clone();
+    let written = Arc::new(AtomicU64::new(0));
+    let wrote = written.clone();
     let handle = std::thread::spawn(move || {
         let mut port: Option<Box<dyn serialport::SerialPort>> = None;
         let mut last_poll = Instant::now() - Duration::from_secs(10);
@@ -58,10 +67,18 @@ pub fn spawn(path: String, baud: u32, channels: Vec<u8>) -> ServoPort {
                 }
             }
             if let (Some(cmd), Some(p)) = (latest.as_ref(), port.as_mut()) {
-                if let Err(e) = p.write_all(&encode(cmd)) {
-                    tracing::warn!(error = %e, "servo write failed; reopening");
-                    port = None;
+                match p.write_all(&encode(cmd)) {
+                    Ok(()) => {
+                        wrote.fetch_add(1, Ordering::Release);
+                    }
+                    Err(e) => {
+                        tracing::warn!(error = %e, "servo write failed; reopening");
+                        port = None;
+                    }
                 }
+            }
+            if latest.is_some() {
+                count.fetch_add(1, Ordering::Release);
             }
             if let Some(p) = port.as_mut() {
                 if last_poll.elapsed() > Duration::from_millis(500) {
@@ -87,5 +104,11 @@ pub fn spawn(path: String, baud: u32, channels: Vec<u8>) -> ServoPort {
         }
         tracing::info!("servo port closed");
     });
-    ServoPort { tx, alive, handle }
+    ServoPort {
+        tx,
+        alive,
+        handled,
+        written,
+        handle,
+    }
 }

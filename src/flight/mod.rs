@@ -9,7 +9,8 @@
 //! - [`follow`]: what the loops follow in each state, the take-off climb;
 //!   [`impact`]: an impact in flight, from the accelerometer;
 //!   [`liftoff`]: the take-off's ground phase (spool-up, thrust ramp).
-//! - [`cmd`]: one file per command; [`targets`]: streamed targets.
+//! - [`cmd`]: one file per command; [`targets`]: streamed targets;
+//!   [`demo_flight`]: the demo's flight, commands issued in the tick.
 //! - [`fcu_params`]: the FCU parameters checked at connect (what it does
 //!   when we stop); [`fcu_view`]: FCU telemetry in the paper's frame; [`telemetry`]: the
 //!   companion's own; [`to_fcu`]: setpoints and commands to the FCU;
@@ -17,6 +18,7 @@
 
 pub mod cmd;
 pub mod companion;
+pub mod demo_flight;
 pub mod fcu_params;
 pub mod fcu_view;
 pub mod follow;

@@ -122,6 +122,28 @@ pub fn stream_requests(target: u8, hz: f64) -> Vec<MavMessage> {
         .collect()
 }
 
+/// NAMED_VALUE_INT's name for the lockstep answer.
+pub const LOCKSTEP_NAME: &str = "LOCKSTEP";
+
+/// In lockstep (`tick = "telemetry"`), a tick that sends no setpoint still
+/// answers its sample, so the SITL's plant never advances without the
+/// daemon: NAMED_VALUE_INT "LOCKSTEP" stamped with the sample's time.
+/// Its value is the number of servo moves written to the SSC-32 so far
+/// (the SITL waits for them too). A real FCU takes it as a debug value
+/// and ignores it.
+pub fn lockstep_answer(sample_ms: u32, servo_moves: u64) -> MavMessage {
+    MavMessage::NAMED_VALUE_INT(NAMED_VALUE_INT_DATA {
+        time_boot_ms: sample_ms,
+        value: servo_moves as i32,
+        name: LOCKSTEP_NAME.into(),
+    })
+}
+
+/// Whether a NAMED_VALUE_INT is a [`lockstep_answer`].
+pub fn is_lockstep_answer(d: &NAMED_VALUE_INT_DATA) -> bool {
+    d.name.to_str() == Ok(LOCKSTEP_NAME)
+}
+
 /// Zero body rates and zero thrust: streamed before the switch.
 pub fn idle(target: u8, sample_ms: u32) -> MavMessage {
     setpoint(

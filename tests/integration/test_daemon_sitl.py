@@ -432,3 +432,27 @@ def test_take_offs_on_a_px4_like_drifting_estimate_stay_level_and_land(rig_facto
     print(f"drifting estimate: {flights} flights, worst tilt per flight {[round(t, 1) for t in tilts]} deg")
     assert flights == cycles, flights
     assert max(tilts) < 15.0, tilts
+
+
+def test_strict_lockstep_waits_for_the_daemon_and_a_silent_one_ends_the_run(rig_factory, tmp_path):
+    rig = rig_factory(lockstep=True)
+    rig.start_sitl(extra=["--lockstep-timeout", "2"])
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    # The SITL holds t = 0 until the daemon's first answer; then the
+    # clock runs (the FCU's telemetry, forwarded, says how far).
+    recv(gcs, "ATTITUDE", 30, lambda m: m.get_srcComponent() == 1 and m.time_boot_ms > 1000, "the clock running")
+    rig.daemon.stop(signal.SIGKILL)
+    killed = time.monotonic()
+    wait_for(lambda: rig.sitl.p.poll() is not None, 15, "the SITL's end after the daemon stopped answering")
+    waited = time.monotonic() - killed
+    assert rig.sitl.p.returncode != 0
+    log = rig.sitl.text()
+    assert "lockstep: no answer to the sample" in log and "within 2.0 s" in log, log[-2000:]
+    summary = json.loads((tmp_path / "sitl" / "summary.json").read_text())
+    assert summary["lockstep_timeouts"] == 1 and "daemon stopped answering" in summary["failure"], summary
+    # Nothing advanced without an answer: every sample but the last got one.
+    assert summary["answers"] >= summary["ticks"] - 2, summary
+    assert 1.5 < waited < 10.0, waited
+    print(f"strict lockstep: {summary['answers']} answers over {summary['ticks']} ticks; the silent daemon ended the run after {waited:.1f} s")

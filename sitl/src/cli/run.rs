@@ -9,10 +9,16 @@ use std::path::PathBuf;
 pub struct Args {
     #[arg(long, default_value = "config/sitl.toml")]
     config: PathBuf,
-    /// Advance only when the setpoint answering the last sample has arrived.
+    /// Once the daemon answers its samples (setpoints, or its LOCKSTEP
+    /// marker with `tick = "telemetry"`), advance only when the answer to
+    /// each sample has arrived.
     #[arg(long)]
     lockstep: bool,
-    /// Real-time factor when not in lockstep.
+    /// In lockstep, the run ends with an error when an answer takes longer, s.
+    #[arg(long, default_value_t = 10.0)]
+    lockstep_timeout: f64,
+    /// Real-time factor when not in lockstep (and in lockstep until the
+    /// daemon answers).
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
     /// Stop after this much simulated time, s.
@@ -59,6 +65,12 @@ pub fn run(a: Args) -> Result<(), Failure> {
             a.speed
         )));
     }
+    if !(a.lockstep_timeout > 0.0 && a.lockstep_timeout <= 3600.0) {
+        return Err(Failure::Input(anyhow!(
+            "--lockstep-timeout {}: must lie in (0, 3600] s",
+            a.lockstep_timeout
+        )));
+    }
     let (cfg, vehicle) = SitlConfig::load(&a.config)?;
     let given = [
         a.link_loss,
@@ -84,6 +96,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     }
     let args = RunArgs {
         lockstep: a.lockstep,
+        lockstep_timeout: std::time::Duration::from_secs_f64(a.lockstep_timeout),
         speed: a.speed,
         duration: a.duration,
         out: a.out,

@@ -1,6 +1,10 @@
 //! The FCU's UDP link: MAVLink frames to the daemon (and every peer that
 //! wrote to us), frames from them into the vehicle, and the lockstep wait
-//! for the setpoint that answers a sample.
+//! for the answer to a sample.
+//!
+//! A tick's telemetry leaves as one datagram per peer (several frames, as
+//! ArduPilot's packetised UDP and PX4's network buffer send them), so a
+//! 1 kHz stream costs one send and one wake-up per tick, not one per message.
 
 use super::link_faults::{FaultCounts, FaultyPipe, LinkFaults};
 use super::lockstep::Lockstep;
@@ -19,6 +23,9 @@ pub struct Link {
     sys: u8,
     pub decoder: Decoder,
     buf: Vec<u8>,
+    /// This tick's telemetry, and where each frame in it ends.
+    tick_frames: Vec<u8>,
+    tick_ends: Vec<usize>,
     /// Injected faults, each way (None: a clean link).
     faults: Option<(FaultyPipe<Datagram>, FaultyPipe<Datagram>)>,
     started: Instant,
@@ -39,6 +46,8 @@ impl Link {
             sys,
             decoder: Decoder::default(),
             buf: vec![0u8; 4096],
+            tick_frames: Vec::with_capacity(MAX_DATAGRAM),
+            tick_ends: Vec::new(),
             faults: None,
             started: Instant::now(),
         })
@@ -74,14 +83,22 @@ impl Link {
         Ok(self.sock.local_addr()?)
     }
 
-    fn send_to(&mut self, msg: &MavMessage, to: SocketAddr) {
+    fn frame(&mut self, msg: &MavMessage) -> Vec<u8> {
         let h = MavHeader {
             system_id: u32::from(self.sys),
             component_id: AUTOPILOT_COMPONENT,
             sequence: self.seq,
         };
         self.seq = self.seq.wrapping_add(1);
-        let bytes = encode(h, msg);
+        encode(h, msg)
+    }
+
+    fn send_to(&mut self, msg: &MavMessage, to: SocketAddr) {
+        let bytes = self.frame(msg);
+        self.send_bytes(bytes, to);
+    }
+
+    fn send_bytes(&mut self, bytes: Vec<u8>, to: SocketAddr) {
         let now = self.clock();
         match &mut self.faults {
             Some((out, _)) => {
@@ -94,26 +111,67 @@ impl Link {
         }
     }
 
+    /// A message to the daemon and every peer, sent with the rest of the
+    /// tick's by [`Link::send_tick`].
     pub fn broadcast(&mut self, msg: &MavMessage) {
-        let target = self.target;
-        self.send_to(msg, target);
-        for p in self.peers.clone() {
-            if p != target {
-                self.send_to(msg, p);
+        let bytes = self.frame(msg);
+        self.tick_frames.extend_from_slice(&bytes);
+        self.tick_ends.push(self.tick_frames.len());
+    }
+
+    /// The tick's frames, in datagrams of at most MAX_DATAGRAM bytes cut
+    /// at frame boundaries, to the daemon and every peer.
+    pub fn send_tick(&mut self) {
+        let frames = std::mem::take(&mut self.tick_frames);
+        let ends = std::mem::take(&mut self.tick_ends);
+        let mut start = 0;
+        for (i, &end) in ends.iter().enumerate() {
+            if ends
+                .get(i + 1)
+                .is_none_or(|&next| next - start > MAX_DATAGRAM)
+            {
+                let d = frames[start..end].to_vec();
+                for to in self.destinations() {
+                    self.send_bytes(d.clone(), to);
+                }
+                start = end;
             }
         }
+        self.tick_frames = frames;
+        self.tick_frames.clear();
+        self.tick_ends = ends;
+        self.tick_ends.clear();
+    }
+
+    fn destinations(&self) -> Vec<SocketAddr> {
+        let mut to = vec![self.target];
+        to.extend(self.peers.iter().filter(|p| **p != self.target));
+        to
     }
 
     /// One datagram into the vehicle; the replies go back to its sender.
     /// Returns the time_boot_ms of the last setpoint in it.
-    fn deliver(&mut self, bytes: &[u8], from: SocketAddr, t: f64, v: &mut Vehicle) -> Option<u32> {
+    /// With the highest LOCKSTEP move count in it.
+    fn deliver(
+        &mut self,
+        bytes: &[u8],
+        from: SocketAddr,
+        t: f64,
+        v: &mut Vehicle,
+    ) -> Option<(u32, u64)> {
         if !self.peers.contains(&from) {
             self.peers.push(from);
         }
         let mut answered = None;
+        let mut moves = 0;
         for (h, msg) in self.decoder.decode(bytes) {
-            if let MavMessage::SET_ATTITUDE_TARGET(d) = &msg {
-                answered = Some(d.time_boot_ms);
+            match &msg {
+                MavMessage::SET_ATTITUDE_TARGET(d) => answered = Some(d.time_boot_ms),
+                MavMessage::NAMED_VALUE_INT(d) if lockstep_marker(d) => {
+                    answered = Some(d.time_boot_ms);
+                    moves = moves.max(d.value.max(0) as u64);
+                }
+                _ => {}
             }
             // ArduPilot's stream requests set the rates of the link they
             // arrive on: only the daemon's is streamed here.
@@ -122,15 +180,17 @@ impl Link {
                 self.send_to(&reply, from);
             }
         }
-        answered
+        answered.map(|a| (a, moves))
     }
 
-    /// Everything that has arrived.
-    pub fn drain(&mut self, t: f64, v: &mut Vehicle, ls: &mut Lockstep) {
+    /// Everything that has arrived. Returns whether an answer to sample
+    /// `ms` (or a later one) was among it.
+    pub fn drain(&mut self, t: f64, ms: u32, v: &mut Vehicle, ls: &mut Lockstep) -> bool {
         let mut arrived = Vec::new();
         while let Ok((n, from)) = self.sock.recv_from(&mut self.buf) {
             arrived.push((self.buf[..n].to_vec(), from));
         }
+        let mut answered = false;
         let now = self.clock();
         if let Some((_, inbound)) = &mut self.faults {
             for d in arrived.drain(..) {
@@ -139,15 +199,21 @@ impl Link {
             arrived = inbound.due(now);
         }
         for (b, from) in arrived {
-            if let Some(ms) = self.deliver(&b, from, t, v) {
-                ls.setpoint(ms, Instant::now());
+            if let Some((got, moves)) = self.deliver(&b, from, t, v) {
+                ls.moves_due = ls.moves_due.max(moves);
+                ls.answer(got, Instant::now());
+                answered |= got >= ms;
             }
         }
         self.flush_out();
+        answered
     }
 
-    /// Lockstep: wait (up to `limit`) for the setpoint answering sample
-    /// `ms`. False when none came: the stream has stopped.
+    /// Lockstep: wait (up to `limit`) for the answer to sample `ms`, and
+    /// for the servo moves written before it (`servos` reads the SSC-32
+    /// line and returns the moves the board has taken). False when they
+    /// did not come in time (or a stop was asked for).
+    #[allow(clippy::too_many_arguments)]
     pub fn wait_answer(
         &mut self,
         t: f64,
@@ -155,26 +221,42 @@ impl Link {
         limit: Duration,
         v: &mut Vehicle,
         ls: &mut Lockstep,
+        servos: &mut dyn FnMut(&mut Vehicle) -> u64,
         stop: &dyn Fn() -> bool,
-    ) -> Result<bool> {
+    ) -> bool {
         let deadline = Instant::now() + limit;
-        self.sock.set_nonblocking(false)?;
-        let mut answered = false;
-        while !answered && !stop() {
+        loop {
+            let answered = self.drain(t, ms, v, ls) || ls.answered(ms);
+            if answered && servos(v) >= ls.moves_due {
+                return true;
+            }
             let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                break;
+            if left.is_zero() || stop() {
+                return false;
             }
-            self.sock.set_read_timeout(Some(left))?;
-            let Ok((n, from)) = self.sock.recv_from(&mut self.buf) else {
-                break;
-            };
-            let bytes = self.buf[..n].to_vec();
-            if let Some(got) = self.deliver(&bytes, from, t, v) {
-                answered = ls.setpoint(got, Instant::now()) && got >= ms;
-            }
+            // One poll per wake-up, the socket left non-blocking (no mode
+            // switches); a short slice so that a stop is seen.
+            self.readable(left.min(Duration::from_millis(100)));
         }
-        self.sock.set_nonblocking(true)?;
-        Ok(answered)
     }
+
+    /// Waits until a datagram can be read or `limit` passes.
+    pub fn readable(&self, limit: Duration) {
+        use std::os::fd::AsRawFd;
+        let mut p = libc::pollfd {
+            fd: self.sock.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ms = limit.as_millis().clamp(1, i32::MAX as u128) as i32;
+        // SAFETY: one valid pollfd for a socket we own; EINTR is a wake-up.
+        unsafe { libc::poll(&mut p, 1, ms) };
+    }
+}
+
+/// Datagrams stay under a path MTU with IP and UDP headers.
+const MAX_DATAGRAM: usize = 1400;
+
+fn lockstep_marker(d: &aeromanip::mav::dialect::NAMED_VALUE_INT_DATA) -> bool {
+    aeromanip::flight::to_fcu::is_lockstep_answer(d)
 }

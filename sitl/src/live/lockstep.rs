@@ -1,6 +1,6 @@
 //! Lockstep bookkeeping: which HIGHRES_IMU samples are waiting for their
-//! setpoint, the latency from a sample to its answer, and whether a
-//! setpoint stream is running at all.
+//! answer, the latency from a sample to its answer, and whether the daemon
+//! has started answering (from then on every sample waits for its answer).
 
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -12,12 +12,19 @@ const PENDING: usize = 64;
 pub struct Lockstep {
     /// (time_boot_ms, when sent) of samples not yet answered.
     pending: VecDeque<(u32, Instant)>,
-    /// Sample-to-setpoint times, ms.
+    /// Sample-to-answer times, ms.
     pub latencies: Vec<f64>,
-    pub setpoints: u64,
-    /// Waits that ended without an answer.
+    /// Answers: setpoints and the daemon's LOCKSTEP markers.
+    pub answers: u64,
+    /// Waits that ended without an answer (each one ends the run).
     pub timeouts: u64,
-    stopped: bool,
+    engaged: bool,
+    /// The newest sample answered.
+    newest: Option<u32>,
+    /// Moves the daemon says it has written to the SSC-32 (its LOCKSTEP
+    /// marker's value): a sample counts as answered once the board has
+    /// them too, so that a move takes effect at the same tick every run.
+    pub moves_due: u64,
 }
 
 impl Lockstep {
@@ -29,11 +36,12 @@ impl Lockstep {
         }
     }
 
-    /// A setpoint answering sample `ms` arrived at `now`: its latency is
-    /// kept, older samples are dropped. Returns true (a stream runs).
-    pub fn setpoint(&mut self, ms: u32, now: Instant) -> bool {
-        self.setpoints += 1;
-        self.stopped = false;
+    /// An answer to sample `ms` arrived at `now`: its latency is kept,
+    /// older samples are dropped.
+    pub fn answer(&mut self, ms: u32, now: Instant) {
+        self.answers += 1;
+        self.engaged = true;
+        self.newest = Some(self.newest.map_or(ms, |n| n.max(ms)));
         while let Some(&(sent, at)) = self.pending.front() {
             if sent > ms {
                 break;
@@ -43,19 +51,16 @@ impl Lockstep {
             }
             self.pending.pop_front();
         }
-        true
     }
 
-    /// A wait ended without its answer. With no setpoint at all during it
-    /// (landing, a dead daemon) the stream has stopped: no more waiting
-    /// until a setpoint arrives again.
-    pub fn timed_out(&mut self, heard_any: bool) {
-        self.timeouts += 1;
-        self.stopped = !heard_any;
+    /// Sample `ms` (or a later one) has been answered already.
+    pub fn answered(&self, ms: u32) -> bool {
+        self.newest.is_some_and(|n| n >= ms)
     }
 
-    pub fn stream_live(&self) -> bool {
-        !self.stopped
+    /// The daemon has answered once: from now on the plant waits for it.
+    pub fn engaged(&self) -> bool {
+        self.engaged
     }
 }
 
@@ -67,20 +72,22 @@ mod tests {
     #[test]
     fn an_answer_counts_its_own_sample_and_clears_older_ones() {
         let mut l = Lockstep::default();
+        assert!(
+            !l.engaged(),
+            "no answer yet: the plant is paced by the clock"
+        );
         let t0 = Instant::now();
         for ms in 1..=3 {
             l.sample(ms, t0);
         }
-        l.setpoint(2, t0 + Duration::from_millis(1));
+        l.answer(2, t0 + Duration::from_millis(1));
+        assert!(l.engaged() && l.answered(2) && l.answered(1) && !l.answered(3));
         assert_eq!(l.latencies.len(), 1);
         assert!((l.latencies[0] - 1.0).abs() < 1e-9);
-        l.setpoint(3, t0 + Duration::from_millis(2));
+        l.answer(3, t0 + Duration::from_millis(2));
         assert_eq!(l.latencies.len(), 2);
-        l.timed_out(true);
-        assert!(l.stream_live(), "setpoints came during the wait");
-        l.timed_out(false);
-        assert!(!l.stream_live());
-        l.setpoint(9, t0);
-        assert!(l.stream_live() && l.setpoints == 3 && l.timeouts == 2);
+        // An answer to a sample already cleared adds no latency.
+        l.answer(1, t0 + Duration::from_millis(3));
+        assert_eq!((l.latencies.len(), l.answers), (2, 3));
     }
 }

@@ -163,6 +163,8 @@ impl SitlConfig {
 #[derive(Debug, Clone)]
 pub struct RunArgs {
     pub lockstep: bool,
+    /// How long lockstep waits for the daemon's answer to a sample.
+    pub lockstep_timeout: Duration,
     pub speed: f64,
     /// Stop after this much simulated time, s.
     pub duration: Option<f64>,
@@ -204,7 +206,8 @@ pub struct Summary {
     pub wall_seconds: f64,
     pub ticks: u64,
     pub lockstep: bool,
-    pub setpoints: u64,
+    /// Answers to samples: setpoints and the daemon's LOCKSTEP markers.
+    pub answers: u64,
     pub latency_samples: usize,
     pub latency_median_ms: f64,
     pub latency_p99_ms: f64,
@@ -215,6 +218,8 @@ pub struct Summary {
     /// What injected link faults did: (to the daemon, from it).
     pub link_faults: Option<(link_faults::FaultCounts, link_faults::FaultCounts)>,
     pub journal: Vec<(f64, String)>,
+    /// Why the run ended early (a lockstep answer that never came).
+    pub failure: Option<String>,
 }
 
 fn percentile(v: &mut [f64], p: f64) -> f64 {
@@ -278,45 +283,65 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
     // Wall-clock pacing restarts from here whenever lockstep hands over.
     let mut anchor = (Instant::now(), 0.0f64);
     let stop = || STOP.load(Ordering::SeqCst);
+    let mut failure = None;
+    if a.lockstep {
+        v.sense(dt);
+        hold_at_start(&mut link, &mut v, &mut ls, &pty, &mut buf, &stop);
+        anchor = (Instant::now(), 0.0);
+    }
     loop {
         let t = k as f64 * dt;
         if stop() || a.duration.is_some_and(|d| t > d) {
             break;
         }
         v.sense(dt);
-        link.drain(t, &mut v, &mut ls);
+        let ms = ((t * 1e6).round() as u64 / 1000) as u32;
+        link.drain(t, ms, &mut v, &mut ls);
         v.events(t, dt);
-        let n = pty.read_available(&mut buf);
-        if n > 0 {
-            let reply = v.servo_line(&buf[..n]);
-            if !reply.is_empty() {
-                pty.write_all(&reply);
-            }
-        }
+        feed_servo_line(&pty, &mut buf, &mut v);
         v.step_servos(t, dt);
         let mut rotors = v.control(t, dt);
         let (msgs, imu) = v.telemetry(t);
         for m in &msgs {
             link.broadcast(m);
         }
-        let ms = ((t * 1e6).round() as u64 / 1000) as u32;
+        link.send_tick();
         if imu {
             ls.sample(ms, Instant::now());
         }
-        let streaming = ls.stream_live() && v.fcu.setpoint_age(t) < 0.1;
-        if a.lockstep && imu && streaming {
-            // With a setpoint stream running, the plant waits for the
-            // setpoint that answers this sample.
-            let before = ls.setpoints;
-            if !link.wait_answer(t, ms, LOCKSTEP_WAIT, &mut v, &mut ls, &stop)? && !stop() {
-                ls.timed_out(ls.setpoints > before);
+        if a.lockstep && imu && ls.engaged() {
+            // Once the daemon answers, the plant waits for the answer to
+            // every sample (a setpoint, or its LOCKSTEP marker), however
+            // long it takes; none within the limit ends the run.
+            let mut servos = |v: &mut Vehicle| {
+                feed_servo_line(&pty, &mut buf, v);
+                v.servo_moves_taken()
+            };
+            if !link.wait_answer(
+                t,
+                ms,
+                a.lockstep_timeout,
+                &mut v,
+                &mut ls,
+                &mut servos,
+                &stop,
+            ) {
+                if stop() {
+                    break;
+                }
+                ls.timeouts += 1;
+                failure = Some(format!(
+                    "lockstep: no answer to the sample at t = {t:.3} s within {:.1} s: the daemon stopped answering",
+                    a.lockstep_timeout.as_secs_f64()
+                ));
+                break;
             }
             // The answer arrived after the controller ran: use it this tick.
             rotors = v.control(t, 0.0);
             anchor = (Instant::now(), t);
-        } else if !a.lockstep || !streaming {
-            // Real time, or lockstep without a stream: pace by the wall
-            // clock at --speed.
+        } else if !a.lockstep || !ls.engaged() {
+            // Real time, or lockstep before the daemon answers: pace by
+            // the wall clock at --speed.
             let due = anchor.0 + Duration::from_secs_f64((t - anchor.1) / a.speed.max(1e-3));
             let now = Instant::now();
             if due > now {
@@ -332,20 +357,69 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         k += 1;
     }
     if let Some(mut w) = truth {
+        // The run's last state too (a stop rarely falls on a row).
+        if k > 0 && (k - 1) % truth_every != 0 {
+            writeln!(w, "{}", v.truth_row((k - 1) as f64 * dt))?;
+        }
         w.flush()?;
     }
-    let summary = summarise(a, k as f64 * dt, started, k, &ls, &link, &v);
+    let mut summary = summarise(a, k as f64 * dt, started, k, &ls, &link, &v);
+    summary.failure = failure.clone();
     if let Some(d) = &a.out {
         std::fs::write(
             d.join("summary.json"),
             serde_json::to_string_pretty(&summary)? + "\n",
         )?;
     }
-    Ok(summary)
+    match failure {
+        Some(f) => anyhow::bail!(f),
+        None => Ok(summary),
+    }
 }
 
-/// How long lockstep waits for a setpoint before it calls the stream stopped.
-const LOCKSTEP_WAIT: Duration = Duration::from_millis(50);
+/// Lockstep starts at t = 0 with the daemon: until it answers a sample,
+/// the plant stays at rest at t = 0 while the links are served (the
+/// heartbeat and the t = 0 sample repeated on the wall clock, requests
+/// answered, the SSC-32 answering), so that nothing the daemon does while
+/// it connects depends on how long that takes.
+fn hold_at_start(
+    link: &mut Link,
+    v: &mut Vehicle,
+    ls: &mut Lockstep,
+    pty: &Pty,
+    buf: &mut [u8],
+    stop: &dyn Fn() -> bool,
+) {
+    let mut sent: Option<Instant> = None;
+    while !ls.engaged() && !stop() {
+        link.drain(0.0, 0, v, ls);
+        feed_servo_line(pty, buf, v);
+        if sent.is_none_or(|s| s.elapsed() >= HOLD_REPEAT) {
+            sent = Some(Instant::now());
+            link.broadcast(&v.fcu.heartbeat());
+            if v.fcu.interval(105).is_some() {
+                link.broadcast(&v.imu_sample(0.0));
+                ls.sample(0, Instant::now());
+            }
+            link.send_tick();
+        }
+        link.readable(Duration::from_millis(2));
+    }
+}
+
+/// What the SSC-32 line holds, into the board; its answers back.
+fn feed_servo_line(pty: &Pty, buf: &mut [u8], v: &mut Vehicle) {
+    let n = pty.read_available(buf);
+    if n > 0 {
+        let reply = v.servo_line(&buf[..n]);
+        if !reply.is_empty() {
+            pty.write_all(&reply);
+        }
+    }
+}
+
+/// How often the held start repeats its heartbeat and sample.
+const HOLD_REPEAT: Duration = Duration::from_millis(20);
 
 fn truth_log(out: Option<&Path>) -> Result<Option<std::io::BufWriter<std::fs::File>>> {
     let Some(d) = out else { return Ok(None) };
@@ -371,7 +445,7 @@ fn summarise(
         wall_seconds: started.elapsed().as_secs_f64(),
         ticks,
         lockstep: a.lockstep,
-        setpoints: ls.setpoints,
+        answers: ls.answers,
         latency_samples: lat.len(),
         latency_median_ms: percentile(&mut lat, 0.5),
         latency_p99_ms: percentile(&mut lat, 0.99),
@@ -381,5 +455,6 @@ fn summarise(
         ssc32_malformed: v.board.malformed(),
         link_faults: link.fault_counts(),
         journal: v.fcu.journal.clone(),
+        failure: None,
     }
 }

@@ -263,6 +263,21 @@ impl Vehicle {
         (out, imu)
     }
 
+    /// Group moves the SSC-32 has taken (all of them, for lockstep's
+    /// count, with the line cut).
+    pub fn servo_moves_taken(&self) -> u64 {
+        if self.servo_line_dead {
+            u64::MAX
+        } else {
+            self.board.moves
+        }
+    }
+
+    /// The HIGHRES_IMU sample of the last sensing, stamped `t`.
+    pub fn imu_sample(&self, t: f64) -> MavMessage {
+        self.sensed.highres_imu(t)
+    }
+
     /// The plant over one tick under the rotor commands and the servos.
     pub fn step_plant(&mut self, dt: f64, rotors: [f64; 4]) {
         let u = [
