@@ -93,6 +93,8 @@ struct Stepped {
     /// When the newest HIGHRES_IMU arrived (the daemon's clock).
     sample_arrived: Option<f64>,
     fcu_system: Option<u8>,
+    /// The core ran this tick (lockstep holds it until the servos answer).
+    ran: bool,
 }
 
 /// Stream requests to a silent FCU are repeated this often, s.
@@ -282,7 +284,7 @@ impl ControlTask {
                 let view = shared.view.lock().unwrap();
                 let mut s = self.step(&view, shared.now(), lockstep, &mut cmds, &mut targets);
                 let done = leaving.step(&self.core, &view, s.fcu_system, shared.now(), &mut s.out);
-                if lockstep {
+                if lockstep && s.ran {
                     self.answer_sample(&view, &mut s.out);
                 }
                 (s, done)
@@ -335,22 +337,29 @@ impl ControlTask {
         self.core
             .set_gcs_heard(*self.shared.gcs_heard.lock().unwrap());
         self.parameters();
-        let t = if lockstep { view.sample_time } else { now };
-        let tick = self.clock.next(t, 1.0 / self.core.tick_rate(), now);
         let mut out = Outbox::default();
         self.request_streams(view, &status, now, &mut out);
-        if lockstep && self.answered.is_none() && !alive {
+        if lockstep && self.answered.is_none() && !(alive && view.seen.contains_key(&105)) {
             // Lockstep holds the SITL at t = 0 until the first answer: the
-            // core starts once the servo controller answers (judged on the
-            // wall clock), so that every run starts from the same state.
+            // core starts on the first sample once the servo controller
+            // answers (judged on the wall clock), so that every run starts
+            // from the same state.
             return Stepped {
                 out,
-                tick,
+                tick: Tick {
+                    t: 0.0,
+                    dt: 0.0,
+                    fresh: false,
+                    now,
+                },
                 status,
                 sample_arrived: None,
                 fcu_system: view.system_id,
+                ran: false,
             };
         }
+        let t = if lockstep { view.sample_time } else { now };
+        let tick = self.clock.next(t, 1.0 / self.core.tick_rate(), now);
         while let Ok(req) = cmds.try_recv() {
             let n = self.now(&tick, &status, view);
             self.desk.handle(req, &mut self.core, &n, now, &mut out);
@@ -373,6 +382,7 @@ impl ControlTask {
             status,
             sample_arrived: view.seen.get(&105).map(|s| s.last),
             fcu_system: view.system_id,
+            ran: true,
         }
     }
 
@@ -436,9 +446,6 @@ impl ControlTask {
     /// sent none, so that the SITL's plant waits for every tick.
     fn answer_sample(&mut self, v: &FcuView, out: &mut Outbox) {
         if !v.seen.contains_key(&105) || self.answered == Some(v.sample_ms) {
-            return;
-        }
-        if self.answered.is_none() && !self.links.servo_alive.load(Ordering::Relaxed) {
             return;
         }
         self.answered = Some(v.sample_ms);
@@ -570,8 +577,8 @@ impl ControlTask {
         queued
     }
 
-    /// Lockstep: the LOCKSTEP marker with the moves written so far, just
-    /// before the tick's answer (or as the answer, when that is a marker).
+    /// Lockstep: the moves written so far, in a SERVOMOVES count just
+    /// before the tick's setpoint (or in the LOCKSTEP marker that answers).
     fn count_moves(&mut self, out: &mut Outbox) {
         let written = self.links.servo_written.load(Ordering::Acquire);
         let Some(last) = out.to_fcu.last_mut() else {
@@ -592,7 +599,7 @@ impl ControlTask {
             }
         };
         let at = out.to_fcu.len() - 1;
-        out.to_fcu.insert(at, to_fcu::lockstep_answer(ms, written));
+        out.to_fcu.insert(at, to_fcu::servo_moves(ms, written));
     }
 
     /// From the sample's arrival to its setpoint queued for the FCU, s.

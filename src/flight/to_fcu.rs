@@ -144,6 +144,25 @@ pub fn is_lockstep_answer(d: &NAMED_VALUE_INT_DATA) -> bool {
     d.name.to_str() == Ok(LOCKSTEP_NAME)
 }
 
+/// NAMED_VALUE_INT's name for the servo-move count before a setpoint.
+pub const SERVO_MOVES_NAME: &str = "SERVOMOVES";
+
+/// In lockstep, on a tick whose answer is a setpoint and that wrote a
+/// servo move: the moves written so far, sent just before the setpoint
+/// (which stays the answer), so that the SITL waits for them too.
+pub fn servo_moves(sample_ms: u32, servo_moves: u64) -> MavMessage {
+    MavMessage::NAMED_VALUE_INT(NAMED_VALUE_INT_DATA {
+        time_boot_ms: sample_ms,
+        value: servo_moves as i32,
+        name: SERVO_MOVES_NAME.into(),
+    })
+}
+
+/// Whether a NAMED_VALUE_INT is a [`servo_moves`] count.
+pub fn is_servo_moves(d: &NAMED_VALUE_INT_DATA) -> bool {
+    d.name.to_str() == Ok(SERVO_MOVES_NAME)
+}
+
 /// Zero body rates and zero thrust: streamed before the switch.
 pub fn idle(target: u8, sample_ms: u32) -> MavMessage {
     setpoint(

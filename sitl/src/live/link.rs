@@ -9,6 +9,7 @@
 use super::link_faults::{FaultCounts, FaultyPipe, LinkFaults};
 use super::lockstep::Lockstep;
 use super::vehicle::Vehicle;
+use aeromanip::flight::to_fcu;
 use aeromanip::mav::{encode, Decoder, MavHeader, MavMessage, AUTOPILOT_COMPONENT};
 use anyhow::Result;
 use std::net::{SocketAddr, UdpSocket};
@@ -151,14 +152,14 @@ impl Link {
 
     /// One datagram into the vehicle; the replies go back to its sender.
     /// Returns the time_boot_ms of the last setpoint in it.
-    /// With the highest LOCKSTEP move count in it.
+    /// Also the highest servo-move count in it.
     fn deliver(
         &mut self,
         bytes: &[u8],
         from: SocketAddr,
         t: f64,
         v: &mut Vehicle,
-    ) -> Option<(u32, u64)> {
+    ) -> (Option<u32>, u64) {
         if !self.peers.contains(&from) {
             self.peers.push(from);
         }
@@ -167,8 +168,12 @@ impl Link {
         for (h, msg) in self.decoder.decode(bytes) {
             match &msg {
                 MavMessage::SET_ATTITUDE_TARGET(d) => answered = Some(d.time_boot_ms),
-                MavMessage::NAMED_VALUE_INT(d) if lockstep_marker(d) => {
+                MavMessage::NAMED_VALUE_INT(d) if to_fcu::is_lockstep_answer(d) => {
                     answered = Some(d.time_boot_ms);
+                    moves = moves.max(d.value.max(0) as u64);
+                }
+                // Not an answer: the setpoint that follows is.
+                MavMessage::NAMED_VALUE_INT(d) if to_fcu::is_servo_moves(d) => {
                     moves = moves.max(d.value.max(0) as u64);
                 }
                 _ => {}
@@ -180,7 +185,7 @@ impl Link {
                 self.send_to(&reply, from);
             }
         }
-        answered.map(|a| (a, moves))
+        (answered, moves)
     }
 
     /// Everything that has arrived. Returns whether an answer to sample
@@ -199,8 +204,9 @@ impl Link {
             arrived = inbound.due(now);
         }
         for (b, from) in arrived {
-            if let Some((got, moves)) = self.deliver(&b, from, t, v) {
-                ls.moves_due = ls.moves_due.max(moves);
+            let (got, moves) = self.deliver(&b, from, t, v);
+            ls.moves_due = ls.moves_due.max(moves);
+            if let Some(got) = got {
                 ls.answer(got, Instant::now());
                 answered |= got >= ms;
             }
@@ -256,7 +262,3 @@ impl Link {
 
 /// Datagrams stay under a path MTU with IP and UDP headers.
 const MAX_DATAGRAM: usize = 1400;
-
-fn lockstep_marker(d: &aeromanip::mav::dialect::NAMED_VALUE_INT_DATA) -> bool {
-    aeromanip::flight::to_fcu::is_lockstep_answer(d)
-}

@@ -391,7 +391,8 @@ fn hold_at_start(
     stop: &dyn Fn() -> bool,
 ) {
     let mut sent: Option<Instant> = None;
-    while !ls.engaged() && !stop() {
+    // Engaged, and the moves written before the first answer taken.
+    while !(ls.engaged() && v.servo_moves_taken() >= ls.moves_due) && !stop() {
         link.drain(0.0, 0, v, ls);
         feed_servo_line(pty, buf, v);
         if sent.is_none_or(|s| s.elapsed() >= HOLD_REPEAT) {
