@@ -392,7 +392,9 @@ fn hold_at_start(
 ) {
     let mut sent: Option<Instant> = None;
     // Engaged, and the moves written before the first answer taken.
-    while !(ls.engaged() && v.servo_moves_taken() >= ls.moves_due) && !stop() {
+    let started =
+        |v: &Vehicle, ls: &Lockstep| ls.engaged() && v.servo_moves_taken() >= ls.moves_due;
+    while !started(v, ls) && !stop() {
         link.drain(0.0, 0, v, ls);
         feed_servo_line(pty, buf, v);
         if sent.is_none_or(|s| s.elapsed() >= HOLD_REPEAT) {
