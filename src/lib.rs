@@ -14,6 +14,7 @@ pub mod frames;
 pub mod kinematics;
 pub mod mav;
 pub mod params;
+pub mod planner;
 pub mod rotation;
 pub mod servo;
 pub mod ssc32;

@@ -270,3 +270,44 @@ fn run_refuses_out_of_range_rates_from_the_command_line_with_the_files_range() {
         assert!(err.contains(want), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn the_exact_planner_writes_its_plan_and_dry_run_finds_the_highest_speed() {
+    let dir = tempfile::tempdir().unwrap();
+    let (o, v, csv) = ik_track(
+        &[
+            "--trajectory",
+            &trajectory("helix.toml"),
+            "--speed",
+            "2",
+            "--method",
+            "bvp",
+        ],
+        dir.path(),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(v["method"], "bvp");
+    assert!(
+        v["plan"]["max_constraint_residual"].as_f64().unwrap() < 1e-8,
+        "{v}"
+    );
+    // 30 s with 1 s of rest at each end, at 1 ms.
+    let rows = std::fs::read_to_string(csv).unwrap().lines().count();
+    assert_eq!(rows, 1 + 32_001);
+    let o = bin()
+        .args([
+            "dry-run",
+            "--trajectory",
+            &trajectory("helix.toml"),
+            "--method",
+            "bvp",
+            "--speed",
+            "3",
+        ])
+        .output()
+        .unwrap();
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(o.status.success(), "{v}");
+    let highest = v["highest_feasible_speed"]["speed"].as_f64().unwrap();
+    assert!(highest > 3.0 && highest < 10.0, "{highest}");
+}

@@ -89,17 +89,22 @@ pub struct TrackArgs {
     pub dt: Option<f64>,
 }
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, ValueEnum)]
 pub enum MethodArg {
     Paper,
     Exact,
+    /// The exact planner: σ over the whole trajectory at once
+    /// (`aeromanip::planner`); dry-run also finds the highest speed.
+    Bvp,
 }
 
-impl From<MethodArg> for TrackerMethod {
-    fn from(m: MethodArg) -> Self {
-        match m {
-            MethodArg::Paper => TrackerMethod::Paper,
-            MethodArg::Exact => TrackerMethod::Exact,
+impl MethodArg {
+    /// The step-by-step tracker's method (None: the planner).
+    pub fn tracker(self) -> Option<TrackerMethod> {
+        match self {
+            MethodArg::Paper => Some(TrackerMethod::Paper),
+            MethodArg::Exact => Some(TrackerMethod::Exact),
+            MethodArg::Bvp => None,
         }
     }
 }

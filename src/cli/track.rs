@@ -27,8 +27,8 @@ pub fn ik_track(cfg: &Config, args: &TrackArgs, out: Option<&Path>) -> anyhow::R
         traj = traj.with_speed(k);
     }
     let mut params = TrackerParams::from_config(cfg);
-    if let Some(m) = args.method {
-        params.method = m.into();
+    if let Some(m) = args.method.and_then(|m| m.tracker()) {
+        params.method = m;
     }
     if let Some(dt) = args.dt {
         if !(dt.is_finite() && dt > 0.0 && dt <= 0.1) {
@@ -40,6 +40,9 @@ pub fn ik_track(cfg: &Config, args: &TrackArgs, out: Option<&Path>) -> anyhow::R
         max_tilt: cfg.limits.max_tilt,
         max_thrust: 4.0 * cfg.vehicle.max_rotor_thrust,
     };
+    if args.method == Some(super::MethodArg::Bvp) {
+        return plan_bvp(&traj, &params, cfg.limits.max_tilt, out);
+    }
 
     let mut rows: Vec<(f64, EeReference, TrackPoint)> = Vec::new();
     let record = out.is_some();
@@ -58,6 +61,75 @@ pub fn ik_track(cfg: &Config, args: &TrackArgs, out: Option<&Path>) -> anyhow::R
         return Ok(ExitCode::from(EXIT_NOT_FLYABLE));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `--method bvp`: the exact planner; without `--out` (dry-run) also the
+/// highest speed factor with a plan inside the limits.
+fn plan_bvp(
+    traj: &Trajectory,
+    params: &TrackerParams,
+    max_tilt: f64,
+    out: Option<&Path>,
+) -> anyhow::Result<ExitCode> {
+    use aeromanip::planner::{highest_speed, max_tilt as tilt_of, plan, PlanOptions};
+    let o = PlanOptions::default();
+    let start = Instant::now();
+    let result = plan(traj, params, &o);
+    let plan_s = start.elapsed().as_secs_f64();
+    let (ok, summary) = match &result {
+        Ok(p) => {
+            let tilt = tilt_of(p);
+            (
+                tilt <= max_tilt,
+                json!({
+                    "ok": tilt <= max_tilt,
+                    "samples": p.points.len(),
+                    "newton_iterations": p.iterations,
+                    "max_constraint_residual": p.max_residual,
+                    "max_tilt_deg": tilt.to_degrees(),
+                    "limit_tilt_deg": max_tilt.to_degrees(),
+                    "plan_s": plan_s,
+                    "ms_per_trajectory_second": plan_s * 1e3 / traj.duration(),
+                }),
+            )
+        }
+        Err(e) => (
+            false,
+            json!({ "ok": false, "failure": e.to_string(), "plan_s": plan_s }),
+        ),
+    };
+    if let (Some(path), Ok(p)) = (out, &result) {
+        let rows: Vec<(f64, EeReference, TrackPoint)> =
+            p.t.iter()
+                .zip(&p.points)
+                .map(|(&t, x)| (t, traj.sample(t.clamp(0.0, traj.duration())), *x))
+                .collect();
+        write_csv(path, params, &rows).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let highest = out.is_none().then(|| {
+        highest_speed(traj, params, &o, max_tilt, 20.0)
+            .map(|(s, p)| json!({ "speed": s, "max_tilt_deg": tilt_of(&p).to_degrees() }))
+    });
+    let v = json!({
+        "trajectory": traj.name,
+        "speed": traj.speed,
+        "duration_s": traj.duration(),
+        "method": "bvp",
+        "dt_s": params.dt,
+        "plan": summary,
+        "highest_feasible_speed": highest,
+        "csv": out.map(|p| p.display().to_string()),
+    });
+    let _ = writeln!(
+        std::io::stdout(),
+        "{}",
+        serde_json::to_string_pretty(&v).expect("plain JSON")
+    );
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(EXIT_NOT_FLYABLE)
+    })
 }
 
 /// Median over five passes of the bare tracker loop (no checks, no I/O), ns per step.
