@@ -762,6 +762,16 @@ impl Config {
             );
         }
         check_exposure(v, d);
+        if d.tick == TickSource::Telemetry && endpoint_reach(&d.fcu) != Reach::Loopback {
+            // Lockstep answers (NAMED_VALUE_INT at the sample rate) and
+            // a core held until the servos answer are for the SITL.
+            v.problems.push(Problem {
+                line: None,
+                key: "daemon.tick".into(),
+                value: format!("\"telemetry\" with daemon.fcu = {:?}", d.fcu),
+                why: "ticking on the FCU's samples is the lockstep SITL's mode: it needs a udpin:/udpout: FCU link on loopback".into(),
+            });
+        }
         if d.signing.key_file.is_some() && d.signing.passphrase.is_some() {
             v.problems.push(Problem {
                 line: None,
@@ -1267,6 +1277,29 @@ mod tests {
         let err = refused("theta1_deg = [10.0, 170.0]", "theta1_deg = [10.0, 179.0]");
         assert!(
             err.contains("limits.theta1_deg[1] = 179: needs a pulse of"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn ticking_on_the_fcus_samples_needs_a_loopback_fcu_link() {
+        let tick = r#"tick = "timer""#;
+        assert!(
+            with(tick, r#"tick = "telemetry""#).is_ok(),
+            "the SITL's loopback link"
+        );
+        let text = EMBEDDED_PELICAN
+            .replacen(tick, r#"tick = "telemetry""#, 1)
+            .replacen(
+                r#"fcu = "udpin:127.0.0.1:14540""#,
+                r#"fcu = "serial:/dev/ttyS1:921600""#,
+                1,
+            );
+        let err = Config::from_toml_str(&text, "test.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("daemon.tick") && err.contains("lockstep SITL"),
             "{err}"
         );
     }

@@ -14,6 +14,7 @@
 //! samples apart and solved by block elimination, O(N) per Newton step.
 //! The trajectory is padded with rest at both ends, where σ is level.
 
+use crate::dry_run::FlightLimits;
 use crate::kinematics::{
     arm_force_on_body, constraint_residuals, idx, sigma_from_thrust_direction, solve_ik,
     specific_thrust, ConstraintError, IkError, IkHint, Q8,
@@ -78,10 +79,6 @@ pub enum PlanError {
 /// The end-effector poses at every sample, and the IK at given σ.
 struct Problem<'a> {
     p: &'a TrackerParams,
-    /// The weight of σ's own rates: 1 is the problem, 0 the quasi-static
-    /// one (σ̇ = σ̈ = 0, the tracker's), the homotopy between them is how a
-    /// fast trajectory is reached.
-    lambda: f64,
     t: Vec<f64>,
     poses: Vec<(Vector3<f64>, nalgebra::Matrix3<f64>)>,
 }
@@ -110,13 +107,10 @@ impl Problem<'_> {
     /// (q̇, q̈) at an interior sample by central differences.
     fn rates(&self, prev: &Q8, q: &Q8, next: &Q8) -> (Q8, Q8) {
         let dt = self.p.dt;
-        let mut qd = (next - prev) / (2.0 * dt);
-        let mut qdd = (next - 2.0 * q + prev) / (dt * dt);
-        for i in [idx::THETA, idx::PHI] {
-            qd[i] *= self.lambda;
-            qdd[i] *= self.lambda;
-        }
-        (qd, qdd)
+        (
+            (next - prev) / (2.0 * dt),
+            (next - 2.0 * q + prev) / (dt * dt),
+        )
     }
 
     /// The specific thrust and the σ that (23)–(24) give for (q, q̇, q̈).
@@ -164,10 +158,10 @@ impl Problem<'_> {
 }
 
 /// Plan `traj` at the tracker's Δt with `p`'s model. Newton starts from
-/// the quasi-static solution; when that is too far from the answer (a
-/// fast trajectory: the full steps ask for orientations the IK cannot
-/// reach), the same path is planned slower first and sped up by steps of
-/// SPEED_STEP, each plan, rescaled, the next one's start.
+/// level; when that is too far from the answer (a fast trajectory: the
+/// full steps ask for orientations the IK cannot reach), the same path is
+/// planned at 1× first and sped up by steps of SPEED_STEP, each plan,
+/// rescaled, the next one's start.
 pub fn plan(traj: &Trajectory, p: &TrackerParams, o: &PlanOptions) -> Result<Plan, PlanError> {
     let direct = plan_from(traj, p, o, None);
     if direct.is_ok() || traj.speed <= 1.0 {
@@ -190,6 +184,19 @@ pub fn plan(traj: &Trajectory, p: &TrackerParams, o: &PlanOptions) -> Result<Pla
     Ok(done)
 }
 
+/// The largest total thrust, N, of a plan for a body of `body_mass` kg.
+pub fn max_thrust(plan: &Plan, body_mass: f64) -> f64 {
+    plan.points
+        .iter()
+        .map(|x| body_mass * x.specific_thrust.norm())
+        .fold(0.0, f64::max)
+}
+
+/// Whether a plan stays inside the tilt and thrust limits.
+pub fn within(plan: &Plan, p: &TrackerParams, limits: &FlightLimits) -> bool {
+    max_tilt(plan) <= limits.max_tilt && max_thrust(plan, p.body_mass) <= limits.max_thrust
+}
+
 /// The largest tilt, rad, of a plan.
 pub fn max_tilt(plan: &Plan) -> f64 {
     plan.points
@@ -202,8 +209,8 @@ pub fn max_tilt(plan: &Plan) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// The highest speed factor of `traj`'s path with a plan inside the joint
-/// limits and `max_tilt`: sped up from 1× by SPEED_STEP while plans come,
+/// The highest speed factor of `traj`'s path with a plan inside the joint,
+/// tilt and thrust limits: sped up from 1× by SPEED_STEP while plans come,
 /// then bisected (four halvings) between the last that came and the first
 /// that did not. None if even 1× has none. A failed plan is no proof that
 /// none exists, but past this factor Newton's iterates ask for tilts the
@@ -212,10 +219,10 @@ pub fn highest_speed(
     traj: &Trajectory,
     p: &TrackerParams,
     o: &PlanOptions,
-    max_tilt_rad: f64,
+    limits: &FlightLimits,
     up_to: f64,
 ) -> Option<(f64, Plan)> {
-    let ok = |plan: Result<Plan, PlanError>| plan.ok().filter(|x| max_tilt(x) <= max_tilt_rad);
+    let ok = |plan: Result<Plan, PlanError>| plan.ok().filter(|x| within(x, p, limits));
     let mut good = ok(plan_from(&traj.clone().with_speed(1.0), p, o, None)).map(|x| (1.0, x))?;
     let mut bad = None;
     while good.0 < up_to {
@@ -263,6 +270,9 @@ impl Guess<'_> {
     /// accelerations).
     fn sigma(&self, t: f64) -> [f64; 2] {
         let ts = &self.plan.t;
+        if ts.len() < 2 {
+            return [0.0; 2];
+        }
         let at = (t * self.ratio).clamp(ts[0], ts[ts.len() - 1]);
         let dt = ts[1] - ts[0];
         let i = (((at - ts[0]) / dt).floor() as usize).min(ts.len() - 2);
@@ -292,12 +302,7 @@ fn plan_from(
             (r.p, r.r)
         })
         .collect();
-    let prob = Problem {
-        p,
-        lambda: 1.0,
-        t,
-        poses,
-    };
+    let prob = Problem { p, t, poses };
     let mut hints = vec![IkHint::start(p.initial_theta1); n];
     let mut iterations = 0;
     // From level (or the slower plan). Not from the quasi-static solution:
@@ -351,7 +356,12 @@ fn newton(
         }
         let a = blocks.as_ref().expect("set above");
         let step = solve_tridiagonal(a, &r).ok_or_else(|| PlanError::Singular { t: prob.t[0] })?;
-        let (s, q) = damped_step(prob, sigma, hints, &step, norm(&r))?;
+        let (s, q) = match damped_step(prob, sigma, hints, &step, norm(&r)) {
+            Ok(x) => x,
+            // Rounding: no step helps any more.
+            Err(_) if worst < FLOOR => break,
+            Err(e) => return Err(e),
+        };
         *sigma = s;
         qs = q;
         for k in 1..qs.len() {
@@ -396,12 +406,13 @@ fn damped_step(
             .collect();
         let mut h = hints.to_vec();
         match solve_all(prob, &trial, &mut h).and_then(|qs| Ok((prob.residuals(&qs)?, qs))) {
-            Ok((r, qs)) if norm(&r) < before || alpha < 1e-6 => return Ok((trial, qs)),
+            Ok((r, qs)) if norm(&r) < before => return Ok((trial, qs)),
             Ok(_) => {}
             Err(e) => last_err = Some(e),
         }
         alpha *= 0.5;
     }
+    // No step along Newton's direction helps: stalled.
     Err(last_err.unwrap_or(PlanError::NoConvergence {
         iterations: 0,
         residual: before,
@@ -599,12 +610,7 @@ mod jacobian_check {
                 (r.p, r.r)
             })
             .collect();
-        let prob = Problem {
-            p: &p,
-            lambda: 1.0,
-            t,
-            poses,
-        };
+        let prob = Problem { p: &p, t, poses };
         let sigma: Vec<[f64; 2]> = (0..n)
             .map(|k| [0.05 * (k as f64 * 0.02).sin(), 0.02])
             .collect();

@@ -80,17 +80,16 @@ fn the_helix_plans_exactly_at_one_and_five_times_speed() {
 fn the_highest_speed_lies_between_five_and_ten_times_and_its_plan_is_exact() {
     let c = Config::embedded();
     let p = TrackerParams::from_config(&c);
-    let (speed, plan) = aeromanip::planner::highest_speed(
-        &helix(1.0),
-        &p,
-        &PlanOptions::default(),
-        c.limits.max_tilt,
-        20.0,
-    )
-    .expect("1x plans");
+    let limits = aeromanip::dry_run::FlightLimits {
+        max_tilt: c.limits.max_tilt,
+        max_thrust: 4.0 * c.vehicle.max_rotor_thrust,
+    };
+    let (speed, plan) =
+        aeromanip::planner::highest_speed(&helix(1.0), &p, &PlanOptions::default(), &limits, 20.0)
+            .expect("1x plans");
     let qs: Vec<Q8> = plan.points.iter().map(|x| x.q).collect();
     assert!(recomputed_residual(&p, &qs) < 1e-8);
-    assert!(aeromanip::planner::max_tilt(&plan) <= c.limits.max_tilt + 1e-12);
+    assert!(aeromanip::planner::within(&plan, &p, &limits));
     assert!(speed > 5.0 && speed < 10.0, "{speed}");
     eprintln!(
         "highest speed {speed:.2}x, tilt {:.1} deg",

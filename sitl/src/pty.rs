@@ -77,6 +77,11 @@ impl Pty {
     }
 
     /// Whatever is waiting, without blocking.
+    /// The master's fd, to wait on.
+    pub fn fd(&self) -> std::os::fd::RawFd {
+        self.master.as_raw_fd()
+    }
+
     pub fn read_available(&self, buf: &mut [u8]) -> usize {
         // SAFETY: reading into a valid buffer from an fd we own.
         let n = unsafe { libc::read(self.master.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };

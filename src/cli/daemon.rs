@@ -241,9 +241,9 @@ pub fn demo(mut cfg: Config, config_path: &Option<PathBuf>, a: &DemoArgs) -> Res
         .arg("--out")
         .arg(out.join("sitl"));
     if !a.realtime {
-        // Lockstep once the daemon answers the samples (every tick from
-        // then on, setpoints or not); until then 10x real time.
-        cmd.args(["--lockstep", "--speed", "10"]);
+        // Strict lockstep: the plant holds t = 0 until the daemon's first
+        // answer, then waits for the answer to every sample.
+        cmd.arg("--lockstep");
     }
     let log = std::fs::File::create(out.join("sitl.log"))?;
     cmd.stderr(log).stdout(std::process::Stdio::piped());
@@ -302,6 +302,8 @@ pub fn demo(mut cfg: Config, config_path: &Option<PathBuf>, a: &DemoArgs) -> Res
 /// The demo's flight (`flight::demo_flight`) starts at this flight time, s:
 /// the take-off is asked for then, and again while it is not ready.
 const DEMO_TAKEOFF_AT: f64 = 2.0;
+/// The SITL's FCU and SSC-32 answer the demo within this.
+const CONNECT_LIMIT: Duration = Duration::from_secs(30);
 
 /// The demo flight: the control task flies the script; this waits for its
 /// end, showing the progress.
@@ -313,6 +315,12 @@ async fn fly_demo(cfg: Config, opts: Options) -> Result<()> {
     let started = Instant::now();
     let result = loop {
         let s = *rx.borrow();
+        if !(s.fcu_system.is_some() && s.servo_alive) && started.elapsed() > CONNECT_LIMIT {
+            break Err(anyhow::anyhow!(
+                "demo: no FCU or no servo controller after {} s (the SITL's log says why)",
+                CONNECT_LIMIT.as_secs()
+            ));
+        }
         match s.script_ended {
             Some(true) => break Ok(()),
             Some(false) => {

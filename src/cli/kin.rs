@@ -66,7 +66,7 @@ fn stream(
     let mut out = std::io::BufWriter::with_capacity(1 << 16, stdout.lock());
     let mut bad = 0usize;
     let mut line = String::new();
-    for n in 0.. {
+    for n in 0usize.. {
         line.clear();
         if input.read_line(&mut line).context("reading stdin")? == 0 {
             break;

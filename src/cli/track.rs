@@ -41,7 +41,7 @@ pub fn ik_track(cfg: &Config, args: &TrackArgs, out: Option<&Path>) -> anyhow::R
         max_thrust: 4.0 * cfg.vehicle.max_rotor_thrust,
     };
     if args.method == Some(super::MethodArg::Bvp) {
-        return plan_bvp(&traj, &params, cfg.limits.max_tilt, out);
+        return plan_bvp(&traj, &params, &limits, out);
     }
 
     let mut rows: Vec<(f64, EeReference, TrackPoint)> = Vec::new();
@@ -68,26 +68,29 @@ pub fn ik_track(cfg: &Config, args: &TrackArgs, out: Option<&Path>) -> anyhow::R
 fn plan_bvp(
     traj: &Trajectory,
     params: &TrackerParams,
-    max_tilt: f64,
+    limits: &FlightLimits,
     out: Option<&Path>,
 ) -> anyhow::Result<ExitCode> {
-    use aeromanip::planner::{highest_speed, max_tilt as tilt_of, plan, PlanOptions};
+    use aeromanip::planner::PlanOptions;
+    use aeromanip::planner::{highest_speed, max_thrust, max_tilt as tilt_of, plan, within};
     let o = PlanOptions::default();
     let start = Instant::now();
     let result = plan(traj, params, &o);
     let plan_s = start.elapsed().as_secs_f64();
     let (ok, summary) = match &result {
         Ok(p) => {
-            let tilt = tilt_of(p);
+            let ok = within(p, params, limits);
             (
-                tilt <= max_tilt,
+                ok,
                 json!({
-                    "ok": tilt <= max_tilt,
+                    "ok": ok,
                     "samples": p.points.len(),
                     "newton_iterations": p.iterations,
                     "max_constraint_residual": p.max_residual,
-                    "max_tilt_deg": tilt.to_degrees(),
-                    "limit_tilt_deg": max_tilt.to_degrees(),
+                    "max_tilt_deg": tilt_of(p).to_degrees(),
+                    "limit_tilt_deg": limits.max_tilt.to_degrees(),
+                    "max_thrust_n": max_thrust(p, params.body_mass),
+                    "limit_thrust_n": limits.max_thrust,
                     "plan_s": plan_s,
                     "ms_per_trajectory_second": plan_s * 1e3 / traj.duration(),
                 }),
@@ -107,8 +110,13 @@ fn plan_bvp(
         write_csv(path, params, &rows).with_context(|| format!("writing {}", path.display()))?;
     }
     let highest = out.is_none().then(|| {
-        highest_speed(traj, params, &o, max_tilt, 20.0)
-            .map(|(s, p)| json!({ "speed": s, "max_tilt_deg": tilt_of(&p).to_degrees() }))
+        highest_speed(traj, params, &o, limits, 20.0).map(|(s, p)| {
+            json!({
+                "speed": s,
+                "max_tilt_deg": tilt_of(&p).to_degrees(),
+                "max_thrust_n": max_thrust(&p, params.body_mass),
+            })
+        })
     });
     let v = json!({
         "trajectory": traj.name,

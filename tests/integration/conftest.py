@@ -75,7 +75,7 @@ class Rig:
                 "--fcu-address", f"127.0.0.1:{self.fcu_port}", "--servo-link", str(self.servo),
                 "--out", str(self.tmp / "sitl")]
         if self.lockstep:
-            args += ["--lockstep", "--speed", "5"]
+            args += ["--lockstep"]
         self.sitl = Proc(args + list(extra), self.tmp / "sitl.log")
         wait_for(lambda: self.servo.exists(), 20, "the SITL's pty link")
 

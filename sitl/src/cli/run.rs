@@ -14,11 +14,11 @@ pub struct Args {
     /// each sample has arrived.
     #[arg(long)]
     lockstep: bool,
-    /// In lockstep, the run ends with an error when an answer takes longer, s.
+    /// In lockstep, the run ends with an error when an answer takes longer
+    /// (the first one: at least 60 s), s.
     #[arg(long, default_value_t = 10.0)]
     lockstep_timeout: f64,
-    /// Real-time factor when not in lockstep (and in lockstep until the
-    /// daemon answers).
+    /// Real-time factor when not in lockstep.
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
     /// Stop after this much simulated time, s.

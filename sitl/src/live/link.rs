@@ -228,6 +228,7 @@ impl Link {
         v: &mut Vehicle,
         ls: &mut Lockstep,
         servos: &mut dyn FnMut(&mut Vehicle) -> u64,
+        servo_fd: std::os::fd::RawFd,
         stop: &dyn Fn() -> bool,
     ) -> bool {
         let deadline = Instant::now() + limit;
@@ -240,23 +241,25 @@ impl Link {
             if left.is_zero() || stop() {
                 return false;
             }
-            // One poll per wake-up, the socket left non-blocking (no mode
-            // switches); a short slice so that a stop is seen.
-            self.readable(left.min(Duration::from_millis(100)));
+            // One poll per wake-up, on the socket (left non-blocking: no
+            // mode switches) and the servo line (a pty hands its bytes to
+            // the reader after the write returns, so a move may come after
+            // the answer); a short slice so that a stop is seen.
+            self.readable(servo_fd, left.min(Duration::from_millis(100)));
         }
     }
 
-    /// Waits until a datagram can be read or `limit` passes.
-    pub fn readable(&self, limit: Duration) {
+    /// Waits until a datagram (or the `also` fd) can be read or `limit` passes.
+    pub fn readable(&self, also: std::os::fd::RawFd, limit: Duration) {
         use std::os::fd::AsRawFd;
-        let mut p = libc::pollfd {
-            fd: self.sock.as_raw_fd(),
+        let mut p = [self.sock.as_raw_fd(), also].map(|fd| libc::pollfd {
+            fd,
             events: libc::POLLIN,
             revents: 0,
-        };
+        });
         let ms = limit.as_millis().clamp(1, i32::MAX as u128) as i32;
-        // SAFETY: one valid pollfd for a socket we own; EINTR is a wake-up.
-        unsafe { libc::poll(&mut p, 1, ms) };
+        // SAFETY: two valid pollfds for fds we own; EINTR is a wake-up.
+        unsafe { libc::poll(p.as_mut_ptr(), 2, ms) };
     }
 }
 

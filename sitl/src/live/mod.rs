@@ -286,10 +286,16 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
     let mut failure = None;
     if a.lockstep {
         v.sense(dt);
-        hold_at_start(&mut link, &mut v, &mut ls, &pty, &mut buf, &stop);
+        let limit = a.lockstep_timeout.max(HOLD_LIMIT);
+        if !hold_at_start(&mut link, &mut v, &mut ls, &pty, &mut buf, limit, &stop) && !stop() {
+            failure = Some(format!(
+                "lockstep: no answer to the t = 0 sample within {:.0} s: is the daemon running, ticking on the FCU's samples (tick = \"telemetry\", --tick-on-telemetry), with its servo port on this SITL's pty?",
+                limit.as_secs_f64()
+            ));
+        }
         anchor = (Instant::now(), 0.0);
     }
-    loop {
+    while failure.is_none() {
         let t = k as f64 * dt;
         if stop() || a.duration.is_some_and(|d| t > d) {
             break;
@@ -309,7 +315,7 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         if imu {
             ls.sample(ms, Instant::now());
         }
-        if a.lockstep && imu && ls.engaged() {
+        if a.lockstep && imu {
             // Once the daemon answers, the plant waits for the answer to
             // every sample (a setpoint, or its LOCKSTEP marker), however
             // long it takes; none within the limit ends the run.
@@ -324,6 +330,7 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
                 &mut v,
                 &mut ls,
                 &mut servos,
+                pty.fd(),
                 &stop,
             ) {
                 if stop() {
@@ -339,9 +346,8 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
             // The answer arrived after the controller ran: use it this tick.
             rotors = v.control(t, 0.0);
             anchor = (Instant::now(), t);
-        } else if !a.lockstep || !ls.engaged() {
-            // Real time, or lockstep before the daemon answers: pace by
-            // the wall clock at --speed.
+        } else if !a.lockstep {
+            // Real time: pace by the wall clock at --speed.
             let due = anchor.0 + Duration::from_secs_f64((t - anchor.1) / a.speed.max(1e-3));
             let now = Instant::now();
             if due > now {
@@ -388,13 +394,19 @@ fn hold_at_start(
     ls: &mut Lockstep,
     pty: &Pty,
     buf: &mut [u8],
+    limit: Duration,
     stop: &dyn Fn() -> bool,
-) {
+) -> bool {
+    let begun = Instant::now();
     let mut sent: Option<Instant> = None;
+    let mut sampled = false;
     // Engaged, and the moves written before the first answer taken.
     let started =
         |v: &Vehicle, ls: &Lockstep| ls.engaged() && v.servo_moves_taken() >= ls.moves_due;
-    while !started(v, ls) && !stop() {
+    while !started(v, ls) {
+        if stop() || begun.elapsed() > limit {
+            return false;
+        }
         link.drain(0.0, 0, v, ls);
         feed_servo_line(pty, buf, v);
         if sent.is_none_or(|s| s.elapsed() >= HOLD_REPEAT) {
@@ -402,13 +414,21 @@ fn hold_at_start(
             link.broadcast(&v.fcu.heartbeat());
             if v.fcu.interval(105).is_some() {
                 link.broadcast(&v.imu_sample(0.0));
-                ls.sample(0, Instant::now());
+                // The first only: the repeats are not new samples.
+                if !sampled {
+                    sampled = true;
+                    ls.sample(0, Instant::now());
+                }
             }
             link.send_tick();
         }
-        link.readable(Duration::from_millis(2));
+        link.readable(pty.fd(), Duration::from_millis(2));
     }
+    true
 }
+
+/// How long lockstep's held start waits for the daemon at least.
+const HOLD_LIMIT: Duration = Duration::from_secs(60);
 
 /// What the SSC-32 line holds, into the board; its answers back.
 fn feed_servo_line(pty: &Pty, buf: &mut [u8], v: &mut Vehicle) {

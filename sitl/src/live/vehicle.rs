@@ -26,6 +26,9 @@ pub struct Vehicle {
     pub board: Board,
     /// The servo line carries nothing (MAV_CMD_INJECT_FAILURE, unit 102).
     pub servo_line_dead: bool,
+    /// What a dead line carried: read only to count its moves.
+    lost_line: crate::ssc32_line::LineReader,
+    lost_moves: u64,
     servo: [ServoPhysics; 2],
     servos: Servos,
     gripping: bool,
@@ -123,6 +126,8 @@ impl Vehicle {
             fcu,
             board: Board::default(),
             servo_line_dead: false,
+            lost_line: Default::default(),
+            lost_moves: 0,
             servo,
             servos: s.clone(),
             gripping: false,
@@ -173,6 +178,11 @@ impl Vehicle {
     /// (injected) carries nothing either way: the board keeps its last pulses.
     pub fn servo_line(&mut self, bytes: &[u8]) -> Vec<u8> {
         if self.servo_line_dead {
+            // Lost, but counted: lockstep waits for every move written.
+            let moves = self.lost_line.read(bytes).into_iter();
+            self.lost_moves += moves
+                .filter(|c| matches!(c, crate::ssc32_line::Command::GroupMove { .. }))
+                .count() as u64;
             return Vec::new();
         }
         self.board.input(bytes)
@@ -266,11 +276,7 @@ impl Vehicle {
     /// Group moves the SSC-32 has taken (all of them, for lockstep's
     /// count, with the line cut).
     pub fn servo_moves_taken(&self) -> u64 {
-        if self.servo_line_dead {
-            u64::MAX
-        } else {
-            self.board.moves
-        }
+        self.board.moves + self.lost_moves
     }
 
     /// The HIGHRES_IMU sample of the last sensing, stamped `t`.
