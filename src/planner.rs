@@ -16,8 +16,7 @@
 
 use crate::dry_run::FlightLimits;
 use crate::kinematics::{
-    arm_force_on_body, constraint_residuals, idx, sigma_from_thrust_direction, solve_ik,
-    specific_thrust, ConstraintError, IkError, IkHint, Q8,
+    constraint_residuals, idx, solve_ik, ConstraintError, IkError, IkHint, Q8,
 };
 use crate::tracker::{TrackPoint, TrackerParams};
 use crate::trajectory::Trajectory;
@@ -121,16 +120,8 @@ impl Problem<'_> {
         qd: &Q8,
         qdd: &Q8,
     ) -> Result<(Vector3<f64>, [f64; 2]), PlanError> {
-        let p = self.p;
-        let f_arm = arm_force_on_body(&p.geometry, &p.arm_mass, q, qd, qdd, p.gravity);
-        let f = specific_thrust(
-            &Vector3::new(qdd[0], qdd[1], qdd[2]),
-            &f_arm,
-            p.body_mass,
-            p.gravity,
-        );
-        let s = sigma_from_thrust_direction(&f, q[idx::PSI])
-            .map_err(|e| PlanError::Constraint { t: self.t[k], e })?;
+        let (f, s) = self.p.implied_sigma(q, qd, qdd);
+        let s = s.map_err(|e| PlanError::Constraint { t: self.t[k], e })?;
         Ok((f, s))
     }
 

@@ -43,6 +43,24 @@ pub struct TrackerParams {
 }
 
 impl TrackerParams {
+    /// The specific thrust of (23)–(24) for the motion (q, q̇, q̈), and the
+    /// σb it implies.
+    pub fn implied_sigma(
+        &self,
+        q: &Q8,
+        qd: &Q8,
+        qdd: &Q8,
+    ) -> (Vector3<f64>, Result<[f64; 2], ConstraintError>) {
+        let f_arm = arm_force_on_body(&self.geometry, &self.arm_mass, q, qd, qdd, self.gravity);
+        let f = specific_thrust(
+            &Vector3::new(qdd[0], qdd[1], qdd[2]),
+            &f_arm,
+            self.body_mass,
+            self.gravity,
+        );
+        (f, sigma_from_thrust_direction(&f, q[idx::PSI]))
+    }
+
     pub fn from_config(c: &Config) -> Self {
         TrackerParams {
             method: c.ik.method,
@@ -177,15 +195,7 @@ impl Tracker {
         qd: &Q8,
         qdd: &Q8,
     ) -> (Vector3<f64>, Result<[f64; 2], ConstraintError>) {
-        let p = &self.p;
-        let f_arm = arm_force_on_body(&p.geometry, &p.arm_mass, q, qd, qdd, p.gravity);
-        let f = specific_thrust(
-            &Vector3::new(qdd[0], qdd[1], qdd[2]),
-            &f_arm,
-            p.body_mass,
-            p.gravity,
-        );
-        (f, sigma_from_thrust_direction(&f, q[idx::PSI]))
+        self.p.implied_sigma(q, qd, qdd)
     }
 
     /// Advance one step of Δt to the reference `r`.

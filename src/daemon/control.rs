@@ -14,7 +14,7 @@ use aeromanip::flight::session::FcuRequest;
 use aeromanip::flight::telemetry::{self, LoopTiming};
 use aeromanip::flight::tick_clock::TickClock;
 use aeromanip::flight::{log, profile, to_fcu, Companion, FcuView, Outbox, Tick};
-use aeromanip::mav::dialect::{MavCmd, MavResult, COMMAND_LONG_DATA};
+use aeromanip::mav::dialect::{MavCmd, MavResult};
 use aeromanip::mav::MavMessage;
 use aeromanip::mav::{AUTOPILOT_COMPONENT, COMPANION_COMPONENT};
 use aeromanip::supervisor::{State, Status};
@@ -193,22 +193,6 @@ pub struct ControlTask {
     script_replies: Vec<(MavCmd, tokio::sync::oneshot::Receiver<MavResult>)>,
     /// Whether it ended well, once it has ended.
     script_ended: Option<bool>,
-}
-
-fn command_long(command: MavCmd, p: [f32; 7], sys: u8, comp: u8) -> COMMAND_LONG_DATA {
-    COMMAND_LONG_DATA {
-        param1: p[0],
-        param2: p[1],
-        param3: p[2],
-        param4: p[3],
-        param5: p[4],
-        param6: p[5],
-        param7: p[6],
-        command,
-        target_system: sys,
-        target_component: comp,
-        confirmation: 0,
-    }
 }
 
 impl ControlTask {
@@ -410,7 +394,7 @@ impl ControlTask {
                     let (tx, rx) = tokio::sync::oneshot::channel();
                     self.script_replies.push((command, rx));
                     let req = CommandRequest {
-                        cmd: command_long(command, p, 0, COMPANION_COMPONENT),
+                        cmd: to_fcu::command_long(command, p, 0, COMPANION_COMPONENT),
                         from: (255, 0),
                         reply: Some(tx),
                         int: false,
@@ -419,12 +403,13 @@ impl ControlTask {
                 }
                 demo_flight::Action::Fcu(command, p) => {
                     let sys = n.view.system_id.unwrap_or(1);
-                    out.to_fcu.push(MavMessage::COMMAND_LONG(command_long(
-                        command,
-                        p,
-                        sys,
-                        AUTOPILOT_COMPONENT,
-                    )));
+                    out.to_fcu
+                        .push(MavMessage::COMMAND_LONG(to_fcu::command_long(
+                            command,
+                            p,
+                            sys,
+                            AUTOPILOT_COMPONENT,
+                        )));
                 }
             }
         }

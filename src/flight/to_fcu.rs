@@ -13,7 +13,12 @@ use nalgebra::Vector3;
 pub const CONTROL_STREAMS: [u32; 3] = [30, 32, 105];
 
 pub fn command(target: u8, command: MavCmd, p: [f32; 7]) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+    MavMessage::COMMAND_LONG(command_long(command, p, target, AUTOPILOT_COMPONENT))
+}
+
+/// COMMAND_LONG's fields for `command` with params `p` to (sys, comp).
+pub fn command_long(command: MavCmd, p: [f32; 7], sys: u8, comp: u8) -> COMMAND_LONG_DATA {
+    COMMAND_LONG_DATA {
         param1: p[0],
         param2: p[1],
         param3: p[2],
@@ -22,10 +27,10 @@ pub fn command(target: u8, command: MavCmd, p: [f32; 7]) -> MavMessage {
         param6: p[5],
         param7: p[6],
         command,
-        target_system: target,
-        target_component: AUTOPILOT_COMPONENT,
+        target_system: sys,
+        target_component: comp,
         confirmation: 0,
-    })
+    }
 }
 
 /// The delivered rate below which the loops are not fed well enough to fly,
