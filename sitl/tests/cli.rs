@@ -185,3 +185,113 @@ fn open_loop_refuses_bad_rows_by_line_and_field() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("does not increase"));
 }
+
+/// `sweep` with `extra` arguments into `dir`; its sweep.json as text.
+fn sweep_into(scenario: &Path, dir: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
+        "sweep",
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--runs",
+        "5",
+        "--threads",
+        "2",
+        "--out",
+        dir.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let o = run(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The progress bar is for terminals: nothing on a piped stderr.
+    assert!(
+        o.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    std::fs::read_to_string(dir.join("sweep.json")).unwrap()
+}
+
+#[test]
+fn a_sharded_sweep_merges_into_the_whole_sweep_and_bad_shards_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = short_scenario(dir.path(), 3.0, "");
+    let whole = sweep_into(&s, &dir.path().join("whole"), &[]);
+    let shards: Vec<PathBuf> = (0..3)
+        .map(|i| {
+            let d = dir.path().join(format!("shard{i}"));
+            let text = sweep_into(&s, &d, &["--shard", &format!("{i}/3")]);
+            assert!(text.contains(&format!("\"index\": {i}")), "{text}");
+            d.join("sweep.json")
+        })
+        .collect();
+    // Shard 1/3 of 5 runs holds runs 1 and 4.
+    let one: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&shards[1]).unwrap()).unwrap();
+    let ids: Vec<u64> = one["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["run"].as_u64().unwrap())
+        .collect();
+    assert_eq!(ids, [1, 4]);
+
+    let merged = dir.path().join("merged");
+    let p = |x: &PathBuf| x.to_str().unwrap().to_string();
+    let o = run(&[
+        "sweep-merge",
+        &p(&shards[2]),
+        &p(&shards[0]),
+        &p(&shards[1]),
+        "--out",
+        merged.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("merged 3 shard(s): 5 runs"), "{stdout}");
+    assert!(stdout.contains("completed 5 of 5"), "{stdout}");
+    let text = std::fs::read_to_string(merged.join("sweep.json")).unwrap();
+    assert_eq!(text, whole, "the merge differs from the unsharded sweep");
+
+    let refused = |files: &[&str], needle: &str| {
+        let mut args = vec!["sweep-merge"];
+        args.extend_from_slice(files);
+        let o = run(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains(needle), "{needle:?} not in {err}");
+    };
+    refused(&[&p(&shards[0]), &p(&shards[2])], "shard(s) 1 of 3 missing");
+    refused(
+        &[&p(&shards[0]), &p(&shards[1]), &p(&shards[1])],
+        "shard 1/3 again",
+    );
+    // A shard from a sweep with another spread.
+    let other = dir.path().join("other");
+    sweep_into(&s, &other, &["--shard", "1/3", "--spread", "0.1"]);
+    let other = other.join("sweep.json");
+    refused(
+        &[&p(&shards[0]), &p(&other), &p(&shards[2])],
+        "spread is 0.1, but",
+    );
+    // A shard with a run taken out.
+    let mut v = one.clone();
+    v["runs"].as_array_mut().unwrap().pop();
+    let cut = dir.path().join("cut.json");
+    std::fs::write(&cut, v.to_string()).unwrap();
+    refused(
+        &[&p(&shards[0]), cut.to_str().unwrap(), &p(&shards[2])],
+        "should hold runs [1, 4], holds run 1",
+    );
+    let o = run(&[
+        "sweep",
+        "--scenario",
+        s.to_str().unwrap(),
+        "--runs",
+        "5",
+        "--shard",
+        "3/3",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("I below N"), "{err}");
+}

@@ -156,6 +156,7 @@ fn the_sweep_at_20_percent_stays_bounded() {
             threads: 2,
             ..Default::default()
         },
+        &|_| {},
     );
     assert_eq!(runs.len(), 2);
     for r in &runs {

@@ -1,12 +1,14 @@
 //! Command-line front end.
 
 mod open_loop;
+mod progress;
 mod run;
 mod sampling;
 mod score;
 mod sim;
 mod ssc32;
 mod sweep;
+mod sweep_merge;
 
 use clap::{Parser, Subcommand};
 
@@ -31,6 +33,8 @@ enum Cmd {
     Sim(sim::SimArgs),
     /// The scenario flown many times against perturbed plants, in parallel.
     Sweep(sweep::Args),
+    /// Merge the sweep.json files of a sharded sweep into the whole sweep.
+    SweepMerge(sweep_merge::Args),
     /// The control rate below which each loop of a tuning goes unstable.
     Sampling(sampling::Args),
     /// Score a live flight: ground truth against the daemon's references.
@@ -58,6 +62,7 @@ pub fn main() -> i32 {
         Cmd::Run(a) => run::run(a),
         Cmd::Sim(a) => sim::run(a),
         Cmd::Sweep(a) => sweep::run(a),
+        Cmd::SweepMerge(a) => sweep_merge::run(a),
         Cmd::Sampling(a) => sampling::run(a),
         Cmd::Score(a) => score::run(a),
         Cmd::Ssc32(a) => ssc32::run(a),

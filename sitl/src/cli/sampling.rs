@@ -66,6 +66,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         [z[0], z[1], z[2], z[3], sg[0], sg[1], z[4], z[5]]
     };
     let results = Mutex::new(Vec::new());
+    let bar = super::progress::bar(8, "sampling", "loops");
     let next = std::sync::atomic::AtomicUsize::new(0);
     let threads = std::thread::available_parallelism()
         .map(|n| n.get())
@@ -80,6 +81,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
                 let g = with_loop_from(&base, &paper.control, i);
                 let (unstable_at, stable_at) =
                     threshold(&quiet, &g, a.min_rate, a.max_rate, a.tolerance, a.seconds);
+                bar.inc(1);
                 results.lock().unwrap().push((
                     i,
                     Threshold {
@@ -92,6 +94,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
             });
         }
     });
+    bar.finish_and_clear();
     let mut r = results.into_inner().unwrap();
     r.sort_by_key(|x| x.0);
     println!(

@@ -10,7 +10,6 @@ use aeromanip_sitl::sim::log::write_csv;
 use aeromanip_sitl::sim::scenario::{Orientation, Scenario};
 use aeromanip_sitl::sim::sweep::Perturbation;
 use anyhow::{anyhow, Context};
-use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -57,33 +56,6 @@ pub struct SimArgs {
     /// Directory for log.csv, metrics.json and the plots.
     #[arg(long)]
     out: PathBuf,
-}
-
-pub fn progress_bar(label: &'static str) -> impl FnMut(f64) {
-    let tty = std::io::stderr().is_terminal();
-    let mut last = -1i64;
-    move |f: f64| {
-        if !tty {
-            return;
-        }
-        let pct = (f * 100.0).floor() as i64;
-        if pct == last {
-            return;
-        }
-        last = pct;
-        let filled = (f * 40.0).round() as usize;
-        let mut e = std::io::stderr();
-        let _ = write!(
-            e,
-            "\r{label} [{}{}] {pct:>3}%",
-            "#".repeat(filled),
-            " ".repeat(40 - filled)
-        );
-        if pct >= 100 {
-            let _ = writeln!(e);
-        }
-        let _ = e.flush();
-    }
 }
 
 /// The SITL's FCU and servos; the daemon's gains file replaces the
@@ -150,7 +122,8 @@ pub fn run(a: SimArgs) -> Result<(), Failure> {
         log: true,
         ..Default::default()
     };
-    let res = run_loop(&s, &opts, progress_bar("sim")).map_err(Failure::Run)?;
+    let res = run_loop(&s, &opts, super::progress::fraction("sim", s.file.duration))
+        .map_err(Failure::Run)?;
     let csv = a.out.join("log.csv");
     let f =
         std::fs::File::create(&csv).with_context(|| format!("{}: cannot create", csv.display()))?;

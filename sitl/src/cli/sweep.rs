@@ -3,6 +3,7 @@
 use super::Failure;
 use aeromanip_sitl::sim::scenario::{Orientation, Scenario};
 use aeromanip_sitl::sim::sweep::{median_worst, sweep, SweepOptions, SweepRun};
+use aeromanip_sitl::sim::sweep_file::{fnv1a, Shard, SweepFile, SweepHeader};
 use anyhow::{anyhow, Context};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -29,6 +30,10 @@ pub struct Args {
     /// Worker threads (default: every core).
     #[arg(long)]
     threads: Option<usize>,
+    /// Run only shard I of N (the runs i with i mod N = I), for a job
+    /// array across machines; `sweep-merge` joins the shards' sweep.json.
+    #[arg(long, default_value = "0/1")]
+    shard: Shard,
     /// Write sweep.json (every run's perturbation and metrics) here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -56,29 +61,56 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let t0 = Instant::now();
     let so = SweepOptions {
         runs: a.runs,
+        shard: a.shard,
         spread: a.spread,
         no_dob: a.no_dob,
         thrust_errors: a.thrust_errors,
         threads,
     };
-    let runs = sweep(&s, &so);
+    let bar = super::progress::bar(a.shard.len(a.runs), "sweep", "runs");
+    let runs = sweep(&s, &so, &|_| bar.inc(1));
+    bar.finish_and_clear();
     let wall = t0.elapsed().as_secs_f64();
-    print!("{}", report(&runs, a.spread));
-    if a.thrust_errors {
-        println!("rotor thrust per command off by the KFj factor too");
+    let header = SweepHeader {
+        scenario: a.scenario.display().to_string(),
+        inputs_fnv1a: fnv1a(format!("{s:?}").as_bytes()),
+        runs: a.runs,
+        spread: a.spread,
+        orientation: format!("{:?}", a.orientation).to_lowercase(),
+        no_dob: a.no_dob,
+        thrust_errors: a.thrust_errors,
+        shard: a.shard,
+    };
+    let file = SweepFile {
+        sweep: header,
+        runs,
+    };
+    if a.shard.count > 1 {
+        println!("shard {} of the {} runs", a.shard, a.runs);
     }
     println!(
         "{} runs on {threads} threads in {wall:.2} s wall",
-        runs.len()
+        file.runs.len()
     );
-    if let Some(dir) = &a.out {
+    conclude(&file, a.out.as_deref())
+}
+
+/// Print the report, write sweep.json into `out`, and fail if a plant that
+/// can hover was lost.
+pub fn conclude(file: &SweepFile, out: Option<&std::path::Path>) -> Result<(), Failure> {
+    let runs = &file.runs;
+    print!("{}", report(runs, file.sweep.spread));
+    if file.sweep.thrust_errors {
+        println!("rotor thrust per command off by the KFj factor too");
+    }
+    if let Some(dir) = out {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("{}: cannot create", dir.display()))?;
-        let json = serde_json::to_string_pretty(&runs).expect("serialises");
+        let json = serde_json::to_string_pretty(file).expect("serialises");
         std::fs::write(dir.join("sweep.json"), json + "\n").context("sweep.json")?;
         println!("wrote {}", dir.join("sweep.json").display());
     }
-    let failed = unexplained_failures(&runs);
+    let failed = unexplained_failures(runs);
     if failed > 0 {
         return Err(Failure::Run(anyhow!(
             "{failed} of {} runs stopped early with a plant that can hover",

@@ -2,7 +2,7 @@
 //! actuator peaks and time spent saturated.
 
 use super::scenario::Event;
-use serde::Serialize;
+use serde::{Deserialize, Deserializer, Serialize};
 
 /// The start transient the paper reports (about 4 s) is excluded up to here.
 pub const TRANSIENT_END: f64 = 5.0;
@@ -64,13 +64,30 @@ impl Series {
     }
 }
 
-#[derive(Debug, Clone, Copy, Serialize, Default, PartialEq)]
+/// serde_json writes a NaN or an infinity (a run that diverged) as null;
+/// reading it back gives NaN, so that a sweep file round-trips.
+pub fn f64_or_null<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// [`f64_or_null`] for a pair.
+pub fn f64_pair_or_null<'de, D: Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+    let v = <[Option<f64>; 2]>::deserialize(d)?;
+    Ok(v.map(|x| x.unwrap_or(f64::NAN)))
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, Default, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct ErrorStats {
     /// Ticks in the window (0: the run ended before it).
     pub samples: usize,
+    #[serde(deserialize_with = "f64_or_null")]
     pub pos_rms_m: f64,
+    #[serde(deserialize_with = "f64_or_null")]
     pub pos_peak_m: f64,
+    #[serde(deserialize_with = "f64_or_null")]
     pub ori_rms_deg: f64,
+    #[serde(deserialize_with = "f64_or_null")]
     pub ori_peak_deg: f64,
 }
 
@@ -89,14 +106,16 @@ fn stats(s: &Series, from: f64, to: f64) -> ErrorStats {
     }
 }
 
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct Phase {
     pub from: f64,
     pub to: f64,
     pub errors: ErrorStats,
 }
 
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct Recovery {
     pub event: String,
     pub at: f64,
@@ -106,7 +125,8 @@ pub struct Recovery {
     pub ori_s: Option<f64>,
 }
 
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct Metrics {
     pub phases: Vec<Phase>,
     /// Everything after the start transient.
@@ -115,7 +135,9 @@ pub struct Metrics {
     /// recovery.
     pub steady: ErrorStats,
     pub recovery: Vec<Recovery>,
+    #[serde(deserialize_with = "f64_or_null")]
     pub max_rotor_force_n: f64,
+    #[serde(deserialize_with = "f64_pair_or_null")]
     pub max_joint_torque_nm: [f64; 2],
     pub rotor_limit_n: f64,
     pub joint_limit_nm: [f64; 2],

@@ -8,3 +8,4 @@ pub mod noise;
 pub mod sampling;
 pub mod scenario;
 pub mod sweep;
+pub mod sweep_file;

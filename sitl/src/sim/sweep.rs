@@ -7,16 +7,18 @@ use super::metrics::Metrics;
 use super::noise::Rng;
 use super::scenario::Event;
 use super::scenario::Scenario;
+use super::sweep_file::Shard;
 use crate::plant::{Plant, PlantParams};
 use aeromanip::control::ReferenceGenerator;
 use aeromanip::kinematics::Q8;
 use aeromanip::tracker::TrackerParams;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 /// Scale factors applied to one run's plant.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Perturbation {
     pub body_mass: f64,
     pub inertia: [f64; 3],
@@ -70,12 +72,14 @@ impl Perturbation {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SweepRun {
     pub run: u64,
     pub perturbation: Perturbation,
     /// The largest rotor force a level hover needs at the start pose with the
     /// scenario's worst actuator factor and heaviest payload, N.
+    #[serde(deserialize_with = "super::metrics::f64_or_null")]
     pub hover_need_n: f64,
     /// Whether that hover lies inside every actuator limit (rotors in
     /// [0, limit], joint torques within theirs). If not, no controller can
@@ -86,28 +90,30 @@ pub struct SweepRun {
     pub stopped: Option<String>,
 }
 
-/// Run `n` variations on `threads` threads; results in run order.
+/// Run the variations of `shard` among `runs` on `threads` threads.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SweepOptions {
     pub runs: u64,
+    pub shard: Shard,
     pub spread: f64,
     pub no_dob: bool,
     pub thrust_errors: bool,
     pub threads: usize,
 }
 
-pub fn sweep(s: &Scenario, so: &SweepOptions) -> Vec<SweepRun> {
-    let (n, spread) = (so.runs, so.spread);
+/// The runs in run order; `done` hears of each as it ends (from any thread).
+pub fn sweep(s: &Scenario, so: &SweepOptions, done: &(dyn Fn(&SweepRun) + Sync)) -> Vec<SweepRun> {
+    let spread = so.spread;
+    let mine: Vec<u64> = so.shard.runs(so.runs).collect();
     let nominal = PlantParams::from_config(&s.config);
     let next = AtomicUsize::new(0);
-    let out = Mutex::new(Vec::with_capacity(n as usize));
+    let out = Mutex::new(Vec::with_capacity(mine.len()));
     std::thread::scope(|scope| {
         for _ in 0..so.threads.max(1) {
             scope.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed) as u64;
-                if i >= n {
+                let Some(&i) = mine.get(next.fetch_add(1, Ordering::Relaxed)) else {
                     break;
-                }
+                };
                 let pert = Perturbation::draw(i, spread, s.file.noise.seed);
                 let o = RunOptions {
                     no_dob: so.no_dob,
@@ -127,6 +133,7 @@ pub fn sweep(s: &Scenario, so: &SweepOptions) -> Vec<SweepRun> {
                     },
                     Err(e) => panic!("run {i}: {e:#}"),
                 };
+                done(&r);
                 out.lock().unwrap().push(r);
             });
         }
