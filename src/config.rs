@@ -398,6 +398,10 @@ pub struct Limits {
     pub max_tilt: f64,
     /// Joint torque limits [joint 1, joint 2], N·m.
     pub joint_torque: [f64; 2],
+    /// How the offline mixer meets the rotor limits: "prioritised" (roll
+    /// and pitch, then thrust, then yaw) or "clip" (the paper's).
+    #[serde(default)]
+    pub desaturation: crate::control::Desaturation,
 }
 
 /// Table II.
@@ -436,6 +440,11 @@ pub struct ServoCalibration {
     /// Servo speed, rad/s (in the file: deg/s).
     #[serde(rename = "speed_deg_s")]
     pub speed: f64,
+    /// The servo's position-loop stiffness, N·m/rad: with it, the daemon
+    /// adds the static deflection under the arm's weight to the command
+    /// (docs/control.md, "Servo sag"). Absent: not compensated.
+    #[serde(default)]
+    pub stiffness_nm_per_rad: Option<f64>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -444,6 +453,9 @@ pub struct Gripper {
     pub channel: u8,
     pub open_us: f64,
     pub closed_us: f64,
+    /// What the closed gripper holds, kg (for the servos' sag).
+    #[serde(default)]
+    pub payload_kg: f64,
 }
 
 /// How the IK tracker differentiates (see docs/kinematics.md).
@@ -616,6 +628,9 @@ impl Config {
             }
             v.interval(&format!("{name}.travel_us"), servo.travel_us, 500.0, 2500.0);
             v.positive(&format!("{name}.speed_deg_s"), servo.speed);
+            if let Some(k) = servo.stiffness_nm_per_rad {
+                v.positive(&format!("{name}.stiffness_nm_per_rad"), k);
+            }
             // The joint limits must be reachable by the servo, or the IK would
             // accept targets the arm cannot take.
             if servo.us_per_rad > 0.0 && (servo.direction == 1 || servo.direction == -1) {
@@ -640,6 +655,7 @@ impl Config {
             }
         }
         v.channel("servos.gripper.channel", s.gripper.channel);
+        v.in_range("servos.gripper.payload_kg", s.gripper.payload_kg, 0.0, 2.0);
         v.in_range("servos.gripper.open_us", s.gripper.open_us, 500.0, 2500.0);
         v.in_range(
             "servos.gripper.closed_us",

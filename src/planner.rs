@@ -16,11 +16,11 @@
 
 use crate::dry_run::FlightLimits;
 use crate::kinematics::{
-    constraint_residuals, idx, solve_ik, ConstraintError, IkError, IkHint, Q8,
+    constraint_residuals, idx, sigma_jacobian, solve_ik, ConstraintError, IkError, IkHint, Q8,
 };
 use crate::tracker::{TrackPoint, TrackerParams};
 use crate::trajectory::Trajectory;
-use nalgebra::{Matrix2, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix2x3, Vector2, Vector3};
 
 /// How the planner runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -36,7 +36,8 @@ impl Default for PlanOptions {
     fn default() -> Self {
         PlanOptions {
             pad: 1.0,
-            tol: 1e-12,
+            // The rounding floor of the second differences is ~5e-11.
+            tol: 1e-10,
             max_iterations: 20,
         }
     }
@@ -44,7 +45,7 @@ impl Default for PlanOptions {
 
 /// A chord step that leaves more than this share of the residual asks
 /// for a new Jacobian.
-const CHORD_RATIO: f64 = 0.3;
+const CHORD_RATIO: f64 = 0.1;
 
 /// Below this, a Newton step that no longer halves the residual means
 /// rounding has been reached.
@@ -125,6 +126,12 @@ impl Problem<'_> {
         Ok((f, s))
     }
 
+    /// The specific thrust and implied σ at interior sample k.
+    fn implied_at(&self, k: usize, qs: &[Q8]) -> Result<(Vector3<f64>, [f64; 2]), PlanError> {
+        let (qd, qdd) = self.rates(&qs[k - 1], &qs[k], &qs[k + 1]);
+        self.implied(k, &qs[k], &qd, &qdd)
+    }
+
     /// Residuals at every sample for the q's: σ minus the implied σ
     /// inside, σ itself (level at rest) at the two ends.
     fn residuals(&self, qs: &[Q8]) -> Result<Vec<Vector2<f64>>, PlanError> {
@@ -139,8 +146,7 @@ impl Problem<'_> {
     }
 
     fn residual_at(&self, k: usize, qs: &[Q8]) -> Result<Vector2<f64>, PlanError> {
-        let (qd, qdd) = self.rates(&qs[k - 1], &qs[k], &qs[k + 1]);
-        let (_, s) = self.implied(k, &qs[k], &qd, &qdd)?;
+        let (_, s) = self.implied_at(k, qs)?;
         Ok(Vector2::new(
             qs[k][idx::THETA] - s[0],
             qs[k][idx::PHI] - s[1],
@@ -149,10 +155,11 @@ impl Problem<'_> {
 }
 
 /// Plan `traj` at the tracker's Δt with `p`'s model. Newton starts from
-/// level; when that is too far from the answer (a fast trajectory: the
-/// full steps ask for orientations the IK cannot reach), the same path is
-/// planned at 1× first and sped up by steps of SPEED_STEP, each plan,
-/// rescaled, the next one's start.
+/// level (the helix converges so up to its tilt limit, 11×, in at most 6
+/// steps); should that be too far from the answer (a full step asking for
+/// an orientation the IK cannot reach), the same path is planned at 1×
+/// first and sped up by steps of SPEED_STEP, each plan, rescaled, the next
+/// one's start.
 pub fn plan(traj: &Trajectory, p: &TrackerParams, o: &PlanOptions) -> Result<Plan, PlanError> {
     let direct = plan_from(traj, p, o, None);
     if direct.is_ok() || traj.speed <= 1.0 {
@@ -204,8 +211,7 @@ pub fn max_tilt(plan: &Plan) -> f64 {
 /// tilt and thrust limits: sped up from 1× by SPEED_STEP while plans come,
 /// then bisected (four halvings) between the last that came and the first
 /// that did not. None if even 1× has none. A failed plan is no proof that
-/// none exists, but past this factor Newton's iterates ask for tilts the
-/// end-effector's orientation cannot have, or a downward thrust.
+/// none exists; on the helix the search ends at the tilt limit.
 pub fn highest_speed(
     traj: &Trajectory,
     p: &TrackerParams,
@@ -296,9 +302,9 @@ fn plan_from(
     let prob = Problem { p, t, poses };
     let mut hints = vec![IkHint::start(p.initial_theta1); n];
     let mut iterations = 0;
-    // From level (or the slower plan). Not from the quasi-static solution:
-    // without σ's own rates the arm's counter-rotation (θ1 = β − φ) makes
-    // that problem indefinite, which is why Fig. 4's scheme diverges.
+    // From level (or the slower plan): with the Jacobian's σ(f, ψ) taken
+    // analytically, Newton converges from there at every speed the tilt
+    // limit allows, so no better start is needed.
     let mut sigma = match &guess {
         Some(g) => prob.t.iter().map(|&t| g.sigma(t)).collect(),
         None => vec![[0.0; 2]; n],
@@ -317,13 +323,13 @@ fn newton(
     iterations: &mut usize,
 ) -> Result<(), PlanError> {
     let mut qs = solve_all(prob, sigma, hints)?;
+    let mut r = prob.residuals(&qs)?;
     let mut last = f64::INFINITY;
     let mut own = 0;
     // The Jacobian is kept while it still divides the residual by three
     // or more per step (a chord step costs one IK pass; a new Jacobian, 7).
     let mut blocks: Option<Vec<[Matrix2<f64>; 3]>> = None;
     loop {
-        let r = prob.residuals(&qs)?;
         let worst = r.iter().map(|v| v.amax()).fold(0.0, f64::max);
         // Done, or at the rounding floor of the second differences
         // (~1e-16/Δt² in q̈): no longer halving.
@@ -343,11 +349,11 @@ fn newton(
         own += 1;
         *iterations += 1;
         if blocks.is_none() {
-            blocks = Some(jacobian(prob, sigma, hints, &qs, &r)?);
+            blocks = Some(jacobian(prob, sigma, hints, &qs)?);
         }
         let a = blocks.as_ref().expect("set above");
         let step = solve_tridiagonal(a, &r).ok_or_else(|| PlanError::Singular { t: prob.t[0] })?;
-        let (s, q) = match damped_step(prob, sigma, hints, &step, norm(&r)) {
+        let (s, q, new_r) = match damped_step(prob, sigma, hints, &step, norm(&r)) {
             Ok(x) => x,
             // Rounding: no step helps any more.
             Err(_) if worst < FLOOR => break,
@@ -355,6 +361,7 @@ fn newton(
         };
         *sigma = s;
         qs = q;
+        r = new_r;
         for k in 1..qs.len() {
             hints[k] = IkHint::continuing(&zeta_of(&qs[k - 1]));
         }
@@ -386,7 +393,7 @@ fn damped_step(
     hints: &[IkHint],
     step: &[Vector2<f64>],
     before: f64,
-) -> Result<(Vec<[f64; 2]>, Vec<Q8>), PlanError> {
+) -> Result<(Vec<[f64; 2]>, Vec<Q8>, Vec<Vector2<f64>>), PlanError> {
     let mut alpha = 1.0;
     let mut last_err = None;
     for _ in 0..30 {
@@ -397,7 +404,7 @@ fn damped_step(
             .collect();
         let mut h = hints.to_vec();
         match solve_all(prob, &trial, &mut h).and_then(|qs| Ok((prob.residuals(&qs)?, qs))) {
-            Ok((r, qs)) if norm(&r) < before => return Ok((trial, qs)),
+            Ok((r, qs)) if norm(&r) < before => return Ok((trial, qs, r)),
             Ok(_) => {}
             Err(e) => last_err = Some(e),
         }
@@ -427,18 +434,27 @@ fn solve_all(
     Ok(qs)
 }
 
-/// The Jacobian's blocks (below, on, above the diagonal) per row, by
-/// finite differences: σ moved at every third sample at once, so each
-/// residual sees exactly one of its three samples move.
+/// The Jacobian's blocks (below, on, above the diagonal) per row. σ is
+/// moved at every third sample at once, so each residual sees exactly one
+/// of its three samples move. Only the smooth parts of the residual
+/// σ − σ(f, ψ) are differenced: f (affine in q̈) and ψ; σ(f, ψ) goes
+/// through its analytic derivatives. Differencing the whole residual
+/// instead, the atan2s' curvature times the h/Δt² that f moves by spoils
+/// the blocks (Newton then stalls past 7× on the helix).
 fn jacobian(
     prob: &Problem,
     sigma: &[[f64; 2]],
     hints: &[IkHint],
     qs: &[Q8],
-    r: &[Vector2<f64>],
 ) -> Result<Vec<[Matrix2<f64>; 3]>, PlanError> {
     const H: f64 = 1e-7;
     let n = qs.len();
+    let mut base = vec![(Vector3::zeros(), Matrix2x3::zeros(), Vector2::zeros()); n];
+    for k in 1..n - 1 {
+        let (f, _) = prob.implied_at(k, qs)?;
+        let (d_f, d_psi) = sigma_jacobian(&f, qs[k][idx::PSI]);
+        base[k] = (f, d_f, d_psi);
+    }
     let mut blocks = vec![[Matrix2::zeros(); 3]; n];
     blocks[0][1] = Matrix2::identity();
     blocks[n - 1][1] = Matrix2::identity();
@@ -459,7 +475,12 @@ fn jacobian(
                 } else {
                     2
                 };
-                let d = (prob.residual_at(k, &moved)? - r[k]) / H;
+                let (f0, d_f, d_psi) = &base[k];
+                let (f, _) = prob.implied_at(k, &moved)?;
+                let dq = (moved[k] - qs[k]) / H;
+                let d = Vector2::new(dq[idx::THETA], dq[idx::PHI])
+                    - d_f * ((f - f0) / H)
+                    - d_psi * dq[idx::PSI];
                 blocks[k][which].set_column(c, &d);
             }
             for j in (colour..n).step_by(3) {
@@ -602,33 +623,29 @@ mod jacobian_check {
             })
             .collect();
         let prob = Problem { p: &p, t, poses };
+        // Tilted as at 10× (the FD error grew with the tilt).
         let sigma: Vec<[f64; 2]> = (0..n)
-            .map(|k| [0.05 * (k as f64 * 0.02).sin(), 0.02])
+            .map(|k| [0.4 * (k as f64 * 0.02).sin(), 0.3])
             .collect();
         let mut hints = vec![IkHint::start(p.initial_theta1); n];
         let qs = solve_all(&prob, &sigma, &mut hints).unwrap();
         let r = prob.residuals(&qs).unwrap();
-        let blocks = jacobian(&prob, &sigma, &hints, &qs, &r).unwrap();
-        // A rough perturbation (every sample its own), small enough to be linear.
-        let d: Vec<Vector2<f64>> = (0..n)
+        let blocks = jacobian(&prob, &sigma, &hints, &qs).unwrap();
+        // A rough perturbation (every sample its own), small enough to be
+        // linear: the blocks one by one.
+        let rough: Vec<Vector2<f64>> = (0..n)
             .map(|k| Vector2::new((k * 7 % 11) as f64 - 5.0, (k * 3 % 5) as f64 - 2.0) * 1e-9)
             .collect();
-        let moved: Vec<[f64; 2]> = sigma
-            .iter()
-            .zip(&d)
-            .map(|(s, d)| [s[0] + d[0], s[1] + d[1]])
+        check_prediction(&prob, &sigma, &hints, &r, &blocks, &rough);
+        // A smooth one: the rows' sums, which are small (θ ≈ u at low
+        // frequency) against blocks of ℓ/(gΔt²), and where Newton lives.
+        let smooth: Vec<Vector2<f64>> = (0..n)
+            .map(|k| {
+                let x = k as f64;
+                Vector2::new((x * 0.05).sin(), (x * 0.03).cos()) * 1e-6
+            })
             .collect();
-        let mut h2 = hints.clone();
-        let r2 = prob
-            .residuals(&solve_all(&prob, &moved, &mut h2).unwrap())
-            .unwrap();
-        let (mut worst, mut scale) = (0.0f64, 0.0f64);
-        for k in 1..n - 1 {
-            let lin = blocks[k][0] * d[k - 1] + blocks[k][1] * d[k] + blocks[k][2] * d[k + 1];
-            worst = worst.max((lin - (r2[k] - r[k])).amax());
-            scale = scale.max((r2[k] - r[k]).amax());
-        }
-        assert!(worst < 1e-2 * scale, "{worst:.3e} of {scale:.3e}");
+        check_prediction(&prob, &sigma, &hints, &r, &blocks, &smooth);
         // And one sample's σ moves only its own and its neighbours' rows.
         let mut one = sigma.clone();
         one[150][1] += 1e-6;
@@ -640,5 +657,34 @@ mod jacobian_check {
             let changed = (a - b).amax() > 1e-9;
             assert_eq!(changed, (149..=151).contains(&k), "row {k}");
         }
+    }
+
+    /// The residuals' change for σ moved by `d` against the blocks'
+    /// prediction, within 1 % of the change.
+    fn check_prediction(
+        prob: &Problem,
+        sigma: &[[f64; 2]],
+        hints: &[IkHint],
+        r: &[Vector2<f64>],
+        blocks: &[[Matrix2<f64>; 3]],
+        d: &[Vector2<f64>],
+    ) {
+        let n = sigma.len();
+        let moved: Vec<[f64; 2]> = sigma
+            .iter()
+            .zip(d)
+            .map(|(s, d)| [s[0] + d[0], s[1] + d[1]])
+            .collect();
+        let mut h2 = hints.to_vec();
+        let r2 = prob
+            .residuals(&solve_all(prob, &moved, &mut h2).unwrap())
+            .unwrap();
+        let (mut worst, mut scale) = (0.0f64, 0.0f64);
+        for k in 1..n - 1 {
+            let lin = blocks[k][0] * d[k - 1] + blocks[k][1] * d[k] + blocks[k][2] * d[k + 1];
+            worst = worst.max((lin - (r2[k] - r[k])).amax());
+            scale = scale.max((r2[k] - r[k]).amax());
+        }
+        assert!(worst < 1e-2 * scale, "{worst:.3e} of {scale:.3e}");
     }
 }

@@ -40,9 +40,9 @@ fn recomputed_residual(p: &TrackerParams, qs: &[Q8]) -> f64 {
 }
 
 #[test]
-fn the_helix_plans_exactly_at_one_and_five_times_speed() {
+fn the_helix_plans_exactly_at_one_five_and_ten_times_speed() {
     let p = TrackerParams::from_config(&Config::embedded());
-    for speed in [1.0, 5.0] {
+    for speed in [1.0, 5.0, 10.0] {
         let traj = helix(speed);
         let plan = plan(&traj, &p, &PlanOptions::default()).unwrap();
         let qs: Vec<Q8> = plan.points.iter().map(|x| x.q).collect();
@@ -53,6 +53,9 @@ fn the_helix_plans_exactly_at_one_and_five_times_speed() {
             plan.max_residual,
             plan.iterations
         );
+        // Newton from level, quadratically: no continuation needed (with a
+        // spoilt Jacobian it stalled past 7×).
+        assert!(plan.iterations <= 8, "{speed}x: {} iterations", plan.iterations);
         // FK of every q is the reference (the IK is exact at each sample).
         for (k, &t) in plan.t.iter().enumerate().step_by(97) {
             let r = traj.sample(t.clamp(0.0, traj.duration()));
@@ -77,7 +80,7 @@ fn the_helix_plans_exactly_at_one_and_five_times_speed() {
 }
 
 #[test]
-fn the_highest_speed_lies_between_five_and_ten_times_and_its_plan_is_exact() {
+fn the_highest_speed_is_set_by_the_tilt_limit_and_its_plan_is_exact() {
     let c = Config::embedded();
     let p = TrackerParams::from_config(&c);
     let limits = aeromanip::dry_run::FlightLimits {
@@ -90,9 +93,13 @@ fn the_highest_speed_lies_between_five_and_ten_times_and_its_plan_is_exact() {
     let qs: Vec<Q8> = plan.points.iter().map(|x| x.q).collect();
     assert!(recomputed_residual(&p, &qs) < 1e-8);
     assert!(aeromanip::planner::within(&plan, &p, &limits));
-    assert!(speed > 5.0 && speed < 10.0, "{speed}");
+    let tilt = aeromanip::planner::max_tilt(&plan);
+    assert!(speed > 10.0 && speed < 13.0, "{speed}");
+    // The limit, not the solver, ends the search: the last plan's tilt is
+    // within a degree of it (four halvings of a 15 % step).
+    assert!(limits.max_tilt - tilt < 1f64.to_radians(), "tilt {tilt}");
     eprintln!(
         "highest speed {speed:.2}x, tilt {:.1} deg",
-        aeromanip::planner::max_tilt(&plan).to_degrees()
+        tilt.to_degrees()
     );
 }

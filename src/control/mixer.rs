@@ -6,8 +6,11 @@
 //! (thrust, roll, pitch, yaw torques in body axes) and the map from body
 //! torques to Euler-angle generalised forces, Wᵀ with ω_b = W·[ψ̇, θ̇, φ̇].
 //! Saturating each actuator and mapping back gives the forces actually
-//! applied, which is what the observers must see.
+//! applied, which is what the observers must see. The rotor limits are met
+//! by priority (roll and pitch, then thrust, then yaw: `desaturation.rs`)
+//! or, as the paper's mixer does, by clipping each rotor.
 
+use super::desaturation::{prioritised, Compromise, Desaturation};
 use crate::config::Config;
 use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 
@@ -22,6 +25,7 @@ pub struct MixerParams {
     pub max_rotor_thrust: f64,
     /// Joint torque limits, N·m.
     pub joint_torque: [f64; 2],
+    pub desaturation: Desaturation,
 }
 
 impl MixerParams {
@@ -32,6 +36,7 @@ impl MixerParams {
             arm_length: c.vehicle.arm_length,
             max_rotor_thrust: c.vehicle.max_rotor_thrust,
             joint_torque: c.limits.joint_torque,
+            desaturation: c.limits.desaturation,
         }
     }
 
@@ -63,8 +68,10 @@ pub fn euler_to_body_rates(theta: f64, phi: f64) -> Matrix3<f64> {
 pub struct Applied {
     /// Rotor forces and joint torques, saturated.
     pub u: [f64; 6],
-    /// Which of them hit a limit.
+    /// Which of them differ from the demand (a limit was met).
     pub saturated: [bool; 6],
+    /// What the desaturation gave up to meet the rotor limits.
+    pub compromise: Compromise,
     /// Collective thrust ΣFj, N.
     pub thrust: f64,
     /// Body torques from the rotors, N·m (body FLU).
@@ -116,13 +123,22 @@ impl Mixer {
             .lu()
             .solve(&tau_euler)
             .unwrap_or_else(Vector3::zeros);
-        let f = self.alloc_inv * Vector4::new(thrust, body_torque.x, body_torque.y, body_torque.z);
+        let demand = Vector4::new(thrust, body_torque.x, body_torque.y, body_torque.z);
+        let demand = demand.map(|v| if v.is_finite() { v } else { 0.0 });
+        let f = self.alloc_inv * demand;
+        let max = self.p.max_rotor_thrust;
+        let (rotors, compromise) = match self.p.desaturation {
+            Desaturation::Clip => (f.map(|v| v.clamp(0.0, max)), Compromise::NONE),
+            Desaturation::Prioritised => prioritised(&self.alloc_inv, demand, max),
+        };
+        let finite = [thrust, body_torque.x, body_torque.y, body_torque.z]
+            .iter()
+            .all(|v| v.is_finite());
         let mut u = [0.0; 6];
         let mut saturated = [false; 6];
         for j in 0..4 {
-            let v = if f[j].is_finite() { f[j] } else { 0.0 };
-            u[j] = v.clamp(0.0, self.p.max_rotor_thrust);
-            saturated[j] = u[j] != f[j];
+            u[j] = rotors[j];
+            saturated[j] = !finite || (u[j] - f[j]).abs() > 1e-9 * max;
         }
         for (k, t) in tau_joints.iter().enumerate() {
             let lim = self.p.joint_torque[k];
@@ -130,7 +146,10 @@ impl Mixer {
             u[4 + k] = v.clamp(-lim, lim);
             saturated[4 + k] = u[4 + k] != *t;
         }
-        self.applied(attitude, u, saturated)
+        Applied {
+            compromise,
+            ..self.applied(attitude, u, saturated)
+        }
     }
 
     /// The generalised forces that actuator inputs `u` produce at `attitude`
@@ -145,6 +164,7 @@ impl Mixer {
         Applied {
             u,
             saturated,
+            compromise: Compromise::NONE,
             thrust,
             body_torque,
             tau: [b3.x, b3.y, b3.z, te.x, te.y, te.z, u[4], u[5]],
@@ -179,8 +199,20 @@ mod tests {
         let m = mixer();
         let a = m.mix([0.0; 3], 40.0, Vector3::zeros(), [2.0, -2.0]);
         assert!(a.saturated.iter().all(|&s| s));
-        assert!(a.u[..4].iter().all(|&f| f == 6.0));
+        // Prioritised: all the thrust the rotors give, at the cost of the
+        // yaw torque their unequal drag ratios then leave.
+        assert!(a.u[..4].iter().all(|&f| (f - 6.0).abs() < 1e-9), "{a:?}");
+        assert!((a.thrust - 24.0).abs() < 1e-9, "{a:?}");
+        assert!(a.body_torque.x.abs() < 1e-12 && a.body_torque.y.abs() < 1e-12);
+        assert!((a.compromise.thrust_shift + 16.0).abs() < 1e-9);
+        assert!((a.compromise.yaw_shift - a.body_torque.z).abs() < 1e-12);
         assert_eq!([a.u[4], a.u[5]], [0.7, -0.4]);
+        let clip = Mixer::new(MixerParams {
+            desaturation: Desaturation::Clip,
+            ..m.params().clone()
+        });
+        let a = clip.mix([0.0; 3], 40.0, Vector3::zeros(), [2.0, -2.0]);
+        assert!(a.u[..4].iter().all(|&f| f == 6.0));
         assert!((a.thrust - 24.0).abs() < 1e-12);
         // A demand for negative thrust gives zero, not a negative force.
         let a = m.mix([0.0; 3], -5.0, Vector3::zeros(), [0.0; 2]);

@@ -9,10 +9,12 @@
 
 pub mod control_loop;
 pub mod controller;
+pub mod desaturation;
 pub mod dob;
 pub mod mixer;
 pub mod nominal;
 pub mod reference;
+pub mod servo_sag;
 pub mod sigma_ref;
 pub mod thrust_curve;
 pub mod thrust_limit;
@@ -24,6 +26,7 @@ pub use controller::{
     Actuation, ControlError, ControlOutput, Controller, ControllerParams, Measurement, RateMode,
     RateSetpoint,
 };
+pub use desaturation::{Compromise, Desaturation};
 pub use dob::{AccelerationDob, VelocityDob};
 pub use mixer::{Applied, Mixer, MixerParams};
 pub use nominal::NominalModel;

@@ -11,6 +11,7 @@ use super::session::{FcuMode, FcuRequest, FcuSession, Stream};
 use super::telemetry::{self, LoopTiming};
 use super::{log, to_fcu};
 use crate::config::{Config, Profile, TickSource};
+use crate::control::servo_sag::SagCompensation;
 use crate::control::{ControlLoop, ControlLoopParams, LoopError, LoopOutput, Measurement};
 use crate::mav::dialect::{MavAutopilot, MavCmd, MavResult, MavSeverity};
 use crate::mav::{status_texts, MavMessage};
@@ -93,6 +94,10 @@ pub struct Companion {
     last_flown: Option<Flown>,
     pub(super) joints_ref: [f64; 2],
     pub(super) servo: ServoDriver,
+    /// The servos' static deflection, fed forward.
+    sag: SagCompensation,
+    /// The deflection added to the last move, rad.
+    sag_now: [f64; 2],
     pub(super) gripper_closed: bool,
     pause_offset: Option<f64>,
     pending_cfg: Option<Config>,
@@ -144,6 +149,8 @@ impl Companion {
         let trajectory = trajectories[cfg.daemon.trajectory_index.min(n - 1)].clone();
         Companion {
             servo: ServoDriver::new(&cfg.servos),
+            sag: SagCompensation::from_config(&cfg),
+            sag_now: [0.0; 2],
             session: FcuSession::new(cfg.daemon.profile),
             joints_ref: [cfg.ik.initial_theta1, 20f64.to_radians()],
             cfg,
@@ -263,9 +270,13 @@ impl Companion {
         self.on_ground
     }
 
-    /// The joints as the servos were last told (the plan's start before).
+    /// The joints where the servos were last told to hold them: the
+    /// pulses sent less the sag fed forward (the plan's start before).
     pub fn joints_estimate(&self) -> [f64; 2] {
-        self.servo.commanded_angles().unwrap_or(self.joints_ref)
+        match self.servo.commanded_angles() {
+            Some(c) => [c[0] - self.sag_now[0], c[1] - self.sag_now[1]],
+            None => self.joints_ref,
+        }
     }
 
     /// The move that holds the arm where it is (on shutdown).
@@ -325,7 +336,7 @@ impl Companion {
             }
             Stream::Control => self.fly(k, &m, v.sample_ms, out),
         };
-        self.step_servos(k.t, out);
+        self.step_servos(k.t, v, out);
         if k.t - self.last_log >= 0.01 {
             self.last_log = k.t;
             let traj_t = self.follow.trajectory_time(k.t).unwrap_or(-1.0);
@@ -533,7 +544,7 @@ impl Companion {
     }
 
     /// Servos at their own rate; the start pose until there is a reference.
-    fn step_servos(&mut self, t: f64, out: &mut Outbox) {
+    fn step_servos(&mut self, t: f64, v: &FcuView, out: &mut Outbox) {
         if t - self.last_servo < 1.0 / self.cfg.daemon.servo_rate_hz {
             return;
         }
@@ -543,7 +554,15 @@ impl Companion {
             0.02
         };
         self.last_servo = t;
-        out.servo = Some(self.servo.step(dt, self.joints_ref, self.gripper_closed));
+        let q = self.measurement(v).q;
+        self.sag_now = self
+            .sag
+            .deflection(&q, self.joints_ref, self.gripper_closed);
+        let cmd = [
+            self.joints_ref[0] + self.sag_now[0],
+            self.joints_ref[1] + self.sag_now[1],
+        ];
+        out.servo = Some(self.servo.step(dt, cmd, self.gripper_closed));
     }
 
     /// One tick of the take-off's ground phase: level and a thrust ramp
@@ -855,6 +874,7 @@ impl Companion {
         if new.daemon.telemetry_hz != self.cfg.daemon.telemetry_hz {
             self.telemetry_changed = true;
         }
+        self.sag = SagCompensation::from_config(&new);
         self.cfg = new;
         self.trajectory = self.trajectories[self.cfg.daemon.trajectory_index].clone();
         true

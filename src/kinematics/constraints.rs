@@ -5,7 +5,7 @@
 //! Rz(−ψ) f = |f|·[Sθ·Cφ, −Sφ, Cθ·Cφ]. Solving that for θ and φ is exact;
 //! (23) and (24) are its two components.
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix2x3, Vector2, Vector3};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ConstraintError {
@@ -52,6 +52,25 @@ pub fn sigma_from_thrust_direction(
     Ok([theta, phi])
 }
 
+/// ∂σb/∂f and ∂σb/∂ψ of [`sigma_from_thrust_direction`], analytic (the
+/// planner's Jacobian: a finite difference through the atan2s is spoilt by
+/// their curvature, since moving σ by h moves f by h/Δt²).
+pub fn sigma_jacobian(f: &Vector3<f64>, psi: f64) -> (Matrix2x3<f64>, Vector2<f64>) {
+    let (s, c) = psi.sin_cos();
+    let fwd = f.x * c + f.y * s;
+    let side = f.x * s - f.y * c;
+    let rho2 = fwd * fwd + f.z * f.z;
+    let rho = rho2.sqrt();
+    let n2 = rho2 + side * side;
+    let d_theta = Vector3::new(f.z * c, f.z * s, -fwd) / rho2;
+    let d_phi =
+        (Vector3::new(s, -c, 0.0) * rho - Vector3::new(fwd * c, fwd * s, f.z) * (side / rho)) / n2;
+    (
+        Matrix2x3::from_rows(&[d_theta.transpose(), d_phi.transpose()]),
+        Vector2::new(-side * f.z / rho2, fwd / rho),
+    )
+}
+
 /// Residuals of (23) and (24) as printed: sin φ − (xf Sψ − yf Cψ)/|f| and
 /// tan θ − (xf Cψ + yf Sψ)/zf.
 #[inline]
@@ -68,6 +87,28 @@ mod tests {
     use super::*;
     use crate::rotation::euler_zyx_to_matrix;
     use approx::assert_relative_eq;
+
+    #[test]
+    fn the_sigma_jacobian_matches_central_differences() {
+        let h = 1e-6;
+        for (f, psi) in [
+            (Vector3::new(0.3, -0.2, 9.8), 0.4),
+            (Vector3::new(-4.0, 3.0, 7.0), -2.5),
+            (Vector3::new(0.0, 0.0, 9.8), 0.0),
+        ] {
+            let (df, dpsi) = sigma_jacobian(&f, psi);
+            let sig = |f: &Vector3<f64>, psi: f64| {
+                Vector2::from(sigma_from_thrust_direction(f, psi).unwrap())
+            };
+            for i in 0..3 {
+                let e = Vector3::ith(i, h);
+                let fd = (sig(&(f + e), psi) - sig(&(f - e), psi)) / (2.0 * h);
+                assert_relative_eq!(fd, df.column(i).into_owned(), epsilon = 1e-9);
+            }
+            let fd = (sig(&f, psi + h) - sig(&f, psi - h)) / (2.0 * h);
+            assert_relative_eq!(fd, dpsi, epsilon = 1e-9);
+        }
+    }
 
     #[test]
     fn inverts_the_thrust_direction_exactly() {

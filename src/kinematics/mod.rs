@@ -12,7 +12,8 @@ pub mod ik;
 
 pub use arm_force::{arm_force_on_body, ArmMass};
 pub use constraints::{
-    constraint_residuals, sigma_from_thrust_direction, specific_thrust, ConstraintError,
+    constraint_residuals, sigma_from_thrust_direction, sigma_jacobian, specific_thrust,
+    ConstraintError,
 };
 pub use fk::{ee_motion, fk, jacobian, Pose};
 pub use ik::{solve_ik, IkCase, IkError, IkHint, IkSolution, JointLimits};

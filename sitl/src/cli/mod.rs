@@ -43,6 +43,24 @@ enum Cmd {
     Ssc32(ssc32::Args),
 }
 
+/// The offline mixer's desaturation (`limits.desaturation` by default).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MixerArg {
+    /// Roll and pitch, then thrust, then yaw.
+    Prioritised,
+    /// Each rotor clipped on its own (the paper's mixer).
+    Clip,
+}
+
+impl From<MixerArg> for aeromanip::control::Desaturation {
+    fn from(m: MixerArg) -> Self {
+        match m {
+            MixerArg::Prioritised => aeromanip::control::Desaturation::Prioritised,
+            MixerArg::Clip => aeromanip::control::Desaturation::Clip,
+        }
+    }
+}
+
 /// Failures that are the input's fault exit with 2, the run's with 1.
 pub enum Failure {
     Input(anyhow::Error),

@@ -39,6 +39,9 @@ pub struct SimArgs {
     /// The sweep's --thrust-errors, with --sweep-run.
     #[arg(long)]
     thrust_errors: bool,
+    /// The mixer's desaturation (default: the vehicle file's).
+    #[arg(long, value_enum)]
+    mixer: Option<super::MixerArg>,
     /// Which σb the IK solves at, instead of the scenario's.
     #[arg(long, value_enum)]
     ik_sigma: Option<aeromanip_sitl::sim::scenario::IkSigma>,
@@ -120,6 +123,7 @@ pub fn run(a: SimArgs) -> Result<(), Failure> {
         plant: perturbed.map(|p| p.1),
         rate_hz: a.rate,
         log: true,
+        desaturation: a.mixer.map(Into::into),
         ..Default::default()
     };
     let res = run_loop(&s, &opts, super::progress::fraction("sim", s.file.duration))

@@ -25,6 +25,9 @@ pub struct Args {
     /// than the paper's model, where inputs are forces).
     #[arg(long)]
     thrust_errors: bool,
+    /// The mixer's desaturation (default: the vehicle file's).
+    #[arg(long, value_enum)]
+    mixer: Option<super::MixerArg>,
     #[arg(long)]
     gains: Option<PathBuf>,
     /// Worker threads (default: every core).
@@ -66,6 +69,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         no_dob: a.no_dob,
         thrust_errors: a.thrust_errors,
         threads,
+        desaturation: a.mixer.map(Into::into),
     };
     let bar = super::progress::bar(a.shard.len(a.runs), "sweep", "runs");
     let runs = sweep(&s, &so, &|_| bar.inc(1));
@@ -79,6 +83,11 @@ pub fn run(a: Args) -> Result<(), Failure> {
         orientation: format!("{:?}", a.orientation).to_lowercase(),
         no_dob: a.no_dob,
         thrust_errors: a.thrust_errors,
+        mixer: format!(
+            "{:?}",
+            so.desaturation.unwrap_or(s.config.limits.desaturation)
+        )
+        .to_lowercase(),
         shard: a.shard,
     };
     let file = SweepFile {
@@ -195,17 +204,18 @@ pub fn report(runs: &[SweepRun], spread: f64) -> String {
     let stopped: Vec<&SweepRun> = runs.iter().filter(|r| r.stopped.is_some()).collect();
     let infeasible = runs.iter().filter(|r| !r.can_hover).count();
     o.push_str(&format!(
-        "completed {} of {}; {} plant(s) need more than {limit} N on a rotor to hover with the payload\n",
+        "completed {} of {}; {} plant(s) cannot hover with the payload within their rotor ({limit} N command) and joint limits\n",
         runs.len() - stopped.len(),
         runs.len(),
         infeasible
     ));
     for r in stopped {
         o.push_str(&format!(
-            "  run {}: {} (hover needs {:.2} N on its busiest rotor{})\n",
+            "  run {}: {} (hover needs {:.2} N of {:.2} N on its busiest rotor{})\n",
             r.run,
             r.stopped.as_deref().unwrap_or(""),
             r.hover_need_n,
+            r.hover_limit_n,
             if !r.can_hover {
                 ": beyond the limit, no controller can hold it"
             } else {

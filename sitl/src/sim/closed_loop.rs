@@ -39,6 +39,8 @@ pub struct RunOptions {
     /// this emulated FCU, the joints through the servos (the live SITL's
     /// models), instead of the paper's rotor forces and joint torques.
     pub fcu: Option<FcuModel>,
+    /// The mixer's desaturation, in place of the configuration's.
+    pub desaturation: Option<aeromanip::control::Desaturation>,
 }
 
 /// The FCU and servos the daemon flies through (from the SITL's config).
@@ -138,6 +140,9 @@ fn loop_params(s: &Scenario, o: &RunOptions, rate: f64) -> ControlLoopParams {
         d.controller.sigma_form = s.file.sigma_form;
         d.controller.use_dob = !o.no_dob;
         p = d;
+    }
+    if let Some(d) = o.desaturation {
+        p.controller.mixer.desaturation = d;
     }
     p.ik_sigma = match s.file.ik_sigma {
         IkSigma::Controller => aeromanip::control::IkSigma::Controller,

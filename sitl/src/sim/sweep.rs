@@ -77,10 +77,16 @@ impl Perturbation {
 pub struct SweepRun {
     pub run: u64,
     pub perturbation: Perturbation,
-    /// The largest rotor force a level hover needs at the start pose with the
-    /// scenario's worst actuator factor and heaviest payload, N.
+    /// The force a level hover needs at the start pose, with the scenario's
+    /// worst actuator factor and heaviest payload, from the rotor nearest
+    /// its limit, N.
     #[serde(deserialize_with = "super::metrics::f64_or_null")]
     pub hover_need_n: f64,
+    /// That rotor's limit, N: the command limit times its force per
+    /// command, when that is below 1 (a rotor commanded by speed, at its
+    /// top speed, gives KFj·Ωmax²), and never above the force limit.
+    #[serde(deserialize_with = "super::metrics::f64_or_null")]
+    pub hover_limit_n: f64,
     /// Whether that hover lies inside every actuator limit (rotors in
     /// [0, limit], joint torques within theirs). If not, no controller can
     /// hold this plant still; a failure to solve counts as "can hover", so
@@ -99,6 +105,7 @@ pub struct SweepOptions {
     pub no_dob: bool,
     pub thrust_errors: bool,
     pub threads: usize,
+    pub desaturation: Option<aeromanip::control::Desaturation>,
 }
 
 /// The runs in run order; `done` hears of each as it ends (from any thread).
@@ -119,13 +126,16 @@ pub fn sweep(s: &Scenario, so: &SweepOptions, done: &(dyn Fn(&SweepRun) + Sync))
                     no_dob: so.no_dob,
                     seed: Some(pert.noise_seed),
                     plant: Some(pert.apply(&nominal, so.thrust_errors)),
+                    desaturation: so.desaturation,
                     ..Default::default()
                 };
-                let (hover_need_n, can_hover) = hover_need(s, o.plant.as_ref().expect("set above"));
+                let (hover_need_n, hover_limit_n, can_hover) =
+                    hover_need(s, o.plant.as_ref().expect("set above"));
                 let r = match run(s, &o, |_| {}) {
                     Ok(r) => SweepRun {
                         run: i,
                         hover_need_n,
+                        hover_limit_n,
                         can_hover,
                         perturbation: pert,
                         stopped: r.stopped.map(|(t, why)| format!("t = {t:.3} s: {why}")),
@@ -144,10 +154,10 @@ pub fn sweep(s: &Scenario, so: &SweepOptions, done: &(dyn Fn(&SweepRun) + Sync))
 }
 
 /// See [`SweepRun::hover_need_n`] and [`SweepRun::can_hover`].
-pub fn hover_need(s: &Scenario, p: &PlantParams) -> (f64, bool) {
+pub fn hover_need(s: &Scenario, p: &PlantParams) -> (f64, f64, bool) {
     let mut rg = ReferenceGenerator::new(TrackerParams::from_config(&s.config));
     let Ok((_, plan)) = rg.step(&s.trajectory.sample(0.0), None) else {
-        return (f64::NAN, true);
+        return (f64::NAN, f64::NAN, true);
     };
     let mut q = plan.q;
     q[4] = 0.0;
@@ -172,12 +182,15 @@ pub fn hover_need(s: &Scenario, p: &PlantParams) -> (f64, bool) {
     }
     match plant.hover_inputs() {
         Some(u) => {
-            let max = u[..4].iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-            let min = u[..4].iter().cloned().fold(f64::INFINITY, f64::min);
+            let limit = |j: usize| p.rotors.max_thrust * p.rotors.thrust_gain[j].min(1.0);
+            let busiest = (0..4)
+                .max_by(|&a, &b| (u[a] / limit(a)).total_cmp(&(u[b] / limit(b))))
+                .expect("four rotors");
+            let rotors_ok = (0..4).all(|j| (0.0..=limit(j)).contains(&u[j]));
             let joints_ok = (0..2).all(|k| u[4 + k].abs() <= p.joint_torque_limit[k]);
-            (max, max <= p.rotors.max_thrust && min >= 0.0 && joints_ok)
+            (u[busiest], limit(busiest), rotors_ok && joints_ok)
         }
-        None => (f64::NAN, true),
+        None => (f64::NAN, f64::NAN, true),
     }
 }
 

@@ -89,6 +89,8 @@ pub struct SweepHeader {
     pub orientation: String,
     pub no_dob: bool,
     pub thrust_errors: bool,
+    /// The mixer's desaturation.
+    pub mixer: String,
     pub shard: Shard,
 }
 
@@ -194,7 +196,7 @@ fn check_header(
     first_name: &str,
     h0: &SweepHeader,
 ) -> Result<(), MergeError> {
-    let fields: [(&'static str, String, String); 7] = [
+    let fields: [(&'static str, String, String); 8] = [
         ("scenario", h.scenario.clone(), h0.scenario.clone()),
         (
             "inputs_fnv1a",
@@ -204,6 +206,7 @@ fn check_header(
         ("runs", h.runs.to_string(), h0.runs.to_string()),
         ("spread", h.spread.to_string(), h0.spread.to_string()),
         ("orientation", h.orientation.clone(), h0.orientation.clone()),
+        ("mixer", h.mixer.clone(), h0.mixer.clone()),
         (
             "no_dob / thrust_errors",
             format!("{} / {}", h.no_dob, h.thrust_errors),

@@ -115,8 +115,8 @@ def mjcf(p: Vehicle, spin=SPIN_N, yaw=None, timestep=1e-4, rotor_mass=ROTOR_MASS
     ix, iy, iz = p.inertia
     it, ia = ROTOR_TRANSVERSE * p.ir, p.ir
     md2 = rotor_mass * p.d ** 2
-    # Four rotors add 2 m d^2 + 2 It about xb and yb, 4 m d^2 + 4 Ir about zb.
-    base_i = (ix - 2 * md2 - 2 * it, iy - 2 * md2 - 2 * it, iz - 4 * md2 - 4 * ia)
+    # Four rotors add 2 m d^2 + 4 It about xb and yb, 4 m d^2 + 4 Ir about zb.
+    base_i = (ix - 2 * md2 - 4 * it, iy - 2 * md2 - 4 * it, iz - 4 * md2 - 4 * ia)
     assert min(base_i) > 0
     # Rods along -y of their frames: [along, across, across] -> (x, y, z);
     # MuJoCo refuses a zero moment about the rod's axis, so it gets 1e-14
@@ -221,9 +221,11 @@ class Model:
         self.d.qpos[b + 3:b + 7] = euler_zyx_to_quat(q0[3], q0[4], q0[5])
         self.d.qpos[self.qa_th] = q0[6:8]
 
-    def set_inputs(self, u):
-        """u = [F1..F4, tau1, tau2], saturated as the vehicle's actuators are;
-        the rotors jump to their new speeds (no spin-up torque)."""
+    def set_inputs(self, u, spin_up=False):
+        """u = [F1..F4, tau1, tau2], saturated as the vehicle's actuators are.
+        The rotors jump to their new speeds: with no reaction on the body
+        (the plant's model), or, with `spin_up`, with the motors' reaction
+        impulse (every generalised momentum but the rotors' kept)."""
         p = self.p
         f = np.clip(np.asarray(u[:4], float), 0.0, p.max_thrust)
         om = np.sqrt(f / np.array(p.kf))
@@ -232,7 +234,17 @@ class Model:
         self.d.ctrl[self.a_drag] = drag
         self.d.ctrl[self.a_motor] = drag
         self.d.ctrl[self.a_tau] = np.clip(u[4:6], -np.array(p.joint_torque), np.array(p.joint_torque))
+        if not spin_up:
+            self.d.qvel[self.va_rotor] = np.array(self.spin) * om
+            return
+        mujoco.mj_forward(self.m, self.d)
+        mm = np.zeros((self.m.nv, self.m.nv))
+        mujoco.mj_fullM(self.m, self.d, mm)
+        rest = [i for i in range(self.m.nv) if i not in self.va_rotor]
+        momentum = mm[rest] @ self.d.qvel
         self.d.qvel[self.va_rotor] = np.array(self.spin) * om
+        rhs = momentum - mm[np.ix_(rest, self.va_rotor)] @ self.d.qvel[self.va_rotor]
+        self.d.qvel[rest] = np.linalg.solve(mm[np.ix_(rest, rest)], rhs)
 
     def state(self):
         """The plant's q (8) and q' (8): ZYX Euler angles and their rates."""
@@ -267,7 +279,8 @@ class Model:
         return u
 
 
-def simulate(p: Vehicle, rows, q0, t_end, spin=SPIN_N, yaw=None, timestep=1e-4, out_dt=1e-3, **kw):
+def simulate(p: Vehicle, rows, q0, t_end, spin=SPIN_N, yaw=None, timestep=1e-4, out_dt=1e-3,
+             spin_up=False, **kw):
     """Run the rows [(t, [F1..F4, tau1, tau2])], each held until the next,
     from rest at q0; sample every out_dt: (t (n), q (n, 8), q' (n, 8))."""
     model = Model(p, spin, yaw, timestep, **kw)
@@ -287,7 +300,7 @@ def simulate(p: Vehicle, rows, q0, t_end, spin=SPIN_N, yaw=None, timestep=1e-4, 
             new += 1
         if new != row:
             row = new
-            model.set_inputs(rows[row][1])
+            model.set_inputs(rows[row][1], spin_up and row > 0)
         mujoco.mj_step(model.m, model.d, nstep=per)
         q, qd = model.state()
         ts.append((k + 1) * out_dt)
