@@ -384,6 +384,9 @@ fn zeta_of(q: &Q8) -> [f64; 6] {
     ]
 }
 
+/// σ at every sample, its q's and its residuals.
+type Iterate = (Vec<[f64; 2]>, Vec<Q8>, Vec<Vector2<f64>>);
+
 /// The Newton step, halved until the residuals' norm falls and every
 /// sample has an IK and an upward thrust (far from the solution, at high
 /// speed, a full step can ask for neither).
@@ -393,7 +396,7 @@ fn damped_step(
     hints: &[IkHint],
     step: &[Vector2<f64>],
     before: f64,
-) -> Result<(Vec<[f64; 2]>, Vec<Q8>, Vec<Vector2<f64>>), PlanError> {
+) -> Result<Iterate, PlanError> {
     let mut alpha = 1.0;
     let mut last_err = None;
     for _ in 0..30 {

@@ -311,6 +311,8 @@ fn the_exact_planner_writes_its_plan_and_dry_run_finds_the_highest_speed() {
     let highest = v["highest_feasible_speed"]["speed"].as_f64().unwrap();
     // Set by the 35° tilt limit (tests/planner.rs), not by --speed.
     assert!(highest > 10.0 && highest < 13.0, "{highest}");
-    let tilt = v["highest_feasible_speed"]["max_tilt_deg"].as_f64().unwrap();
+    let tilt = v["highest_feasible_speed"]["max_tilt_deg"]
+        .as_f64()
+        .unwrap();
     assert!(tilt > 34.0 && tilt <= 35.0, "{tilt}");
 }

@@ -55,7 +55,11 @@ fn the_helix_plans_exactly_at_one_five_and_ten_times_speed() {
         );
         // Newton from level, quadratically: no continuation needed (with a
         // spoilt Jacobian it stalled past 7×).
-        assert!(plan.iterations <= 8, "{speed}x: {} iterations", plan.iterations);
+        assert!(
+            plan.iterations <= 8,
+            "{speed}x: {} iterations",
+            plan.iterations
+        );
         // FK of every q is the reference (the IK is exact at each sample).
         for (k, &t) in plan.t.iter().enumerate().step_by(97) {
             let r = traj.sample(t.clamp(0.0, traj.duration()));

@@ -170,3 +170,44 @@ fn the_sweep_at_20_percent_stays_bounded() {
     }
     assert_ne!(runs[0].metrics, runs[1].metrics);
 }
+
+/// Sweep run `i` (±20 %, thrust errors) flown with `mixer`.
+fn sweep_run(s: &Scenario, i: u64, mixer: aeromanip::control::Desaturation) -> RunResult {
+    use aeromanip_sitl::plant::PlantParams;
+    use aeromanip_sitl::sim::sweep::Perturbation;
+    let pert = Perturbation::draw(i, 0.2, s.file.noise.seed);
+    let o = RunOptions {
+        seed: Some(pert.noise_seed),
+        plant: Some(pert.apply(&PlantParams::from_config(&s.config), true)),
+        desaturation: Some(mixer),
+        ..Default::default()
+    };
+    run(s, &o, |_| {}).unwrap()
+}
+
+#[test]
+fn prioritised_desaturation_keeps_plants_that_clipping_loses_or_shakes() {
+    use aeromanip::control::Desaturation::{Clip, Prioritised};
+    let s = scenario(Orientation::Fixed);
+    // Run 23 cannot hover with the payload (rotor 2 needs more than its
+    // limit): clipping loses it; the priorities give up yaw and keep it.
+    let clip = sweep_run(&s, 23, Clip);
+    let prio = sweep_run(&s, 23, Prioritised);
+    assert!(clip.stopped.is_some(), "{:?}", clip.metrics.tracking);
+    assert!(prio.stopped.is_none(), "{:?}", prio.stopped);
+    assert!(
+        prio.metrics.tracking.pos_rms_m < 0.15,
+        "{:?}",
+        prio.metrics.tracking
+    );
+    // Run 353 can, at the edge: clipping tilts it about, the priorities
+    // hold the position (measured 8.0 cm against 1.1 cm RMS).
+    let clip = sweep_run(&s, 353, Clip);
+    let prio = sweep_run(&s, 353, Prioritised);
+    assert!(clip.stopped.is_none() && prio.stopped.is_none());
+    let (c, p) = (
+        clip.metrics.tracking.pos_rms_m,
+        prio.metrics.tracking.pos_rms_m,
+    );
+    assert!(p < 0.3 * c, "position RMS {p} against {c} clipped");
+}

@@ -117,34 +117,33 @@ pub fn sweep(s: &Scenario, so: &SweepOptions, done: &(dyn Fn(&SweepRun) + Sync))
     let out = Mutex::new(Vec::with_capacity(mine.len()));
     std::thread::scope(|scope| {
         for _ in 0..so.threads.max(1) {
-            scope.spawn(|| loop {
-                let Some(&i) = mine.get(next.fetch_add(1, Ordering::Relaxed)) else {
-                    break;
-                };
-                let pert = Perturbation::draw(i, spread, s.file.noise.seed);
-                let o = RunOptions {
-                    no_dob: so.no_dob,
-                    seed: Some(pert.noise_seed),
-                    plant: Some(pert.apply(&nominal, so.thrust_errors)),
-                    desaturation: so.desaturation,
-                    ..Default::default()
-                };
-                let (hover_need_n, hover_limit_n, can_hover) =
-                    hover_need(s, o.plant.as_ref().expect("set above"));
-                let r = match run(s, &o, |_| {}) {
-                    Ok(r) => SweepRun {
-                        run: i,
-                        hover_need_n,
-                        hover_limit_n,
-                        can_hover,
-                        perturbation: pert,
-                        stopped: r.stopped.map(|(t, why)| format!("t = {t:.3} s: {why}")),
-                        metrics: r.metrics,
-                    },
-                    Err(e) => panic!("run {i}: {e:#}"),
-                };
-                done(&r);
-                out.lock().unwrap().push(r);
+            scope.spawn(|| {
+                while let Some(&i) = mine.get(next.fetch_add(1, Ordering::Relaxed)) {
+                    let pert = Perturbation::draw(i, spread, s.file.noise.seed);
+                    let o = RunOptions {
+                        no_dob: so.no_dob,
+                        seed: Some(pert.noise_seed),
+                        plant: Some(pert.apply(&nominal, so.thrust_errors)),
+                        desaturation: so.desaturation,
+                        ..Default::default()
+                    };
+                    let (hover_need_n, hover_limit_n, can_hover) =
+                        hover_need(s, o.plant.as_ref().expect("set above"));
+                    let r = match run(s, &o, |_| {}) {
+                        Ok(r) => SweepRun {
+                            run: i,
+                            hover_need_n,
+                            hover_limit_n,
+                            can_hover,
+                            perturbation: pert,
+                            stopped: r.stopped.map(|(t, why)| format!("t = {t:.3} s: {why}")),
+                            metrics: r.metrics,
+                        },
+                        Err(e) => panic!("run {i}: {e:#}"),
+                    };
+                    done(&r);
+                    out.lock().unwrap().push(r);
+                }
             });
         }
     });

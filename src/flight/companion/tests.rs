@@ -185,3 +185,76 @@ fn an_fcu_refusing_our_request_is_reported_with_its_own_reason_once() {
         .collect();
     assert_eq!(refused, vec!["FCU refused INTERVAL: DENIED".to_string()]);
 }
+
+/// The pulses of the joints' channels in a servo move.
+fn joint_pulses(out: &Outbox, c: &Companion) -> [f64; 2] {
+    let Some(crate::ssc32::Command::Move { moves, .. }) = &out.servo else {
+        panic!("no servo move: {:?}", out.servo);
+    };
+    let s = &c.cfg.servos;
+    [s.joint1.channel, s.joint2.channel].map(|ch| {
+        f64::from(
+            moves
+                .iter()
+                .find(|m| m.channel == ch)
+                .expect("the joint's channel")
+                .pulse_us,
+        )
+    })
+}
+
+#[test]
+fn the_servos_are_told_their_sag_and_the_estimate_is_where_they_settle() {
+    let cfg = Config::embedded();
+    let sag = SagCompensation::from_config(&cfg);
+    assert!(sag.enabled(), "the embedded vehicle compensates");
+    let (j1, j2) = (cfg.servos.joint1.clone(), cfg.servos.joint2.clone());
+    let mut c = companion(cfg.clone());
+    let v = view_at(1.0, true, false, 0);
+    let out = tick(&mut c, &v, 1.0);
+    let target = c.joints_ref;
+    let q = c.measurement(&v).q;
+    let free = sag.deflection(&q, target, false);
+    let p = joint_pulses(&out, &c);
+    // Pulses are whole µs: within half a µs of the target plus the sag.
+    assert!(
+        (p[0] - j1.pulse_for(target[0] + free[0])).abs() <= 0.5,
+        "{p:?}"
+    );
+    assert!(
+        (p[1] - j2.pulse_for(target[1] + free[1])).abs() <= 0.5,
+        "{p:?}"
+    );
+    assert!(
+        (p[0] - j1.pulse_for(target[0])).abs() > 2.0,
+        "the sag moved joint 1: {p:?}"
+    );
+    let est = c.joints_estimate();
+    assert!(
+        (est[0] - target[0]).abs() < 1.0 / j1.us_per_rad,
+        "{est:?} vs {target:?}"
+    );
+    // Holding the payload, joint 1 is told more (the payload's weight).
+    c.gripper_closed = true;
+    let mut p2 = p;
+    for i in 1..=20 {
+        let out = tick(&mut c, &v, 1.0 + 0.02 * i as f64);
+        if out.servo.is_some() {
+            p2 = joint_pulses(&out, &c);
+        }
+    }
+    let held = sag.deflection(&q, target, true);
+    assert!(
+        (p2[0] - j1.pulse_for(target[0] + held[0])).abs() <= 0.5,
+        "{p2:?}"
+    );
+    assert!(held[0].abs() > free[0].abs());
+    // Without a stiffness, the pulses are the targets'.
+    let mut plain = cfg;
+    plain.servos.joint1.stiffness_nm_per_rad = None;
+    plain.servos.joint2.stiffness_nm_per_rad = None;
+    let mut c = companion(plain);
+    let out = tick(&mut c, &v, 1.0);
+    let p = joint_pulses(&out, &c);
+    assert!((p[0] - j1.pulse_for(c.joints_ref[0])).abs() <= 0.5, "{p:?}");
+}
