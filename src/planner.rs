@@ -62,6 +62,29 @@ pub struct Plan {
     pub max_residual: f64,
 }
 
+impl Plan {
+    /// The point at trajectory time `t`, linear between samples (ψ's
+    /// samples never wrap between neighbours: the IK continues its branch);
+    /// before the first and after the last, the pads' rest.
+    pub fn at(&self, t: f64) -> TrackPoint {
+        let n = self.t.len();
+        let dt = self.t[1] - self.t[0];
+        let x = ((t - self.t[0]) / dt).clamp(0.0, (n - 1) as f64);
+        let i = (x.floor() as usize).min(n - 2);
+        let w = x - i as f64;
+        let (a, b) = (&self.points[i], &self.points[i + 1]);
+        let mix = |u: &Q8, v: &Q8| u * (1.0 - w) + v * w;
+        TrackPoint {
+            q: mix(&a.q, &b.q),
+            qd: mix(&a.qd, &b.qd),
+            qdd: mix(&a.qdd, &b.qdd),
+            case: a.case,
+            residual: [0, 1].map(|c| a.residual[c] * (1.0 - w) + b.residual[c] * w),
+            specific_thrust: a.specific_thrust * (1.0 - w) + b.specific_thrust * w,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanError {
     #[error("at t = {t:.3} s: inverse kinematics: {e}")]

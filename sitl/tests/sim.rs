@@ -211,3 +211,27 @@ fn prioritised_desaturation_keeps_plants_that_clipping_loses_or_shakes() {
     );
     assert!(p < 0.3 * c, "position RMS {p} against {c} clipped");
 }
+
+#[test]
+fn the_exact_planners_references_track_the_ten_times_helix_far_closer() {
+    let s = Scenario::load(
+        &repo("config/scenarios/helix_fast.toml"),
+        Orientation::Quintic,
+        None,
+    )
+    .unwrap();
+    let tracker = fly(&s, &RunOptions::default());
+    let planned = fly(
+        &s,
+        &RunOptions {
+            planned: true,
+            ..Default::default()
+        },
+    );
+    let whole = |r: &RunResult| r.metrics.phases[0].errors;
+    let (t, p) = (whole(&tracker), whole(&planned));
+    // Measured: 8.2 cm / 9.7° against 2.0 cm / 1.5° RMS over 0–5 s.
+    assert!(p.pos_rms_m < 0.4 * t.pos_rms_m, "{p:?} against {t:?}");
+    assert!(p.ori_rms_deg < 0.3 * t.ori_rms_deg, "{p:?} against {t:?}");
+    assert!(planned.metrics.saturated_s < tracker.metrics.saturated_s);
+}

@@ -211,13 +211,25 @@ impl ControlLoop {
         ee: &EeReference,
         m: &super::Measurement,
     ) -> Result<LoopOutput, LoopError> {
+        self.step_planned(dt, ee, None, m)
+    }
+
+    /// [`step`](Self::step) with the exact planner's point for this time
+    /// (`planner::Plan::at`) as the reference's q, q̇, q̈.
+    pub fn step_planned(
+        &mut self,
+        dt: f64,
+        ee: &EeReference,
+        planned: Option<&TrackPoint>,
+        m: &super::Measurement,
+    ) -> Result<LoopOutput, LoopError> {
         check_reference(ee)?;
         let at = match self.params.ik_sigma {
             IkSigma::Controller => self.sigma_r,
             IkSigma::Plan => None,
         };
         let before = self.refgen.fallbacks;
-        let (reference, plan) = self.refgen.step(ee, at)?;
+        let (reference, plan) = self.refgen.step_planned(ee, at, planned)?;
         let ik_fallback = self.refgen.fallbacks > before;
         let control = self.controller.step(dt, m, &reference)?;
         self.sigma_r = Some(control.sigma_r);

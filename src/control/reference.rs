@@ -53,7 +53,20 @@ impl ReferenceGenerator {
         ee: &EeReference,
         sigma_r: Option<[f64; 2]>,
     ) -> Result<(Reference, TrackPoint), TrackError> {
-        let plan = self.tracker.step(ee)?;
+        self.step_planned(ee, sigma_r, None)
+    }
+
+    /// [`step`](Self::step), with the plan's point at this time in place
+    /// of the quasi-static tracker's (the exact planner's, planned before
+    /// flight). The tracker still steps, so that it can take over.
+    pub fn step_planned(
+        &mut self,
+        ee: &EeReference,
+        sigma_r: Option<[f64; 2]>,
+        planned: Option<&TrackPoint>,
+    ) -> Result<(Reference, TrackPoint), TrackError> {
+        let tracked = self.tracker.step(ee)?;
+        let plan = planned.cloned().unwrap_or(tracked);
         let pick =
             |v: &crate::kinematics::Q8| -> [f64; 6] { std::array::from_fn(|i| v[ZETA_IN_Q[i]]) };
         let mut zeta = pick(&plan.q);

@@ -42,6 +42,10 @@ pub struct SimArgs {
     /// The mixer's desaturation (default: the vehicle file's).
     #[arg(long, value_enum)]
     mixer: Option<super::MixerArg>,
+    /// References from the exact planner, planned before the run, instead
+    /// of the quasi-static tracker's.
+    #[arg(long)]
+    planned: bool,
     /// Which σb the IK solves at, instead of the scenario's.
     #[arg(long, value_enum)]
     ik_sigma: Option<aeromanip_sitl::sim::scenario::IkSigma>,
@@ -124,6 +128,7 @@ pub fn run(a: SimArgs) -> Result<(), Failure> {
         rate_hz: a.rate,
         log: true,
         desaturation: a.mixer.map(Into::into),
+        planned: a.planned,
         ..Default::default()
     };
     let res = run_loop(&s, &opts, super::progress::fraction("sim", s.file.duration))

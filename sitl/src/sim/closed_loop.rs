@@ -41,6 +41,9 @@ pub struct RunOptions {
     pub fcu: Option<FcuModel>,
     /// The mixer's desaturation, in place of the configuration's.
     pub desaturation: Option<aeromanip::control::Desaturation>,
+    /// References from the exact planner (planned before the run) in place
+    /// of the quasi-static tracker's.
+    pub planned: bool,
 }
 
 /// The FCU and servos the daemon flies through (from the SITL's config).
@@ -180,6 +183,12 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
     let params = loop_params(s, o, rate);
     let mut lp = ControlLoop::new(params.clone());
     let traj = &s.trajectory;
+    let plan = if o.planned {
+        let opts = aeromanip::planner::PlanOptions::default();
+        Some(aeromanip::planner::plan(traj, &params.tracker, &opts).context("the exact planner")?)
+    } else {
+        None
+    };
     let (_, q0) =
         ControlLoop::first_plan(&params.tracker, &traj.sample(0.0)).context("IK at t = 0")?;
     let mut plant = Plant::new(plant_params(s, o), &q0, &Q8::zeros());
@@ -214,6 +223,7 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
             next_event += 1;
         }
         let ee_ref = traj.sample(t);
+        let planned = plan.as_ref().map(|p| p.at(t));
         let (q, qd) = (plant.q(), plant.qd());
         let acc = plant.accel();
         let m = Measurement {
@@ -223,7 +233,7 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
         };
         // The daemon's fallback policy: an infeasible σb,r flies the plan's
         // ζr for that tick (counted in the result).
-        let lo = match lp.step(dt, &ee_ref, &m) {
+        let lo = match lp.step_planned(dt, &ee_ref, planned.as_ref(), &m) {
             Ok(lo) => lo,
             Err(e) => {
                 stopped = Some((t, e.to_string()));
