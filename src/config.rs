@@ -480,6 +480,22 @@ pub struct IkSettings {
     /// Joint-1 angle the first IK root is chosen near, degrees in the file.
     #[serde(rename = "initial_theta1_deg")]
     pub initial_theta1: f64,
+    /// Where the daemon's references come from along the configured
+    /// trajectories.
+    #[serde(default)]
+    pub references: References,
+}
+
+/// The source of the references along a trajectory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum References {
+    /// The tracker's, tick by tick (σ quasi-static).
+    #[default]
+    QuasiStatic,
+    /// The exact planner's, every configured trajectory planned at start
+    /// (a trajectory it cannot plan refuses the start).
+    Planned,
 }
 
 impl ServoCalibration {

@@ -66,7 +66,7 @@ impl ReferenceGenerator {
         planned: Option<&TrackPoint>,
     ) -> Result<(Reference, TrackPoint), TrackError> {
         let tracked = self.tracker.step(ee)?;
-        let plan = planned.cloned().unwrap_or(tracked);
+        let plan = planned.copied().unwrap_or(tracked);
         let pick =
             |v: &crate::kinematics::Q8| -> [f64; 6] { std::array::from_fn(|i| v[ZETA_IN_Q[i]]) };
         let mut zeta = pick(&plan.q);

@@ -212,7 +212,18 @@ impl ControlTask {
                 .with_context(|| format!("{}: cannot create", path.display()))?,
         );
         writeln!(log, "{}", log::HEADER)?;
-        let core = Companion::new(cfg, trajectories);
+        let planned = cfg.ik.references == aeromanip::config::References::Planned;
+        let mut core = Companion::new(cfg, trajectories);
+        if planned {
+            let started = std::time::Instant::now();
+            core.plan_trajectories().map_err(|(name, e)| {
+                anyhow::anyhow!("ik.references = \"planned\": trajectory {name}: {e}")
+            })?;
+            tracing::info!(
+                plan_s = started.elapsed().as_secs_f64(),
+                "every trajectory planned"
+            );
+        }
         let t = core.trajectory();
         tracing::info!(trajectory = %t.name, duration = t.duration(), log = %path.display(), "control task ready");
         Ok(ControlTask {

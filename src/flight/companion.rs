@@ -16,10 +16,12 @@ use crate::control::{ControlLoop, ControlLoopParams, LoopError, LoopOutput, Meas
 use crate::mav::dialect::{MavAutopilot, MavCmd, MavResult, MavSeverity};
 use crate::mav::{status_texts, MavMessage};
 use crate::params::{FlightPhase, ParamTable};
+use crate::planner::{Plan, PlanError, PlanOptions};
 use crate::servo::ServoDriver;
 use crate::supervisor::{Progress, State, Status, Supervisor, Transition};
 use crate::trajectory::{EeReference, Trajectory};
 use nalgebra::Vector3;
+use std::sync::Arc;
 
 /// What one call wants sent; the shell drains it.
 #[derive(Debug, Default)]
@@ -86,6 +88,10 @@ pub struct Companion {
     pub(super) cfg: Config,
     pub(super) trajectories: Vec<Trajectory>,
     pub(super) trajectory: Trajectory,
+    /// The exact planner's plan of each trajectory (`ik.references =
+    /// "planned"`), and the current one's.
+    plans: Vec<Option<Arc<Plan>>>,
+    plan: Option<Arc<Plan>>,
     pub(super) sup: Supervisor,
     session: FcuSession,
     pub(super) follow: Follow,
@@ -153,6 +159,8 @@ impl Companion {
             sag_now: [0.0; 2],
             session: FcuSession::new(cfg.daemon.profile),
             joints_ref: [cfg.ik.initial_theta1, 20f64.to_radians()],
+            plans: vec![None; n],
+            plan: None,
             cfg,
             trajectories,
             trajectory,
@@ -268,6 +276,21 @@ impl Companion {
     /// Landed and disarmed as the FCU said at the last observation.
     pub fn fcu_on_ground(&self) -> bool {
         self.on_ground
+    }
+
+    /// Plan every trajectory with the exact planner (before flight: 0.3 s
+    /// per minute of trajectory at 1 kHz); the first that cannot be
+    /// planned is the error, with its name.
+    pub fn plan_trajectories(&mut self) -> Result<(), (String, PlanError)> {
+        let p = crate::tracker::TrackerParams::from_config(&self.cfg);
+        let o = PlanOptions::default();
+        for (k, t) in self.trajectories.iter().enumerate() {
+            let plan = crate::planner::plan(t, &p, &o).map_err(|e| (t.name.clone(), e))?;
+            tracing::info!(trajectory = %t.name, residual = plan.max_residual, iterations = plan.iterations, "trajectory planned");
+            self.plans[k] = Some(Arc::new(plan));
+        }
+        self.plan = self.plans[self.cfg.daemon.trajectory_index.min(self.plans.len() - 1)].clone();
+        Ok(())
     }
 
     /// The joints where the servos were last told to hold them: the
@@ -697,7 +720,11 @@ impl Companion {
         let limits = self.thrust_limits(m.q[2]);
         let lp = self.control.as_mut()?;
         lp.set_thrust_limits(limits.0, limits.1);
-        match lp.step(k.dt, &ee, m) {
+        let planned = match (&self.plan, self.follow.trajectory_time(k.t)) {
+            (Some(p), Some(tt)) => Some(p.at(tt)),
+            _ => None,
+        };
+        match lp.step_planned(k.dt, &ee, planned.as_ref(), m) {
             Ok(o) => {
                 if o.ik_fallback && lp.fallbacks().is_power_of_two() {
                     tracing::warn!(
@@ -852,6 +879,7 @@ impl Companion {
         let i = self.cfg.daemon.trajectory_index;
         if i != index {
             self.trajectory = self.trajectories[i].clone();
+            self.plan = self.plans[i].clone();
             tracing::info!(index = i, trajectory = %self.trajectory.name, "trajectory selected");
         }
         self.pending_cfg = Some(new);
@@ -877,6 +905,7 @@ impl Companion {
         self.sag = SagCompensation::from_config(&new);
         self.cfg = new;
         self.trajectory = self.trajectories[self.cfg.daemon.trajectory_index].clone();
+        self.plan = self.plans[self.cfg.daemon.trajectory_index].clone();
         true
     }
 

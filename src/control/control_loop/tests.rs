@@ -198,3 +198,27 @@ fn a_vertical_step_of_ten_centimetres_settles_without_large_overshoot() {
     assert!((z - z0 - 0.10).abs() < 0.002, "after 6 s: {}", z - z0);
     assert!(peak < 0.10 * 1.3, "overshoot: {peak}");
 }
+
+#[test]
+fn a_planned_point_replaces_the_trackers_in_the_reference() {
+    let (mut lp, ee, m) = at_start(SetpointKind::Rates);
+    let (_, tracked) = lp
+        .clone()
+        .step(0.001, &ee, &m)
+        .map(|o| (o.reference, o.plan))
+        .unwrap();
+    let mut planned = tracked;
+    planned.qd[4] = 0.3;
+    planned.qdd[4] = -2.0;
+    planned.qdd[5] = 1.5;
+    planned.qdd[0] = 0.7;
+    let o = lp.step_planned(0.001, &ee, Some(&planned), &m).unwrap();
+    assert_eq!(o.reference.sigma_d[0], 0.3);
+    assert_eq!(o.reference.sigma_dd, [-2.0, 1.5]);
+    assert_eq!(o.reference.zeta_dd[0], 0.7);
+    assert_eq!(o.plan, planned);
+    // And without one, the tracker's.
+    let (mut lp, ee, m) = at_start(SetpointKind::Rates);
+    let o = lp.step_planned(0.001, &ee, None, &m).unwrap();
+    assert_eq!(o.plan, tracked);
+}

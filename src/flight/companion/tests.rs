@@ -258,3 +258,26 @@ fn the_servos_are_told_their_sag_and_the_estimate_is_where_they_settle() {
     let p = joint_pulses(&out, &c);
     assert!((p[0] - j1.pulse_for(c.joints_ref[0])).abs() <= 0.5, "{p:?}");
 }
+
+#[test]
+fn planned_references_plan_every_trajectory_and_an_impossible_one_is_named() {
+    let mut cfg = Config::embedded();
+    cfg.ik.references = crate::config::References::Planned;
+    let mut c = companion(cfg.clone());
+    c.plan_trajectories().unwrap();
+    assert!(c.plans.iter().all(Option::is_some));
+    let plan = c.plan.clone().expect("the current trajectory's");
+    assert!(plan.max_residual < 1e-8);
+    // The plan covers the trajectory the companion follows.
+    let tt = c.trajectory.duration() / 2.0;
+    let p = plan.at(tt);
+    let pose = crate::kinematics::fk(&cfg.arm_geometry(), &p.q);
+    assert!((pose.p - c.trajectory.sample(tt).p).norm() < 1e-6);
+    // Forty times the helix asks for more than any tilt can give.
+    let mut fast = crate::flight::testing::trajectories();
+    fast[1] = fast[0].clone().with_speed(40.0);
+    fast[1].name = "helix-40x".into();
+    let mut c = Companion::new(cfg, fast);
+    let (name, e) = c.plan_trajectories().unwrap_err();
+    assert_eq!(name, "helix-40x", "{e}");
+}
