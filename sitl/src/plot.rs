@@ -225,3 +225,76 @@ pub fn trajectory(path: &Path, rows: &[LogRow]) -> Result<()> {
     root.present().map_err(err)?;
     Ok(())
 }
+
+/// One sample of a method's plan: time, σb = [θ, φ] and |res (23)|, |res (24)|.
+#[derive(Debug, Clone, Copy)]
+pub struct MethodSample {
+    pub t: f64,
+    pub sigma: [f64; 2],
+    pub residual: [f64; 2],
+}
+
+/// The quasi-static tracker against the exact planner: θ and φ, and the
+/// residuals of (23) and (24) on a log scale.
+pub fn methods(path: &Path, tracker: &[MethodSample], planner: &[MethodSample]) -> Result<()> {
+    font();
+    let root = BitMapBackend::new(path, (1500, 1000)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let all = || tracker.iter().chain(planner);
+    let (t0, t1) = range(all().map(|s| s.t));
+    let areas = root.split_evenly((2, 2));
+    for (c, name) in [(0, "θ (deg)"), (1, "φ (deg)")] {
+        let (lo, hi) = range(all().map(|s| s.sigma[c].to_degrees()));
+        let mut ch = ChartBuilder::on(&areas[c])
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(70)
+            .caption(name, ("sans-serif", 20))
+            .build_cartesian_2d(t0..t1, lo..hi)
+            .map_err(err)?;
+        ch.configure_mesh().x_desc("t (s)").draw().map_err(err)?;
+        for (series, colour, label) in [
+            (tracker, REF, "quasi-static tracker"),
+            (planner, ACT, "exact planner"),
+        ] {
+            ch.draw_series(LineSeries::new(
+                series.iter().map(|s| (s.t, s.sigma[c].to_degrees())),
+                colour.stroke_width(2),
+            ))
+            .map_err(err)?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+        }
+        ch.configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(err)?;
+    }
+    for (c, name) in [(0, "|residual (23)|"), (1, "|residual (24)|")] {
+        let floor = 1e-14;
+        let mut ch = ChartBuilder::on(&areas[2 + c])
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(70)
+            .caption(name, ("sans-serif", 20))
+            .build_cartesian_2d(t0..t1, (floor..1.0).log_scale())
+            .map_err(err)?;
+        ch.configure_mesh()
+            .x_desc("t (s)")
+            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .draw()
+            .map_err(err)?;
+        for (series, colour) in [(tracker, REF), (planner, ACT)] {
+            ch.draw_series(LineSeries::new(
+                series
+                    .iter()
+                    .map(|s| (s.t, s.residual[c].abs().clamp(floor, 1.0))),
+                colour.stroke_width(1),
+            ))
+            .map_err(err)?;
+        }
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}

@@ -295,3 +295,38 @@ fn a_sharded_sweep_merges_into_the_whole_sweep_and_bad_shards_are_refused() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("I below N"), "{err}");
 }
+
+#[test]
+fn plan_compare_prints_both_methods_residuals_and_draws_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let traj = repo("config/trajectories/helix.toml");
+    let o = run(&[
+        "plan-compare",
+        "--trajectory",
+        traj.to_str().unwrap(),
+        "--speed",
+        "10",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let worst = |name: &str| -> [f64; 2] {
+        let line = stdout.lines().find(|l| l.starts_with(name)).expect(name);
+        let v: Vec<f64> = line[name.len()..]
+            .split_whitespace()
+            .map(|x| x.parse().unwrap())
+            .collect();
+        [v[0], v[1]]
+    };
+    // The tracker misses (24) by 0.45 at 10×; the plan holds to rounding.
+    assert!(worst("quasi-static tracker")[1] > 0.1, "{stdout}");
+    assert!(worst("exact planner").iter().all(|&r| r < 1e-8), "{stdout}");
+    let png = std::fs::read(dir.path().join("methods.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    assert!(png.len() > 20_000, "{} bytes", png.len());
+}

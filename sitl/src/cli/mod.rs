@@ -1,6 +1,7 @@
 //! Command-line front end.
 
 mod open_loop;
+mod plan_compare;
 mod progress;
 mod run;
 mod sampling;
@@ -35,6 +36,8 @@ enum Cmd {
     Sweep(sweep::Args),
     /// Merge the sweep.json files of a sharded sweep into the whole sweep.
     SweepMerge(sweep_merge::Args),
+    /// The quasi-static tracker against the exact planner on one trajectory.
+    PlanCompare(plan_compare::Args),
     /// The control rate below which each loop of a tuning goes unstable.
     Sampling(sampling::Args),
     /// Score a live flight: ground truth against the daemon's references.
@@ -82,6 +85,7 @@ pub fn main() -> i32 {
         Cmd::Sweep(a) => sweep::run(a),
         Cmd::SweepMerge(a) => sweep_merge::run(a),
         Cmd::Sampling(a) => sampling::run(a),
+        Cmd::PlanCompare(a) => plan_compare::run(a),
         Cmd::Score(a) => score::run(a),
         Cmd::Ssc32(a) => ssc32::run(a),
     };
