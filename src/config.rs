@@ -456,6 +456,21 @@ pub struct Gripper {
     /// What the closed gripper holds, kg (for the servos' sag).
     #[serde(default)]
     pub payload_kg: f64,
+    /// Where the sag's payload mass comes from.
+    #[serde(default)]
+    pub payload_source: PayloadSource,
+}
+
+/// The mass the closed gripper holds, for the servos' sag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PayloadSource {
+    /// `payload_kg`.
+    #[default]
+    Parameter,
+    /// The weight the z observer has added since the grab, over g, within
+    /// [0, arm.max_payload] (for payloads of unknown mass).
+    Observer,
 }
 
 /// How the IK tracker differentiates (see docs/kinematics.md).
@@ -671,7 +686,13 @@ impl Config {
             }
         }
         v.channel("servos.gripper.channel", s.gripper.channel);
-        v.in_range("servos.gripper.payload_kg", s.gripper.payload_kg, 0.0, 2.0);
+        // At most what the arm is rated for (arm.max_payload).
+        v.in_range(
+            "servos.gripper.payload_kg",
+            s.gripper.payload_kg,
+            0.0,
+            self.arm.max_payload,
+        );
         v.in_range("servos.gripper.open_us", s.gripper.open_us, 500.0, 2500.0);
         v.in_range(
             "servos.gripper.closed_us",

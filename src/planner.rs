@@ -68,6 +68,9 @@ impl Plan {
     /// before the first and after the last, the pads' rest.
     pub fn at(&self, t: f64) -> TrackPoint {
         let n = self.t.len();
+        if n < 2 || !t.is_finite() {
+            return self.points[0];
+        }
         let dt = self.t[1] - self.t[0];
         let x = ((t - self.t[0]) / dt).clamp(0.0, (n - 1) as f64);
         let i = (x.floor() as usize).min(n - 2);

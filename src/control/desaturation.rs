@@ -76,25 +76,11 @@ pub fn prioritised(
     let e_t: Vector4<f64> = inv.column(0).into();
     let e_z: Vector4<f64> = inv.column(3).into();
     let rp: Vector4<f64> = inv.column(1) * demand[1] + inv.column(2) * demand[2];
-    let (lo, hi, fixed) = y_bounds(&e_t, &e_z, &rp, max);
-    // Some y fits for (T, s) when every lower bound is below every upper one.
-    let mut halves = fixed;
-    for l in &lo {
-        for h in &hi {
-            halves.push(Half {
-                a: l.kt - h.kt,
-                b: l.ks - h.ks,
-                c: h.k - l.k,
-            });
-        }
-    }
+    let b = y_bounds(&e_t, &e_z, &rp, max);
+    let halves = b.halves();
     let s = largest_scale(&halves);
     let t = nearest_thrust(&halves, s, demand[0]);
-    let y_lo = lo
-        .iter()
-        .map(|b| b.at(t, s))
-        .fold(f64::NEG_INFINITY, f64::max);
-    let y_hi = hi.iter().map(|b| b.at(t, s)).fold(f64::INFINITY, f64::min);
+    let (y_lo, y_hi) = b.y_range(t, s);
     let y = demand[3].min(y_hi).max(y_lo);
     let f = (e_t * t + rp * s + e_z * y).map(|x| x.clamp(0.0, max));
     (
@@ -107,17 +93,107 @@ pub fn prioritised(
     )
 }
 
+/// The rotors' limits as bounds on y, in fixed arrays (the mixer runs
+/// every tick, up to 200 kHz offline: no allocation).
+struct Bounds {
+    lo: [YBound; 4],
+    hi: [YBound; 4],
+    n_y: usize,
+    /// Rotors yaw does not move bound (T, s) directly: two half-planes each.
+    fixed: [Half; 8],
+    n_fixed: usize,
+}
+
+/// At most 8 half-planes of fixed rotors, or 16 pairs of y bounds.
+const MAX_HALVES: usize = 16;
+
+/// The half-planes in (T, s), and how many there are.
+type Halves = ([Half; MAX_HALVES], usize);
+
+const NO_HALF: Half = Half {
+    a: 0.0,
+    b: 0.0,
+    c: 0.0,
+};
+
+impl Bounds {
+    /// Some y fits for (T, s) when every lower bound is below every upper
+    /// one. Coefficients that should cancel (rotors 1 and 3, or 2 and 4,
+    /// share their yaw sign) are snapped to zero: left at rounding size,
+    /// dividing by them would cap the thrust at an arbitrary value.
+    fn halves(&self) -> Halves {
+        let mut out = [NO_HALF; MAX_HALVES];
+        let mut n = 0;
+        for h in &self.fixed[..self.n_fixed] {
+            out[n] = *h;
+            n += 1;
+        }
+        for l in &self.lo[..self.n_y] {
+            for h in &self.hi[..self.n_y] {
+                if n < MAX_HALVES {
+                    out[n] = Half {
+                        a: l.kt - h.kt,
+                        b: l.ks - h.ks,
+                        c: h.k - l.k,
+                    };
+                    n += 1;
+                }
+            }
+        }
+        let scale = out[..n].iter().map(|h| h.a.abs()).fold(0.0, f64::max);
+        for h in &mut out[..n] {
+            if h.a.abs() <= 1e-12 * scale {
+                h.a = 0.0;
+            }
+        }
+        (out, n)
+    }
+
+    fn y_range(&self, t: f64, s: f64) -> (f64, f64) {
+        let at = |b: &YBound| b.at(t, s);
+        let lo = self.lo[..self.n_y]
+            .iter()
+            .map(at)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let hi = self.hi[..self.n_y]
+            .iter()
+            .map(at)
+            .fold(f64::INFINITY, f64::min);
+        (lo, hi)
+    }
+}
+
 /// Each rotor's 0 ≤ T·eTⱼ + s·rpⱼ + y·ezⱼ ≤ max as bounds on y (or, for a
 /// rotor yaw does not move, directly on T and s).
-fn y_bounds(
-    e_t: &Vector4<f64>,
-    e_z: &Vector4<f64>,
-    rp: &Vector4<f64>,
-    max: f64,
-) -> (Vec<YBound>, Vec<YBound>, Vec<Half>) {
-    let (mut lo, mut hi, mut fixed) = (Vec::new(), Vec::new(), Vec::new());
+fn y_bounds(e_t: &Vector4<f64>, e_z: &Vector4<f64>, rp: &Vector4<f64>, max: f64) -> Bounds {
+    let zero = YBound {
+        k: 0.0,
+        kt: 0.0,
+        ks: 0.0,
+    };
+    let mut b = Bounds {
+        lo: [zero; 4],
+        hi: [zero; 4],
+        n_y: 0,
+        fixed: [NO_HALF; 8],
+        n_fixed: 0,
+    };
     for j in 0..4 {
         let z = e_z[j];
+        if z == 0.0 {
+            b.fixed[b.n_fixed] = Half {
+                a: -e_t[j],
+                b: -rp[j],
+                c: 0.0,
+            };
+            b.fixed[b.n_fixed + 1] = Half {
+                a: e_t[j],
+                b: rp[j],
+                c: max,
+            };
+            b.n_fixed += 2;
+            continue;
+        }
         // y·z ≥ −g and y·z ≤ max − g, with g = T·eTⱼ + s·rpⱼ.
         let floor = YBound {
             k: 0.0,
@@ -126,34 +202,24 @@ fn y_bounds(
         };
         let ceiling = YBound {
             k: max / z,
-            kt: -e_t[j] / z,
-            ks: -rp[j] / z,
+            ..floor
         };
-        if z > 0.0 {
-            lo.push(floor);
-            hi.push(ceiling);
-        } else if z < 0.0 {
-            lo.push(ceiling);
-            hi.push(floor);
+        let (l, h) = if z > 0.0 {
+            (floor, ceiling)
         } else {
-            fixed.push(Half {
-                a: -e_t[j],
-                b: -rp[j],
-                c: 0.0,
-            });
-            fixed.push(Half {
-                a: e_t[j],
-                b: rp[j],
-                c: max,
-            });
-        }
+            (ceiling, floor)
+        };
+        b.lo[b.n_y] = l;
+        b.hi[b.n_y] = h;
+        b.n_y += 1;
     }
-    (lo, hi, fixed)
+    b
 }
 
 /// The largest s ∈ [0, 1] for which some T meets every half-plane (T
 /// eliminated pair by pair). s = 0 always fits: no torque, no thrust.
-fn largest_scale(halves: &[Half]) -> f64 {
+fn largest_scale((halves, n): &Halves) -> f64 {
+    let halves = &halves[..*n];
     let mut s: f64 = 1.0;
     let mut cap = |b: f64, c: f64| {
         if b > 0.0 {
@@ -175,9 +241,9 @@ fn largest_scale(halves: &[Half]) -> f64 {
 }
 
 /// The T nearest `want` that meets every half-plane at `s`.
-fn nearest_thrust(halves: &[Half], s: f64, want: f64) -> f64 {
+fn nearest_thrust((halves, n): &Halves, s: f64, want: f64) -> f64 {
     let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
-    for h in halves {
+    for h in &halves[..*n] {
         let rest = h.c - h.b * s;
         if h.a > 0.0 {
             hi = hi.min(rest / h.a);
@@ -197,10 +263,13 @@ mod tests {
     const MAX: f64 = 6.0;
 
     fn inv() -> Matrix4<f64> {
-        MixerParams::from_config(&Config::embedded())
-            .allocation()
-            .try_inverse()
-            .unwrap()
+        static INV: std::sync::OnceLock<Matrix4<f64>> = std::sync::OnceLock::new();
+        *INV.get_or_init(|| {
+            MixerParams::from_config(&Config::embedded())
+                .allocation()
+                .try_inverse()
+                .unwrap()
+        })
     }
 
     /// [T, τx, τy, τz] that rotor forces `f` give.
@@ -276,6 +345,67 @@ mod tests {
         let clipped = (inv() * d).map(|x| x.clamp(0.0, MAX));
         let g = delivered(&clipped);
         assert!((g[1] / g[2] - 2.0).abs() > 0.1, "{g}");
+    }
+
+    /// Whether some yaw fits thrust `t` and roll-pitch scale `s` for the
+    /// demand `d`, rotor by rotor (the brute-force side of the LP).
+    fn fits(t: f64, s: f64, d: &Vector4<f64>) -> bool {
+        let m = inv();
+        let base = m.column(0) * t + (m.column(1) * d[1] + m.column(2) * d[2]) * s;
+        let ez = m.column(3);
+        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        for j in 0..4 {
+            let (a, b) = (-base[j] / ez[j], (MAX - base[j]) / ez[j]);
+            lo = lo.max(a.min(b));
+            hi = hi.min(a.max(b));
+        }
+        lo <= hi + 1e-9
+    }
+
+    #[test]
+    fn the_priorities_are_optimal_against_brute_force() {
+        let mut seed: u64 = 11;
+        let mut r = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        let mut scaled = 0;
+        for _ in 0..200 {
+            // Large torques, so that roll and pitch often must give.
+            let d = Vector4::new(14.0 + 12.0 * r(), 2.5 * r(), 2.5 * r(), 0.5 * r());
+            let (f, c) = prioritised(&inv(), d, MAX);
+            let (s, t) = (c.roll_pitch_scale, d[0] + c.thrust_shift);
+            assert!(fits(t, s, &d), "{d}: T {t}, s {s}");
+            if s < 1.0 {
+                scaled += 1;
+                // No thrust fits a larger share of the roll and pitch.
+                let more = s * (1.0 + 1e-4) + 1e-9;
+                let any = (-10_000..=10_000).any(|k| fits(t + k as f64 * 1e-4, more, &d));
+                assert!(!any, "{d}: s = {s} is not the largest");
+            }
+            // The thrust is the fitting one nearest the demand.
+            if (t - d[0]).abs() > 1e-9 {
+                let toward = t + 1e-6 * (d[0] - t).signum();
+                assert!(
+                    !fits(toward, s, &d),
+                    "{d}: T {t} could move toward {}",
+                    d[0]
+                );
+            }
+            // The yaw is the fitting one nearest the demand: one more step
+            // toward it leaves a rotor outside.
+            if c.yaw_shift.abs() > 1e-9 {
+                let step = inv().column(3) * (-1e-6 * c.yaw_shift.signum());
+                let g = f + step;
+                assert!(
+                    g.iter().any(|&x| !(-1e-12..=MAX + 1e-12).contains(&x)),
+                    "{d}: {c:?}"
+                );
+            }
+        }
+        assert!(scaled > 20, "only {scaled} demands scaled roll and pitch");
     }
 
     #[test]

@@ -58,15 +58,20 @@ impl ReferenceGenerator {
 
     /// [`step`](Self::step), with the plan's point at this time in place
     /// of the quasi-static tracker's (the exact planner's, planned before
-    /// flight). The tracker still steps, so that it can take over.
+    /// flight). The tracker still steps, so that it can take over; while
+    /// the plan stands in, the tracker's own failure (its quasi-static σ
+    /// out of reach near the top speed) does not end the flight.
     pub fn step_planned(
         &mut self,
         ee: &EeReference,
         sigma_r: Option<[f64; 2]>,
         planned: Option<&TrackPoint>,
     ) -> Result<(Reference, TrackPoint), TrackError> {
-        let tracked = self.tracker.step(ee)?;
-        let plan = planned.copied().unwrap_or(tracked);
+        let tracked = self.tracker.step(ee);
+        let plan = match planned {
+            Some(p) => *p,
+            None => tracked?,
+        };
         let pick =
             |v: &crate::kinematics::Q8| -> [f64; 6] { std::array::from_fn(|i| v[ZETA_IN_Q[i]]) };
         let mut zeta = pick(&plan.q);

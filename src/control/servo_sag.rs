@@ -14,8 +14,6 @@ pub struct SagCompensation {
     model: NominalModel,
     /// N·m/rad per joint; None: not compensated.
     stiffness: [Option<f64>; 2],
-    /// kg in the gripper when it is closed.
-    payload: f64,
 }
 
 impl SagCompensation {
@@ -24,7 +22,6 @@ impl SagCompensation {
         SagCompensation {
             model: NominalModel::from_config(c),
             stiffness: [s.joint1.stiffness_nm_per_rad, s.joint2.stiffness_nm_per_rad],
-            payload: s.gripper.payload_kg,
         }
     }
 
@@ -33,25 +30,33 @@ impl SagCompensation {
         self.stiffness.iter().any(Option::is_some)
     }
 
-    /// The static deflection, rad, with the joints at `targets` and the
-    /// body at `q`'s attitude, holding the payload or not.
-    pub fn deflection(&self, q: &Q8, targets: [f64; 2], holding: bool) -> [f64; 2] {
+    /// The static deflection, rad, with the joints at `targets`, the body
+    /// at `q`'s attitude and `payload` kg at the end-effector.
+    pub fn deflection(&self, q: &Q8, targets: [f64; 2], payload: f64) -> [f64; 2] {
         if !self.enabled() {
             return [0.0; 2];
         }
         let mut m = self.model;
-        m.arm_mass.payload = if holding { self.payload } else { 0.0 };
+        m.arm_mass.payload = payload;
         let mut at = *q;
         at[idx::TH1] = targets[0];
         at[idx::TH2] = targets[1];
         let g = m.gravity_forces(&at);
         let g = [g[idx::TH1], g[idx::TH2]];
-        std::array::from_fn(|k| self.stiffness[k].map_or(0.0, |s| g[k] / s))
+        // A non-finite attitude must not move the arm: no compensation then.
+        std::array::from_fn(|k| {
+            let d = self.stiffness[k].map_or(0.0, |s| g[k] / s);
+            if d.is_finite() {
+                d
+            } else {
+                0.0
+            }
+        })
     }
 
     /// The commands under which the joints settle at `targets`.
-    pub fn commands(&self, q: &Q8, targets: [f64; 2], holding: bool) -> [f64; 2] {
-        let d = self.deflection(q, targets, holding);
+    pub fn commands(&self, q: &Q8, targets: [f64; 2], payload: f64) -> [f64; 2] {
+        let d = self.deflection(q, targets, payload);
         [targets[0] + d[0], targets[1] + d[1]]
     }
 }
@@ -64,7 +69,6 @@ mod tests {
         let mut c = Config::embedded();
         c.servos.joint1.stiffness_nm_per_rad = k;
         c.servos.joint2.stiffness_nm_per_rad = k;
-        c.servos.gripper.payload_kg = 0.2;
         SagCompensation::from_config(&c)
     }
 
@@ -73,11 +77,11 @@ mod tests {
         let s = with_stiffness(Some(20.0));
         let mut q = Q8::zeros();
         let targets = [60f64.to_radians(), 20f64.to_radians()];
-        for holding in [false, true] {
-            let cmd = s.commands(&q, targets, holding);
+        for payload in [0.0, 0.2] {
+            let cmd = s.commands(&q, targets, payload);
             // The servo's torque k·(command − θ) at θ = target holds the arm.
             let mut m = s.model;
-            m.arm_mass.payload = if holding { 0.2 } else { 0.0 };
+            m.arm_mass.payload = payload;
             q[idx::TH1] = targets[0];
             q[idx::TH2] = targets[1];
             let g = m.gravity_forces(&q);
@@ -91,8 +95,8 @@ mod tests {
             }
         }
         // The payload adds to the deflection, on both joints.
-        let free = s.deflection(&q, targets, false);
-        let held = s.deflection(&q, targets, true);
+        let free = s.deflection(&q, targets, 0.0);
+        let held = s.deflection(&q, targets, 0.2);
         for k in 0..2 {
             assert!(
                 held[k].abs() > free[k].abs() && held[k] * free[k] > 0.0,
@@ -108,6 +112,6 @@ mod tests {
         let s = with_stiffness(None);
         let t = [1.0, 0.3];
         assert!(!s.enabled());
-        assert_eq!(s.commands(&Q8::zeros(), t, true), t);
+        assert_eq!(s.commands(&Q8::zeros(), t, 0.2), t);
     }
 }

@@ -216,8 +216,8 @@ impl ControlTask {
         let mut core = Companion::new(cfg, trajectories);
         if planned {
             let started = std::time::Instant::now();
-            core.plan_trajectories().map_err(|(name, e)| {
-                anyhow::anyhow!("ik.references = \"planned\": trajectory {name}: {e}")
+            core.plan_trajectories().map_err(|(name, why)| {
+                anyhow::anyhow!("ik.references = \"planned\": trajectory {name}: {why}")
             })?;
             tracing::info!(
                 plan_s = started.elapsed().as_secs_f64(),

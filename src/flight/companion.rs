@@ -16,7 +16,7 @@ use crate::control::{ControlLoop, ControlLoopParams, LoopError, LoopOutput, Meas
 use crate::mav::dialect::{MavAutopilot, MavCmd, MavResult, MavSeverity};
 use crate::mav::{status_texts, MavMessage};
 use crate::params::{FlightPhase, ParamTable};
-use crate::planner::{Plan, PlanError, PlanOptions};
+use crate::planner::{Plan, PlanOptions};
 use crate::servo::ServoDriver;
 use crate::supervisor::{Progress, State, Status, Supervisor, Transition};
 use crate::trajectory::{EeReference, Trajectory};
@@ -104,6 +104,8 @@ pub struct Companion {
     sag: SagCompensation,
     /// The deflection added to the last move, rad.
     sag_now: [f64; 2],
+    /// The z observer's estimate when the gripper closed, N.
+    pub(super) weight_at_grab: Option<f64>,
     pub(super) gripper_closed: bool,
     pause_offset: Option<f64>,
     pending_cfg: Option<Config>,
@@ -157,6 +159,7 @@ impl Companion {
             servo: ServoDriver::new(&cfg.servos),
             sag: SagCompensation::from_config(&cfg),
             sag_now: [0.0; 2],
+            weight_at_grab: None,
             session: FcuSession::new(cfg.daemon.profile),
             joints_ref: [cfg.ik.initial_theta1, 20f64.to_radians()],
             plans: vec![None; n],
@@ -279,18 +282,66 @@ impl Companion {
     }
 
     /// Plan every trajectory with the exact planner (before flight: 0.3 s
-    /// per minute of trajectory at 1 kHz); the first that cannot be
-    /// planned is the error, with its name.
-    pub fn plan_trajectories(&mut self) -> Result<(), (String, PlanError)> {
+    /// per minute of trajectory at 1 kHz), each inside the tilt and thrust
+    /// limits; the first that cannot be is the error (name, why). On an
+    /// error no plan is kept: the tracker flies every trajectory.
+    pub fn plan_trajectories(&mut self) -> Result<(), (String, String)> {
+        let r = self.try_plans();
+        if r.is_err() {
+            self.plans.iter_mut().for_each(|p| *p = None);
+        }
+        self.plan = self.plans[self.cfg.daemon.trajectory_index.min(self.plans.len() - 1)].clone();
+        r
+    }
+
+    fn try_plans(&mut self) -> Result<(), (String, String)> {
         let p = crate::tracker::TrackerParams::from_config(&self.cfg);
+        let limits = crate::dry_run::FlightLimits {
+            max_tilt: self.cfg.limits.max_tilt,
+            max_thrust: 4.0 * self.cfg.vehicle.max_rotor_thrust,
+        };
         let o = PlanOptions::default();
         for (k, t) in self.trajectories.iter().enumerate() {
-            let plan = crate::planner::plan(t, &p, &o).map_err(|e| (t.name.clone(), e))?;
+            let plan =
+                crate::planner::plan(t, &p, &o).map_err(|e| (t.name.clone(), e.to_string()))?;
+            if !crate::planner::within(&plan, &p, &limits) {
+                let why = format!(
+                    "its plan tilts {:.1}° (limit {:.1}°) and needs {:.1} N (limit {:.1} N)",
+                    crate::planner::max_tilt(&plan).to_degrees(),
+                    limits.max_tilt.to_degrees(),
+                    crate::planner::max_thrust(&plan, p.body_mass),
+                    limits.max_thrust
+                );
+                return Err((t.name.clone(), why));
+            }
             tracing::info!(trajectory = %t.name, residual = plan.max_residual, iterations = plan.iterations, "trajectory planned");
             self.plans[k] = Some(Arc::new(plan));
         }
-        self.plan = self.plans[self.cfg.daemon.trajectory_index.min(self.plans.len() - 1)].clone();
         Ok(())
+    }
+
+    /// The z observer's latest estimate, N (None before the loops fly).
+    pub(crate) fn z_estimate(&self) -> Option<f64> {
+        self.last_flown.map(|f| f.dob[2])
+    }
+
+    /// The mass the closed gripper holds, kg (0 open): the parameter, or
+    /// what the z observer has added since the grab.
+    pub fn payload(&self) -> f64 {
+        if !self.gripper_closed {
+            return 0.0;
+        }
+        let g = &self.cfg.servos.gripper;
+        match g.payload_source {
+            crate::config::PayloadSource::Parameter => g.payload_kg,
+            crate::config::PayloadSource::Observer => {
+                match (self.z_estimate(), self.weight_at_grab) {
+                    (Some(w), Some(w0)) => ((w - w0) / self.cfg.environment.gravity)
+                        .clamp(0.0, self.cfg.arm.max_payload),
+                    _ => 0.0,
+                }
+            }
+        }
     }
 
     /// The joints where the servos were last told to hold them: the
@@ -578,9 +629,7 @@ impl Companion {
         };
         self.last_servo = t;
         let q = self.measurement(v).q;
-        self.sag_now = self
-            .sag
-            .deflection(&q, self.joints_ref, self.gripper_closed);
+        self.sag_now = self.sag.deflection(&q, self.joints_ref, self.payload());
         let cmd = [
             self.joints_ref[0] + self.sag_now[0],
             self.joints_ref[1] + self.sag_now[1],
@@ -903,10 +952,26 @@ impl Companion {
             self.telemetry_changed = true;
         }
         self.sag = SagCompensation::from_config(&new);
+        let replan = planning_inputs(&new) != planning_inputs(&self.cfg);
         self.cfg = new;
         self.trajectory = self.trajectories[self.cfg.daemon.trajectory_index].clone();
+        if replan {
+            self.replan();
+        }
         self.plan = self.plans[self.cfg.daemon.trajectory_index].clone();
         true
+    }
+
+    /// The plans again for a new model or limits (on the ground, so the
+    /// tick this takes does no harm); if they fail, the tracker flies.
+    fn replan(&mut self) {
+        self.plans.iter_mut().for_each(|p| *p = None);
+        if self.cfg.ik.references != crate::config::References::Planned {
+            return;
+        }
+        if let Err((name, why)) = self.plan_trajectories() {
+            tracing::error!(trajectory = %name, why = %why, "cannot plan with the new parameters: the quasi-static tracker flies every trajectory");
+        }
     }
 
     /// What the telemetry reports now.
@@ -1013,6 +1078,17 @@ impl Companion {
         }
         self.servo_up = Some(up);
     }
+}
+
+/// What the plans depend on: the model, the limits and the choice.
+fn planning_inputs(c: &Config) -> String {
+    format!(
+        "{:?} {:?} {} {}",
+        c.ik.references,
+        crate::tracker::TrackerParams::from_config(c),
+        c.limits.max_tilt,
+        c.vehicle.max_rotor_thrust
+    )
 }
 
 #[cfg(test)]

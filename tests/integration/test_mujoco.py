@@ -1,7 +1,7 @@
 """The SITL plant against an independent MuJoCo model (issue 15, item 5).
 
 `aeromanip-sitl open-loop` integrates the plant under a table of inputs;
-tests/integration/mujoco/pelican_arm.py builds the same vehicle in MuJoCo
+tests/integration/mujoco_model/pelican_arm.py builds the same vehicle in MuJoCo
 from config/pelican.toml, with the four rotors as real bodies spinning on
 hinges, and runs the same table. The rotors' gyroscopic torque is then
 MuJoCo's, not a formula: the paper's (15)-(16) and the yaw row of its N (21)
@@ -21,11 +21,9 @@ import numpy as np
 
 from conftest import BIN, REPO
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "mujoco"))
+sys.path.insert(0, str(Path(__file__).resolve().parent / "mujoco_model"))
 import pelican_arm as pa  # noqa: E402
 
-if not hasattr(pa.mujoco, "MjModel"):  # tests/integration/mujoco/ found instead of the package
-    raise ImportError("MuJoCo's Python bindings are not installed (tests/requirements.txt)")
 
 T_END = 3.0
 ROW_DT = 0.02          # s between input rows (a multiple of the output step)

@@ -77,7 +77,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let wall = t0.elapsed().as_secs_f64();
     let header = SweepHeader {
         scenario: a.scenario.display().to_string(),
-        inputs_fnv1a: fnv1a(format!("{s:?}").as_bytes()),
+        inputs_fnv1a: fnv1a(inputs(&s).as_bytes()),
         runs: a.runs,
         spread: a.spread,
         orientation: format!("{:?}", a.orientation).to_lowercase(),
@@ -102,6 +102,22 @@ pub fn run(a: Args) -> Result<(), Failure> {
         file.runs.len()
     );
     conclude(&file, a.out.as_deref())
+}
+
+/// Everything the runs depend on, as loaded (not the paths it was given
+/// by, nor the daemon's settings, which hold the signing passphrase).
+fn inputs(s: &Scenario) -> String {
+    let c = &s.config;
+    format!(
+        "{:?}",
+        (
+            &s.file,
+            &s.gains,
+            &s.trajectory,
+            (&c.environment, &c.vehicle, &c.arm, &c.limits),
+            (&c.control, &c.servos, &c.ik),
+        )
+    )
 }
 
 /// Print the report, write sweep.json into `out`, and fail if a plant that

@@ -78,11 +78,13 @@ impl FromStr for Shard {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SweepHeader {
-    /// The scenario file as given on the command line.
+    /// The scenario file as given on the command line (for the reader;
+    /// the merge goes by `inputs_fnv1a`).
     pub scenario: String,
-    /// FNV-1a of everything the scenario loaded (vehicle, gains,
-    /// trajectory, events, seed), so that shards from different inputs are
-    /// told apart even under the same file name.
+    /// FNV-1a of everything the runs depend on as loaded (the scenario's
+    /// file, vehicle, gains, trajectory, events, seed; not the paths), so
+    /// that shards from different inputs are told apart under the same
+    /// file name, and the same inputs merge under another.
     pub inputs_fnv1a: String,
     pub runs: u64,
     pub spread: f64,
@@ -116,6 +118,8 @@ pub fn fnv1a(bytes: &[u8]) -> String {
 pub enum MergeError {
     #[error("no sweep files to merge")]
     Empty,
+    #[error("{file}: {what}")]
+    Header { file: String, what: String },
     #[error("{file}: {field} is {found}, but {first} has {expected}")]
     Mismatch {
         file: String,
@@ -144,6 +148,9 @@ pub enum MergeError {
 /// Merge the shards `(file name, contents)` into the whole sweep.
 pub fn merge(files: Vec<(String, SweepFile)>) -> Result<SweepFile, MergeError> {
     let (first_name, first) = files.first().ok_or(MergeError::Empty)?;
+    for (name, f) in &files {
+        check_shape(name, &f.sweep)?;
+    }
     let h0 = first.sweep.clone();
     let count = h0.shard.count;
     let mut seen: Vec<Option<&str>> = vec![None; count as usize];
@@ -190,14 +197,37 @@ pub fn merge(files: Vec<(String, SweepFile)>) -> Result<SweepFile, MergeError> {
     })
 }
 
+/// What no sweep writes: a shard outside its count, more runs than a sweep
+/// takes (the merge allocates by them).
+fn check_shape(name: &str, h: &SweepHeader) -> Result<(), MergeError> {
+    let bad = |what: String| {
+        Err(MergeError::Header {
+            file: name.into(),
+            what,
+        })
+    };
+    let s = h.shard;
+    if s.count == 0 || s.index >= s.count {
+        return bad(format!("shard {s}: N must be at least 1 and I below N"));
+    }
+    if h.runs == 0 || h.runs > 100_000 || s.count > h.runs {
+        return bad(format!(
+            "{} runs in {} shards: runs must lie in [1, 100000] and be at least the shards",
+            h.runs, s.count
+        ));
+    }
+    Ok(())
+}
+
 fn check_header(
     name: &str,
     h: &SweepHeader,
     first_name: &str,
     h0: &SweepHeader,
 ) -> Result<(), MergeError> {
-    let fields: [(&'static str, String, String); 8] = [
-        ("scenario", h.scenario.clone(), h0.scenario.clone()),
+    // Not the scenario's path: the same inputs may sit elsewhere on
+    // another machine (the hash below tells inputs apart).
+    let fields: [(&'static str, String, String); 7] = [
         (
             "inputs_fnv1a",
             h.inputs_fnv1a.clone(),

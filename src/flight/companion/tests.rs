@@ -214,7 +214,7 @@ fn the_servos_are_told_their_sag_and_the_estimate_is_where_they_settle() {
     let out = tick(&mut c, &v, 1.0);
     let target = c.joints_ref;
     let q = c.measurement(&v).q;
-    let free = sag.deflection(&q, target, false);
+    let free = sag.deflection(&q, target, 0.0);
     let p = joint_pulses(&out, &c);
     // Pulses are whole µs: within half a µs of the target plus the sag.
     assert!(
@@ -243,7 +243,7 @@ fn the_servos_are_told_their_sag_and_the_estimate_is_where_they_settle() {
             p2 = joint_pulses(&out, &c);
         }
     }
-    let held = sag.deflection(&q, target, true);
+    let held = sag.deflection(&q, target, 0.2);
     assert!(
         (p2[0] - j1.pulse_for(target[0] + held[0])).abs() <= 0.5,
         "{p2:?}"
@@ -277,7 +277,46 @@ fn planned_references_plan_every_trajectory_and_an_impossible_one_is_named() {
     let mut fast = crate::flight::testing::trajectories();
     fast[1] = fast[0].clone().with_speed(40.0);
     fast[1].name = "helix-40x".into();
-    let mut c = Companion::new(cfg, fast);
+    let mut c = Companion::new(cfg.clone(), fast.clone());
     let (name, e) = c.plan_trajectories().unwrap_err();
     assert_eq!(name, "helix-40x", "{e}");
+    assert!(c.plans.iter().all(Option::is_none) && c.plan.is_none());
+    // Ten times plans, tilted 28°: refused under a 20° limit, saying so.
+    fast[1] = fast[0].clone().with_speed(10.0);
+    fast[1].name = "helix-10x".into();
+    let mut tight = cfg;
+    tight.limits.max_tilt = 20f64.to_radians();
+    let mut c = Companion::new(tight, fast);
+    let (name, why) = c.plan_trajectories().unwrap_err();
+    assert_eq!(name, "helix-10x");
+    assert!(why.contains("limit 20.0°"), "{why}");
+}
+
+#[test]
+fn the_observed_payload_is_the_weight_added_since_the_grab_within_the_rating() {
+    let mut cfg = Config::embedded();
+    cfg.servos.gripper.payload_source = crate::config::PayloadSource::Observer;
+    let g = cfg.environment.gravity;
+    let max = cfg.arm.max_payload;
+    let mut c = companion(cfg);
+    let ee = c.trajectory.sample(0.0);
+    let fly_with = |c: &mut Companion, z: f64| {
+        let mut dob = [0.0; 8];
+        dob[2] = z;
+        c.last_flown = Some(Flown { ee, dob });
+    };
+    fly_with(&mut c, 12.0);
+    assert_eq!(c.payload(), 0.0, "open");
+    c.gripper_closed = true;
+    c.weight_at_grab = c.z_estimate();
+    assert_eq!(c.payload(), 0.0, "nothing added yet");
+    fly_with(&mut c, 12.0 + 0.15 * g);
+    assert!((c.payload() - 0.15).abs() < 1e-12, "{}", c.payload());
+    fly_with(&mut c, 12.0 + 5.0 * g);
+    assert_eq!(c.payload(), max, "within the arm's rating");
+    fly_with(&mut c, 11.0);
+    assert_eq!(c.payload(), 0.0, "never negative");
+    // The parameter, whatever the observer says.
+    c.cfg.servos.gripper.payload_source = crate::config::PayloadSource::Parameter;
+    assert_eq!(c.payload(), c.cfg.servos.gripper.payload_kg);
 }
