@@ -311,6 +311,54 @@ fn on_the_ground_it_rests_and_with_enough_thrust_it_lifts_off() {
     assert!(plant.q()[2] > h + 0.2 && plant.contacts() == 0);
 }
 
+/// `air_substeps` applies only while every foot is clear of the ground:
+/// on the ground the plant steps as with `substeps` alone, high up as with
+/// the air's count, and across a lift-off it switches.
+#[test]
+fn air_substeps_apply_only_clear_of_the_ground() {
+    let ground = Ground {
+        feet: vec![
+            [0.15, 0.15, -0.25],
+            [0.15, -0.15, -0.25],
+            [-0.15, 0.15, -0.25],
+            [-0.15, -0.15, -0.25],
+        ],
+        stiffness: 2000.0,
+        damping: 60.0,
+        friction: 0.8,
+    };
+    let with = |substeps: usize, air: Option<usize>| {
+        let mut p = params();
+        p.ground = Some(ground.clone());
+        p.substeps = substeps;
+        p.air_substeps = air;
+        p
+    };
+    let fly = |p: PlantParams, z: f64, u: [f64; 6], n: usize| {
+        let q0 = q([0.0, 0.0, z, 0.0, 0.0, 0.0, 1.0, 0.3]);
+        let mut plant = Plant::new(p, &q0, &Q8::zeros());
+        for _ in 0..n {
+            plant.step(1e-3, &u);
+        }
+        (plant.q(), plant.qd())
+    };
+    let hold = [1.0, 1.0, 1.0, 1.0, 0.0, 0.0];
+    // Resting on its feet: the contact's count.
+    let rest = fly(with(4, Some(1)), 0.249, hold, 200);
+    assert_eq!(rest, fly(with(4, None), 0.249, hold, 200));
+    assert_ne!(rest, fly(with(1, None), 0.249, hold, 200));
+    // Two metres up: the air's.
+    let high = fly(with(4, Some(1)), 2.0, hold, 200);
+    assert_eq!(high, fly(with(1, None), 2.0, hold, 200));
+    assert_ne!(high, fly(with(4, None), 2.0, hold, 200));
+    // Lifting off: the contact's count first, the air's once clear.
+    let lift = [5.0, 5.0, 5.0, 5.0, 0.0, 0.0];
+    let mixed = fly(with(4, Some(1)), 0.249, lift, 400);
+    assert!(mixed.0[2] > 0.3, "did not lift off: z = {}", mixed.0[2]);
+    assert_ne!(mixed, fly(with(4, None), 0.249, lift, 400));
+    assert_ne!(mixed, fly(with(1, None), 0.249, lift, 400));
+}
+
 #[test]
 fn thrust_beyond_the_limit_is_clipped() {
     let q0 = q([

@@ -382,7 +382,7 @@ impl Companion {
             trajectory_done: self
                 .follow
                 .trajectory_time(k.t)
-                .is_some_and(|tt| tt >= self.trajectory.duration()),
+                .is_some_and(|tt| tt >= self.trajectory.duration() + self.plan_run_out()),
         };
         if let Some(tr) = self.sup.update(k.t, st, progress) {
             self.on_transition(&tr, k.t, out);
@@ -872,7 +872,9 @@ impl Companion {
                 self.follow = match (&self.follow, resumed) {
                     (_, Some(p)) => Follow::Track { t0: t - p },
                     (Follow::Track { t0 }, None) => Follow::Track { t0: *t0 },
-                    _ => Follow::Track { t0: t },
+                    _ => Follow::Track {
+                        t0: t + self.plan_lead_in(),
+                    },
                 };
             }
             State::Holding => {
@@ -890,6 +892,25 @@ impl Companion {
             }
             out.to_fcu.push(to_fcu::request(self.fcu_system, &r));
         }
+    }
+
+    /// Seconds the plan starts before the trajectory: the body tilts ahead
+    /// of the end-effector (the only bounded solution of (24) is
+    /// non-causal), so a planned flight begins that much early, the
+    /// end-effector held at the start.
+    fn plan_lead_in(&self) -> f64 {
+        self.plan
+            .as_ref()
+            .and_then(|p| p.t.first())
+            .map_or(0.0, |t0| (-t0).max(0.0))
+    }
+
+    /// Seconds the plan goes on after the trajectory's end, settling.
+    fn plan_run_out(&self) -> f64 {
+        self.plan
+            .as_ref()
+            .and_then(|p| p.t.last())
+            .map_or(0.0, |t1| (t1 - self.trajectory.duration()).max(0.0))
     }
 
     /// From where the vehicle stands to the trajectory's start.

@@ -36,7 +36,17 @@ impl Follow {
                 Some(path.sample(t - t0))
             }
             Follow::Hold { at } => Some(*at),
-            Follow::Track { t0 } => Some(trajectory.sample(t - *t0)),
+            Follow::Track { t0 } => {
+                // Before the start (a plan's lead-in) and after the end (its
+                // run-out) the end-effector waits at rest.
+                let tt = t - *t0;
+                let r = trajectory.sample(tt);
+                Some(if tt < 0.0 || tt > trajectory.duration() {
+                    r.at_rest()
+                } else {
+                    r
+                })
+            }
             Follow::Live { path } => Some(path.sample(t)),
             Follow::Nothing | Follow::Ground(_) => None,
         }
@@ -201,5 +211,27 @@ mod tests {
         let track = Follow::Track { t0: 3.0 };
         assert_eq!(track.trajectory_time(5.0), Some(2.0));
         assert_eq!(Follow::Nothing.sample(1.0, &traj), None);
+    }
+
+    /// Before the trajectory's start (a plan's lead-in) and past its end
+    /// the end-effector is held at rest there; inside, it moves.
+    #[test]
+    fn tracking_outside_the_trajectory_holds_its_ends_at_rest() {
+        let traj = takeoff_path(
+            &at(Vector3::new(1.0, 0.0, 1.0)),
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::zeros(),
+            0.0,
+            1.0,
+        );
+        let mut f = Follow::Track { t0: 10.0 };
+        let before = f.sample(9.5, &traj).unwrap();
+        assert_eq!(before.p, traj.sample(0.0).p);
+        assert_eq!((before.v.norm(), before.a.norm()), (0.0, 0.0));
+        let mid = f.sample(10.0 + traj.duration() / 2.0, &traj).unwrap();
+        assert!(mid.v.norm() > 0.1, "{}", mid.v);
+        let after = f.sample(10.5 + traj.duration(), &traj).unwrap();
+        assert_eq!(after.p, traj.sample(traj.duration()).p);
+        assert_eq!(after.v.norm(), 0.0);
     }
 }

@@ -232,9 +232,18 @@ impl Link {
         stop: &dyn Fn() -> bool,
     ) -> bool {
         let deadline = Instant::now() + limit;
+        // The sample has only just gone: wait before reading anything.
+        // Each side is read only when the poll says it has something (a
+        // read that finds nothing is a syscall of a 1 ms tick's ~60 µs).
+        let mut ready = Ready::default();
         loop {
-            let answered = self.drain(t, ms, v, ls) || ls.answered(ms);
-            if answered && servos(v) >= ls.moves_due {
+            if ready.socket {
+                self.drain(t, ms, v, ls);
+            }
+            if ready.other {
+                servos(v);
+            }
+            if ls.answered(ms) && v.servo_moves_taken() >= ls.moves_due {
                 return true;
             }
             let left = deadline.saturating_duration_since(Instant::now());
@@ -245,12 +254,13 @@ impl Link {
             // mode switches) and the servo line (a pty hands its bytes to
             // the reader after the write returns, so a move may come after
             // the answer); a short slice so that a stop is seen.
-            self.readable(servo_fd, left.min(Duration::from_millis(100)));
+            ready = self.readable(servo_fd, left.min(Duration::from_millis(100)));
         }
     }
 
-    /// Waits until a datagram (or the `also` fd) can be read or `limit` passes.
-    pub fn readable(&self, also: std::os::fd::RawFd, limit: Duration) {
+    /// Waits until a datagram (or the `also` fd) can be read or `limit`
+    /// passes, and says which.
+    pub fn readable(&self, also: std::os::fd::RawFd, limit: Duration) -> Ready {
         use std::os::fd::AsRawFd;
         let mut p = [self.sock.as_raw_fd(), also].map(|fd| libc::pollfd {
             fd,
@@ -259,8 +269,27 @@ impl Link {
         });
         let ms = limit.as_millis().clamp(1, i32::MAX as u128) as i32;
         // SAFETY: two valid pollfds for fds we own; EINTR is a wake-up.
-        unsafe { libc::poll(p.as_mut_ptr(), 2, ms) };
+        let n = unsafe { libc::poll(p.as_mut_ptr(), 2, ms) };
+        if n < 0 {
+            // Interrupted: look at both.
+            return Ready {
+                socket: true,
+                other: true,
+            };
+        }
+        let ready = |i: usize| p[i].revents != 0;
+        Ready {
+            socket: ready(0),
+            other: ready(1),
+        }
     }
+}
+
+/// What a poll found readable (or in error: a read then says what).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Ready {
+    pub socket: bool,
+    pub other: bool,
 }
 
 /// Datagrams stay under a path MTU with IP and UDP headers.

@@ -46,6 +46,10 @@ pub struct SitlConfig {
     pub servo_link: String,
     pub rate_hz: f64,
     pub substeps: usize,
+    /// RK4 steps per tick with every foot clear of the ground (`substeps`
+    /// if absent).
+    #[serde(default)]
+    pub air_substeps: Option<usize>,
     pub motor_time_constant: f64,
     pub truth_rate_hz: f64,
     pub start: Start,
@@ -143,6 +147,13 @@ impl SitlConfig {
             path.display(),
             c.substeps
         );
+        if let Some(n) = c.air_substeps {
+            anyhow::ensure!(
+                (1..=100).contains(&n),
+                "{}: air_substeps = {n} must lie in [1, 100]",
+                path.display()
+            );
+        }
         for (i, e) in c.events.iter().enumerate() {
             let ok = match *e {
                 Event::ActuatorLoss { at, factor } => at >= 0.0 && factor > 0.0 && factor <= 1.0,
@@ -302,9 +313,16 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         }
         v.sense(dt);
         let ms = ((t * 1e6).round() as u64 / 1000) as u32;
-        link.drain(t, ms, &mut v, &mut ls);
+        // In lockstep the last wait read everything the daemon sent for
+        // its tick, and the next reads whatever comes now.
+        let waits = a.lockstep && ls.engaged();
+        if !waits {
+            link.drain(t, ms, &mut v, &mut ls);
+        }
         v.events(t, dt);
-        feed_servo_line(&pty, &mut buf, &mut v);
+        if !waits {
+            feed_servo_line(&pty, &mut buf, &mut v);
+        }
         v.step_servos(t, dt);
         let mut rotors = v.control(t, dt);
         let (msgs, imu) = v.telemetry(t);

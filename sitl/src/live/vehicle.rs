@@ -94,6 +94,7 @@ impl Vehicle {
         // The plant on the ground, the arm where the servos were left.
         let mut pp = PlantParams::from_config(vehicle);
         pp.substeps = cfg.substeps;
+        pp.air_substeps = cfg.air_substeps;
         pp.rotors.time_constant = cfg.motor_time_constant;
         identical_rotor_gains(&mut pp);
         let foot = cfg.ground.feet.iter().map(|f| f[2]).fold(0.0, f64::min);

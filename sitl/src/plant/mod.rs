@@ -32,6 +32,9 @@ pub struct PlantParams {
     pub ground: Option<Ground>,
     /// RK4 steps per call of [`Plant::step`].
     pub substeps: usize,
+    /// RK4 steps per call while no foot can reach the ground within the
+    /// step (the contact's friction is the stiff part); `None`: `substeps`.
+    pub air_substeps: Option<usize>,
 }
 
 impl PlantParams {
@@ -96,6 +99,7 @@ impl PlantParams {
             joint_torque_limit: c.limits.joint_torque,
             ground: None,
             substeps: 1,
+            air_substeps: None,
         }
     }
 }
@@ -279,11 +283,31 @@ impl Plant {
         d
     }
 
+    /// The RK4 steps for the next `dt`: the air's count only while every
+    /// foot stays more than 1 cm above the ground at the present speed.
+    fn substeps_for(&self, dt: f64) -> usize {
+        let (Some(air), Some(g)) = (self.p.air_substeps, &self.p.ground) else {
+            return self.p.air_substeps.unwrap_or(self.p.substeps);
+        };
+        let (pose, s) = unpack(&self.x);
+        let w_world = pose.r * s.w;
+        let clear = g.feet.iter().all(|f| {
+            let arm = pose.r * Vector3::from(*f);
+            let reach = (s.v + w_world.cross(&arm)).norm() * dt;
+            (pose.p + arm).z > 0.01 + reach
+        });
+        if clear {
+            air
+        } else {
+            self.p.substeps
+        }
+    }
+
     /// Advance by `dt` holding the inputs u = [F1..F4, τ1, τ2] (saturated
     /// here: the plant cannot exceed its actuators).
     pub fn step(&mut self, dt: f64, u: &[f64; 6]) {
         let v0 = Vector3::new(self.x[9], self.x[10], self.x[11]);
-        let n = self.p.substeps.max(1);
+        let n = self.substeps_for(dt).max(1);
         let h = dt / n as f64;
         let cmd = [u[0], u[1], u[2], u[3]];
         for k in 0..2 {

@@ -216,13 +216,24 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
     let started = Instant::now();
     let progress_every = (n / 200).max(1);
 
-    for k in 0..=n {
+    // A plan starts before the trajectory (its body tilts ahead of the
+    // end-effector): fly its lead-in, the end-effector held at the start,
+    // and score from t = 0 as without one.
+    let lead = plan
+        .as_ref()
+        .and_then(|p| p.t.first())
+        .map_or(0, |t0| (-t0 / dt).round().max(0.0) as i64);
+    for k in -lead..=n as i64 {
         let t = k as f64 * dt;
         while next_event < events.len() && events[next_event].at() <= t + 0.5 * dt {
             apply(&events[next_event], &mut plant);
             next_event += 1;
         }
-        let ee_ref = traj.sample(t);
+        let ee_ref = if k < 0 {
+            traj.sample(0.0).at_rest()
+        } else {
+            traj.sample(t)
+        };
         let planned = plan.as_ref().map(|p| p.at(t));
         let (q, qd) = (plant.q(), plant.qd());
         let acc = plant.accel();
@@ -258,7 +269,7 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
         let (pe, re) = plant.end_effector();
         let pos_err = (pe - ee_ref.p).norm();
         let ori_err = rotation_angle_between(&re, &ee_ref.r);
-        if k == 0 {
+        if k == -lead {
             // In hover from the start: the rotors are already at the first
             // command, past any motor lag.
             plant.set_rotor_thrust([u[0], u[1], u[2], u[3]]);
@@ -271,13 +282,15 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
         let limit_f = plant.params().rotors.max_thrust;
         let saturated = out.saturated.iter().any(|&s| s)
             || delivered[..4].iter().any(|&f| f >= limit_f || f <= 0.0);
-        series.push(t, pos_err, ori_err, &delivered, saturated);
-        if o.log {
+        if k >= 0 {
+            series.push(t, pos_err, ori_err, &delivered, saturated);
+        }
+        if o.log && k >= 0 {
             let ee = ee_pose6(&pe, &re, prev_ee.as_ref());
             let er = ee_pose6(&ee_ref.p, &ee_ref.r, prev_ref.as_ref());
             prev_ee = Some(ee);
             prev_ref = Some(er);
-            if k % log_every == 0 {
+            if k as usize % log_every == 0 {
                 rows.push(LogRow {
                     t,
                     ee_ref: er,
@@ -301,10 +314,10 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
             ));
             break;
         }
-        if k < n {
+        if k < n as i64 {
             plant.step(dt, &u);
         }
-        if k % progress_every == 0 {
+        if k >= 0 && k as usize % progress_every == 0 {
             progress(k as f64 / n as f64);
         }
     }

@@ -273,6 +273,24 @@ fn planned_references_plan_every_trajectory_and_an_impossible_one_is_named() {
     let p = plan.at(tt);
     let pose = crate::kinematics::fk(&cfg.arm_geometry(), &p.q);
     assert!((pose.p - c.trajectory.sample(tt).p).norm() < 1e-6);
+    // The flight starts the plan's lead-in early and ends after its
+    // run-out: the body tilts ahead of the end-effector.
+    let lead = -plan.t[0];
+    assert!(lead > 0.5, "{lead}");
+    let tr = |from, to| crate::supervisor::Transition {
+        from,
+        to,
+        why: "test".into(),
+        at: 5.0,
+    };
+    c.on_transition(
+        &tr(State::Hovering, State::Tracking),
+        5.0,
+        &mut Outbox::default(),
+    );
+    assert_eq!(c.follow.trajectory_time(5.0), Some(-lead));
+    let run_out = plan.t.last().unwrap() - c.trajectory.duration();
+    assert!(run_out > 0.5 && (c.plan_run_out() - run_out).abs() < 1e-12);
     // Forty times the helix asks for more than any tilt can give.
     let mut fast = crate::flight::testing::trajectories();
     fast[1] = fast[0].clone().with_speed(40.0);
