@@ -230,8 +230,11 @@ fn the_exact_planners_references_track_the_ten_times_helix_far_closer() {
     );
     let whole = |r: &RunResult| r.metrics.phases[0].errors;
     let (t, p) = (whole(&tracker), whole(&planned));
-    // Measured: 8.2 cm / 9.7° against 2.0 cm / 1.5° RMS over 0–5 s.
-    assert!(p.pos_rms_m < 0.4 * t.pos_rms_m, "{p:?} against {t:?}");
+    // Measured: 8.2 cm / 9.7° against 0.49 cm / 1.5° RMS over 0–5 s, and
+    // a position peak of 0.76 cm with the plan's lead-in flown (4.6 cm
+    // when it started at t = 0, stepping to the plan's tilt).
+    assert!(p.pos_rms_m < 0.1 * t.pos_rms_m, "{p:?} against {t:?}");
+    assert!(p.pos_peak_m < 0.015, "{p:?}");
     assert!(p.ori_rms_deg < 0.3 * t.ori_rms_deg, "{p:?} against {t:?}");
     assert!(planned.metrics.saturated_s < tracker.metrics.saturated_s);
 }
