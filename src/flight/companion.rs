@@ -413,7 +413,8 @@ impl Companion {
         self.step_servos(k.t, v, out);
         if k.t - self.last_log >= 0.01 {
             self.last_log = k.t;
-            let traj_t = self.follow.trajectory_time(k.t).unwrap_or(-1.0);
+            // Empty when not tracking: a plan's lead-in has negative times.
+            let traj_t = self.follow.trajectory_time(k.t).unwrap_or(f64::NAN);
             out.log = Some(log::row(k.t, state, traj_t, &m, flown.as_ref()));
         }
     }

@@ -296,7 +296,13 @@ def test_spoofed_peers_do_not_lock_out_a_signed_ground_station_and_a_flood_is_he
     chatter = lambda: [heartbeats(s, every=0.2) for s in spoofers]
     gcs = None
     try:
-        wait_for(lambda: (chatter(), spoofers[0].recv_match(type="HEARTBEAT", blocking=True, timeout=0.1))[1], 20, "the daemon up")
+        # Up once any spoofer is served: which 32 the table takes depends on
+        # where in a round of heartbeats the daemon's socket opened.
+        def anyone_served():
+            chatter()
+            time.sleep(0.05)
+            return any(sp.recv_match(type="HEARTBEAT", blocking=False) is not None for sp in spoofers)
+        wait_for(anyone_served, 20, "the daemon up")
         # The table is full: 32 spoofers are served, 8 are not.
         served = set()
         end = time.monotonic() + 2.0

@@ -78,6 +78,11 @@ pub fn run(a: Args) -> Result<(), Failure> {
             continue;
         }
         let traj_t = f(r, traj_i);
+        // A plan's lead-in (the end-effector waiting at the start while the
+        // body tilts ahead) is not the trajectory: scored from 0, as `sim`.
+        if traj_t.is_nan() || traj_t < 0.0 {
+            continue;
+        }
         let Some(&k) = by_slot.get(&((f(r, t_i) * 100.0).round() as i64)) else {
             continue;
         };

@@ -295,6 +295,7 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
     let mut anchor = (Instant::now(), 0.0f64);
     let stop = || STOP.load(Ordering::SeqCst);
     let mut failure = None;
+    let mut waited = false;
     if a.lockstep {
         v.sense(dt);
         let limit = a.lockstep_timeout.max(HOLD_LIMIT);
@@ -313,14 +314,15 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         }
         v.sense(dt);
         let ms = ((t * 1e6).round() as u64 / 1000) as u32;
-        // In lockstep the last wait read everything the daemon sent for
-        // its tick, and the next reads whatever comes now.
-        let waits = a.lockstep && ls.engaged();
-        if !waits {
+        // Right after a wait, everything the daemon sent for its tick has
+        // been read, and the next wait reads whatever comes now. A tick
+        // without a sample (a slower IMU stream, or none) reads here.
+        let just_waited = std::mem::take(&mut waited);
+        if !just_waited {
             link.drain(t, ms, &mut v, &mut ls);
         }
         v.events(t, dt);
-        if !waits {
+        if !just_waited {
             feed_servo_line(&pty, &mut buf, &mut v);
         }
         v.step_servos(t, dt);
@@ -361,6 +363,7 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
                 ));
                 break;
             }
+            waited = true;
             // The answer arrived after the controller ran: use it this tick.
             rotors = v.control(t, 0.0);
             anchor = (Instant::now(), t);

@@ -197,7 +197,7 @@ impl Plant {
 
     /// Start with the rotors already at `thrust` (e.g. hover), past the lag.
     pub fn set_rotor_thrust(&mut self, thrust: [f64; 4]) {
-        self.rotors.thrust = thrust.map(|f| f.clamp(0.0, self.p.rotors.max_thrust));
+        self.rotors = RotorState::settled(thrust.map(|f| f.clamp(0.0, self.p.rotors.max_thrust)));
     }
 
     pub fn time(&self) -> f64 {
@@ -414,7 +414,7 @@ impl Plant {
 
     /// ν̇ at the current state with inputs `u` (for checks against (12)–(17)).
     pub fn accelerations_for(&mut self, u: &[f64; 6]) -> Vec8 {
-        self.rotors.thrust = [u[0], u[1], u[2], u[3]];
+        self.rotors = RotorState::settled([u[0], u[1], u[2], u[3]]);
         self.joint_torque = [u[4], u[5]];
         let (pose, s) = unpack(&self.x);
         let g_vec = Vector3::new(0.0, 0.0, -self.p.gravity);

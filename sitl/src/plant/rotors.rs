@@ -29,25 +29,40 @@ pub struct RotorParams {
     pub thrust_gain: [f64; 4],
 }
 
-/// Rotor thrusts as they are (behind the lag), N.
+/// Rotor thrusts behind the lag, N.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RotorState {
+    /// What acts over the step being taken: the lag's mean over it (the
+    /// integrator holds it through the step's stages, so the end value
+    /// would lead the motor by half a step).
     pub thrust: [f64; 4],
+    /// The lag's state at the end of the last step.
+    end: [f64; 4],
 }
 
 impl RotorState {
+    /// Thrusts already settled at `f` (past the lag).
+    pub fn settled(f: [f64; 4]) -> Self {
+        RotorState { thrust: f, end: f }
+    }
+
     /// Saturate the command and move the thrusts towards it over `dt`.
     pub fn advance(&mut self, p: &RotorParams, command: &[f64; 4], dt: f64) {
-        for ((f, c), k) in self.thrust.iter_mut().zip(command).zip(&p.thrust_gain) {
+        let lanes = self.thrust.iter_mut().zip(&mut self.end);
+        for ((acting, end), (c, k)) in lanes.zip(command.iter().zip(&p.thrust_gain)) {
             let c = if c.is_finite() {
                 (c * k).clamp(0.0, p.max_thrust)
             } else {
                 0.0
             };
-            if p.time_constant <= 0.0 {
-                *f = c;
+            if p.time_constant <= 0.0 || dt <= 0.0 {
+                (*acting, *end) = (c, c);
             } else {
-                *f += (c - *f) * -(-dt / p.time_constant).exp_m1();
+                // f(s) = c + (f0 − c)·e^(−s/τ) over the step.
+                let r = dt / p.time_constant;
+                let decay = -(-r).exp_m1();
+                *acting = c + (*end - c) * decay / r;
+                *end += (c - *end) * decay;
             }
         }
     }
@@ -72,5 +87,50 @@ impl RotorState {
             gamma[0] * f[0] - gamma[1] * f[1] + gamma[2] * f[2] - gamma[3] * f[3],
         );
         (thrust, torque)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(tau: f64) -> RotorParams {
+        RotorParams {
+            kf: [1e-5; 4],
+            km: [1e-7; 4],
+            arm_length: 0.2,
+            inertia: 1e-5,
+            max_thrust: 6.0,
+            time_constant: tau,
+            thrust_gain: [1.0; 4],
+        }
+    }
+
+    /// Over each step the thrust that acts is the lag's mean, so the
+    /// impulse of any number of steps is the exact one, whatever the step:
+    /// ∫ f = c·T − (c − f0)·τ·(1 − e^(−T/τ)) from f0 = 0.
+    #[test]
+    fn the_lag_delivers_the_exact_impulse_at_any_step() {
+        let (tau, c, total): (f64, f64, f64) = (0.02, 4.0, 0.05);
+        let exact = c * total - c * tau * (1.0 - (-total / tau).exp());
+        for n in [1usize, 5, 50] {
+            let h = total / n as f64;
+            let mut r = RotorState::default();
+            let mut impulse = 0.0;
+            for _ in 0..n {
+                r.advance(&params(tau), &[c; 4], h);
+                impulse += r.thrust[0] * h;
+            }
+            assert!(
+                (impulse - exact).abs() < 1e-12,
+                "{n} steps: {impulse} vs {exact}"
+            );
+            let end = c * (1.0 - (-total / tau).exp());
+            assert!((r.end[0] - end).abs() < 1e-12);
+        }
+        // Without a lag the command acts at once; a bad one gives nothing.
+        let mut r = RotorState::settled([1.0; 4]);
+        r.advance(&params(0.0), &[2.0, 9.0, f64::NAN, -1.0], 1e-3);
+        assert_eq!(r.thrust, [2.0, 6.0, 0.0, 0.0]);
     }
 }
