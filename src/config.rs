@@ -210,16 +210,26 @@ pub enum Reach {
 /// (a wildcard or interface address, `udpbcast:`, a serial radio) is not.
 pub fn endpoint_reach(address: &str) -> Reach {
     let local = ["udpin:", "udpout:"].iter().any(|k| {
-        address
-            .strip_prefix(k)
-            .and_then(|a| a.parse::<std::net::SocketAddr>().ok())
-            .is_some_and(|a| a.ip().is_loopback())
+        address.strip_prefix(k).is_some_and(|a| {
+            a.parse::<std::net::SocketAddr>()
+                .map(|a| a.ip().is_loopback())
+                .unwrap_or_else(|_| names_loopback(a))
+        })
     });
     if local {
         Reach::Loopback
     } else {
         Reach::Network
     }
+}
+
+/// `localhost:PORT`: the one name that is loopback without asking a
+/// resolver (RFC 6761; the link refuses it if it resolves elsewhere). Any
+/// other name may resolve anywhere, so it counts as the network.
+pub fn names_loopback(host_port: &str) -> bool {
+    host_port
+        .rsplit_once(':')
+        .is_some_and(|(h, p)| h.eq_ignore_ascii_case("localhost") && p.parse::<u16>().is_ok())
 }
 
 fn gcs_links<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<GcsLink>, D::Error> {
@@ -1206,6 +1216,14 @@ mod tests {
         assert_eq!(endpoint_reach("udpin:0.0.0.0:1"), Reach::Network);
         assert_eq!(endpoint_reach("udpbcast:127.255.255.255:1"), Reach::Network);
         assert_eq!(endpoint_reach("serial:/dev/ttyUSB0:57600"), Reach::Network);
+        assert_eq!(endpoint_reach("udpout:localhost:14550"), Reach::Loopback);
+        assert_eq!(endpoint_reach("udpin:LocalHost:14550"), Reach::Loopback);
+        assert_eq!(endpoint_reach("udpout:localhost:x"), Reach::Network);
+        assert_eq!(endpoint_reach("udpout:gcs.local:14550"), Reach::Network);
+        assert_eq!(
+            endpoint_reach("udpout:localhost.example.com:1"),
+            Reach::Network
+        );
     }
 
     #[test]

@@ -70,6 +70,35 @@ pub struct Opened {
     pub description: String,
 }
 
+/// `host:port` as an address: a literal, or a name resolved once, now (the
+/// first IPv4 address it has, else the first). `localhost` must resolve to
+/// loopback, since the configuration took it for loopback (no key needed).
+async fn resolve(addr: &str, host_port: &str) -> Result<SocketAddr> {
+    if let Ok(a) = host_port.parse() {
+        return Ok(a);
+    }
+    let (host, port) = host_port
+        .rsplit_once(':')
+        .with_context(|| format!("{addr}: expected host:port"))?;
+    port.parse::<u16>()
+        .with_context(|| format!("{addr}: port {port:?} is not a number in 0..65535"))?;
+    let found: Vec<SocketAddr> = tokio::net::lookup_host(host_port)
+        .await
+        .with_context(|| format!("{addr}: cannot resolve {host:?}"))?
+        .collect();
+    let a = found
+        .iter()
+        .find(|a| a.is_ipv4())
+        .or(found.first())
+        .copied()
+        .with_context(|| format!("{addr}: {host:?} has no address"))?;
+    if aeromanip::config::names_loopback(host_port) && !a.ip().is_loopback() {
+        bail!("{addr}: {host:?} resolves to {a}, not loopback");
+    }
+    tracing::info!(address = addr, resolved = %a, "endpoint name resolved");
+    Ok(a)
+}
+
 /// Open an endpoint and start its reader.
 pub async fn open(
     addr: &str,
@@ -83,9 +112,7 @@ pub async fn open(
     if kind == "serial" {
         return open_serial(addr, rest, link, inbound);
     }
-    let target: SocketAddr = rest
-        .parse()
-        .with_context(|| format!("{addr}: not host:port"))?;
+    let target = resolve(addr, rest).await?;
     let (sock, kind, fixed, description) = match kind {
         "udpin" => {
             let sock = UdpSocket::bind(target)
@@ -266,6 +293,47 @@ mod tests {
             libc::tcsetattr(s, libc::TCSANOW, &t);
         }
         (master, path)
+    }
+
+    #[tokio::test]
+    async fn a_named_endpoint_is_resolved_and_a_bad_one_is_named() {
+        let peer = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let port = peer.local_addr().unwrap().port();
+        let (in_tx, _in_rx) = mpsc::channel(16);
+        let (_stop_tx, stop_rx) = watch::channel(false);
+        let ep = open(
+            &format!("udpout:localhost:{port}"),
+            1,
+            in_tx.clone(),
+            stop_rx.clone(),
+        )
+        .await
+        .unwrap();
+        assert_eq!(ep.fixed.map(|a| a.ip().is_loopback()), Some(true));
+        match &ep.tx {
+            LinkTx::Udp(s) => {
+                s.send(b"hello").await.unwrap();
+            }
+            LinkTx::Serial(_) => panic!("a UDP link"),
+        }
+        peer.set_read_timeout(Some(std::time::Duration::from_secs(2)))
+            .unwrap();
+        let mut buf = [0u8; 16];
+        assert_eq!(peer.recv(&mut buf).unwrap(), 5);
+        for (bad, says) in [
+            ("udpout:localhost:99999", "port \"99999\""),
+            ("udpout:nohost", "expected host:port"),
+            (
+                "udpout:no-such-host.invalid:14550",
+                "cannot resolve \"no-such-host.invalid\"",
+            ),
+        ] {
+            let e = open(bad, 1, in_tx.clone(), stop_rx.clone())
+                .await
+                .err()
+                .unwrap_or_else(|| panic!("{bad} opened"));
+            assert!(format!("{e:#}").contains(says), "{bad}: {e:#}");
+        }
     }
 
     #[tokio::test]
