@@ -63,6 +63,18 @@ pub struct Plan {
 }
 
 impl Plan {
+    /// Seconds the plan starts before the trajectory (its leading pad):
+    /// the body tilts ahead of the end-effector, (24)'s only bounded
+    /// solution being non-causal, so a planned flight begins this early.
+    pub fn lead_in(&self) -> f64 {
+        self.t.first().map_or(0.0, |t0| (-t0).max(0.0))
+    }
+
+    /// Seconds the plan goes on after a trajectory of `duration` ends.
+    pub fn run_out(&self, duration: f64) -> f64 {
+        self.t.last().map_or(0.0, |t1| (t1 - duration).max(0.0))
+    }
+
     /// The point at trajectory time `t`, linear between samples (ψ's
     /// samples never wrap between neighbours: the IK continues its branch);
     /// before the first and after the last, the pads' rest.

@@ -362,15 +362,19 @@ mod tests {
         lo <= hi + 1e-9
     }
 
-    #[test]
-    fn the_priorities_are_optimal_against_brute_force() {
-        let mut seed: u64 = 11;
-        let mut r = || {
+    /// Seeded uniform numbers in [−1, 1) (a 64-bit LCG's top 53 bits).
+    fn signed_uniform(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
             seed = seed
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
             (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        }
+    }
+
+    #[test]
+    fn the_priorities_are_optimal_against_brute_force() {
+        let mut r = signed_uniform(11);
         let mut scaled = 0;
         for _ in 0..200 {
             // Large torques, so that roll and pitch often must give.
@@ -410,13 +414,7 @@ mod tests {
 
     #[test]
     fn random_demands_always_land_inside_the_limits() {
-        let mut s: u64 = 7;
-        let mut r = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
+        let mut r = signed_uniform(7);
         for _ in 0..10_000 {
             let d = Vector4::new(15.0 + 15.0 * r(), 2.0 * r(), 2.0 * r(), 2.0 * r());
             let (f, c) = prioritised(&inv(), d, MAX);

@@ -895,23 +895,15 @@ impl Companion {
         }
     }
 
-    /// Seconds the plan starts before the trajectory: the body tilts ahead
-    /// of the end-effector (the only bounded solution of (24) is
-    /// non-causal), so a planned flight begins that much early, the
-    /// end-effector held at the start.
+    /// A planned flight starts the plan's lead-in early, the end-effector
+    /// held at the start (`Plan::lead_in`).
     fn plan_lead_in(&self) -> f64 {
-        self.plan
-            .as_ref()
-            .and_then(|p| p.t.first())
-            .map_or(0.0, |t0| (-t0).max(0.0))
+        self.plan.as_ref().map_or(0.0, |p| p.lead_in())
     }
 
-    /// Seconds the plan goes on after the trajectory's end, settling.
     fn plan_run_out(&self) -> f64 {
-        self.plan
-            .as_ref()
-            .and_then(|p| p.t.last())
-            .map_or(0.0, |t1| (t1 - self.trajectory.duration()).max(0.0))
+        let d = self.trajectory.duration();
+        self.plan.as_ref().map_or(0.0, |p| p.run_out(d))
     }
 
     /// From where the vehicle stands to the trajectory's start.

@@ -221,8 +221,7 @@ pub fn run(s: &Scenario, o: &RunOptions, mut progress: impl FnMut(f64)) -> Resul
     // and score from t = 0 as without one.
     let lead = plan
         .as_ref()
-        .and_then(|p| p.t.first())
-        .map_or(0, |t0| (-t0 / dt).round().max(0.0) as i64);
+        .map_or(0, |p| (p.lead_in() / dt).round() as i64);
     for k in -lead..=n as i64 {
         let t = k as f64 * dt;
         while next_event < events.len() && events[next_event].at() <= t + 0.5 * dt {
