@@ -17,6 +17,7 @@ use aeromanip::mav::gcs_policy::{self, Refusal, Sender};
 use aeromanip::mav::peers::{Admission, PeerTable};
 use aeromanip::mav::rate_gate::RateGate;
 use aeromanip::mav::routing::RouteTable;
+use aeromanip::mav::sequencer::Sequencer;
 use aeromanip::mav::signing::{
     timestamp_from_unix_us, Policy, ReplayTable, SigningClock, SigningKey, Verifier,
 };
@@ -214,6 +215,7 @@ pub struct Router {
     clock: SigningClock,
     clock_file: Option<PathBuf>,
     seq: u8,
+    sequencer: Sequencer<Port>,
     state: watch::Receiver<Snapshot>,
     /// When a ground station's heartbeat last came through the FCU link.
     gcs_behind_fcu: Option<Instant>,
@@ -324,6 +326,7 @@ impl Router {
             clock: SigningClock::resume(saved_clock, 2 * CLOCK_SAVE_EVERY.as_micros() as u64 / 10),
             clock_file,
             seq: 0,
+            sequencer: Sequencer::default(),
             state,
             gcs_behind_fcu: None,
             started: Instant::now(),
@@ -644,6 +647,7 @@ impl Router {
     ) {
         let (li, remote) = (from.link, from.remote);
         let (sys, comp) = (f.system_id(), f.component_id());
+        self.sequencer.arrived((sys, comp), f.sequence());
 
         if MavMessage::default_message_from_id(f.message_id()).is_none() {
             self.take_unknown(from, f, us, arrived).await;
@@ -868,6 +872,7 @@ impl Router {
             Admission::Evicted(old) => {
                 tracing::info!(link = %l.name, peer = %peer, evicted = %old, signed, "new peer, in an older one's place");
                 self.table.forget_port((li, old));
+                self.sequencer.forget((li, old));
             }
             Admission::New => tracing::info!(link = %l.name, peer = %peer, signed, "new peer"),
         }
@@ -1066,34 +1071,48 @@ impl Router {
         self.send(&ports, &f).await;
     }
 
-    /// Send one (unsigned) frame to ports: logged once per link, signed per link.
+    /// Send one (unsigned) frame to ports: logged once per link as it came,
+    /// renumbered in each peer's sequence for its sender, signed per link.
     async fn send(&mut self, ports: &[Port], f: &RawFrame) {
         let us = unix_us();
         let now = self.shared.now();
-        let mut done: Vec<usize> = Vec::new();
-        for &(li, _) in ports {
-            if done.contains(&li) {
-                continue;
-            }
-            done.push(li);
+        let from = (f.system_id(), f.component_id());
+        let mut logged: Vec<usize> = Vec::new();
+        for &port in ports {
+            let li = port.0;
+            // An unknown message's CRC cannot be redone: it goes as it came.
+            let known = MavMessage::default_message_from_id(f.message_id()).is_some();
+            let seq = if known {
+                self.sequencer.next(port, from, f.sequence())
+            } else {
+                f.sequence()
+            };
+            let renumbered;
+            let g = if seq == f.sequence() {
+                f
+            } else {
+                renumbered = f.with_sequence(seq);
+                &renumbered
+            };
             let signed = match (&self.key, self.links[li].verifier.policy()) {
                 (Some(k), p) if p != Policy::Off => {
                     let ts = self.clock.next(timestamp_from_unix_us(us));
-                    k.sign(f, self.links[li].link_id, ts)
+                    Some(k.sign(g, self.links[li].link_id, ts))
                 }
-                _ => f.clone(),
+                _ => None,
             };
             let l = &mut self.links[li];
-            if let Some(t) = &mut l.tlog {
-                let _ = t.write_frame(us, now, f, true);
-            }
-            for &(lj, addr) in ports.iter().filter(|p| p.0 == li) {
-                debug_assert_eq!(lj, li);
-                if l.opened.tx.send(&signed.bytes, addr).await {
-                    l.stats.tx += 1;
-                } else {
-                    l.stats.dropped += 1;
+            if !logged.contains(&li) {
+                logged.push(li);
+                if let Some(t) = &mut l.tlog {
+                    let _ = t.write_frame(us, now, f, true);
                 }
+            }
+            let bytes = signed.as_ref().map_or(&g.bytes, |s| &s.bytes);
+            if l.opened.tx.send(bytes, port.1).await {
+                l.stats.tx += 1;
+            } else {
+                l.stats.dropped += 1;
             }
         }
     }
@@ -1158,6 +1177,7 @@ impl Router {
             for a in l.peers.expire(now) {
                 tracing::info!(link = %l.name, peer = %a, "peer silent: forgotten");
                 self.table.forget_port((i, a));
+                self.sequencer.forget((i, a));
             }
         }
     }

@@ -82,61 +82,56 @@ pub fn ee_pose(cfg: &Config, m: &Measurement) -> (Vector3<f64>, nalgebra::Matrix
     (pose.p, pose.r)
 }
 
-pub fn odometry(cfg: &Config, s: &Sample) -> MavMessage {
+/// DEBUG_FLOAT_ARRAY ids: a ground station tells the arrays apart by these
+/// (and shows the names).
+pub const EE_STATE_ID: u16 = 1;
+pub const EE_REF_ID: u16 = 2;
+
+fn float_array(name: &str, id: u16, ms: u32, values: &[f64]) -> MavMessage {
+    let mut data = [0f32; 58];
+    for (d, v) in data.iter_mut().zip(values) {
+        *d = *v as f32;
+    }
+    MavMessage::DEBUG_FLOAT_ARRAY(DEBUG_FLOAT_ARRAY_DATA {
+        time_usec: u64::from(ms) * 1000,
+        array_id: id,
+        name: name.into(),
+        data,
+    })
+}
+
+/// The end-effector state measured, as DEBUG_FLOAT_ARRAY "EE_STATE" (not
+/// ODOMETRY or any other vehicle-state message: MAVSDK and QGroundControl
+/// take those, from any component of the vehicle's system, for the
+/// vehicle's own). data: x, y, z NED; q (w, x, y, z) of the end-effector
+/// frame NED/FRD; vx, vy, vz NED; angular velocity in the end-effector
+/// frame, FRD.
+pub fn ee_state(cfg: &Config, s: &Sample) -> MavMessage {
     let g = cfg.arm_geometry();
     let (p, r) = ee_pose(cfg, &s.m);
     let (twist, _) = ee_motion(&g, &s.m.q, &s.m.qd, &Q8::zeros());
     let v = frames::world_nwu_to_ned(&Vector3::new(twist[0], twist[1], twist[2]));
-    // Angular velocity in the end-effector frame, FRD like a body rate.
     let w_ee = r.transpose() * Vector3::new(twist[3], twist[4], twist[5]);
     let w = frames::body_flu_to_frd(&w_ee);
     let pn = frames::world_nwu_to_ned(&p);
     let q = frames::quaternion_nwu_flu_to_ned_frd(matrix_to_quaternion(&r));
-    let mut cov = [0f32; 21];
-    cov[0] = f32::NAN; // unknown
-    MavMessage::ODOMETRY(ODOMETRY_DATA {
-        time_usec: u64::from(s.time_boot_ms) * 1000,
-        x: pn.x as f32,
-        y: pn.y as f32,
-        z: pn.z as f32,
-        q: q.map(|x| x as f32),
-        vx: v.x as f32,
-        vy: v.y as f32,
-        vz: v.z as f32,
-        rollspeed: w.x as f32,
-        pitchspeed: w.y as f32,
-        yawspeed: w.z as f32,
-        pose_covariance: cov,
-        velocity_covariance: cov,
-        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-        child_frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-        reset_counter: 0,
-        estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_NAIVE,
-        quality: 100,
-    })
+    let values = [
+        pn.x, pn.y, pn.z, q[0], q[1], q[2], q[3], v.x, v.y, v.z, w.x, w.y, w.z,
+    ];
+    float_array("EE_STATE", EE_STATE_ID, s.time_boot_ms, &values)
 }
 
-pub fn reference_target(s: &Sample, r: &EeReference) -> MavMessage {
+/// The end-effector reference, as DEBUG_FLOAT_ARRAY "EE_REF". data: x, y,
+/// z NED; q (w, x, y, z) NED/FRD; vx, vy, vz NED; ax, ay, az NED.
+pub fn ee_reference(s: &Sample, r: &EeReference) -> MavMessage {
     let p = frames::world_nwu_to_ned(&r.p);
     let v = frames::world_nwu_to_ned(&r.v);
     let a = frames::world_nwu_to_ned(&r.a);
-    let e = frames::euler_nwu_flu_to_ned_frd(matrix_to_euler_zyx(&r.r));
-    MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
-        time_boot_ms: s.time_boot_ms,
-        x: p.x as f32,
-        y: p.y as f32,
-        z: p.z as f32,
-        vx: v.x as f32,
-        vy: v.y as f32,
-        vz: v.z as f32,
-        afx: a.x as f32,
-        afy: a.y as f32,
-        afz: a.z as f32,
-        yaw: e[0] as f32,
-        yaw_rate: 0.0,
-        type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
-        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
-    })
+    let q = frames::quaternion_nwu_flu_to_ned_frd(matrix_to_quaternion(&r.r));
+    let values = [
+        p.x, p.y, p.z, q[0], q[1], q[2], q[3], v.x, v.y, v.z, a.x, a.y, a.z,
+    ];
+    float_array("EE_REF", EE_REF_ID, s.time_boot_ms, &values)
 }
 
 /// Every telemetry message of one report.
@@ -145,7 +140,7 @@ pub fn report(cfg: &Config, s: &Sample) -> Vec<MavMessage> {
     let l = &s.timing;
     let (p, r) = ee_pose(cfg, &s.m);
     let mut out = vec![
-        odometry(cfg, s),
+        ee_state(cfg, s),
         vect("EE_ATT", ms, matrix_to_euler_zyx(&r)),
         vect(
             "JOINT_CMD",
@@ -167,7 +162,7 @@ pub fn report(cfg: &Config, s: &Sample) -> Vec<MavMessage> {
     if let Some(rf) = &s.reference {
         let e = rf.p - p;
         let ae = so3_log(&(rf.r * r.transpose()));
-        out.push(reference_target(s, rf));
+        out.push(ee_reference(s, rf));
         out.push(vect("EE_REF_ATT", ms, matrix_to_euler_zyx(&rf.r)));
         out.push(vect("EE_ERR", ms, [e.x, e.y, e.z]));
         out.push(vect("EE_AERR", ms, [ae.x, ae.y, ae.z]));
@@ -223,15 +218,30 @@ mod tests {
             servo_ok: true,
         };
         let msgs = report(&cfg, &s);
-        let odo = msgs.iter().find_map(|m| match m {
-            MavMessage::ODOMETRY(o) => Some(o.clone()),
-            _ => None,
-        });
-        let o = odo.unwrap();
+        let array = |name: &str| {
+            msgs.iter()
+                .find_map(|m| match m {
+                    MavMessage::DEBUG_FLOAT_ARRAY(a) if a.name.to_str().unwrap() == name => {
+                        Some(a.data)
+                    }
+                    _ => None,
+                })
+                .unwrap()
+        };
+        // Nothing a client would take for the vehicle's own state.
+        assert!(!msgs.iter().any(|m| matches!(
+            m,
+            MavMessage::ODOMETRY(_) | MavMessage::POSITION_TARGET_LOCAL_NED(_)
+        )));
+        let (o, rf) = (array("EE_STATE"), array("EE_REF"));
         // NWU → NED: north stays, west becomes −east, up becomes −down.
-        assert!((f64::from(o.x) - p.x).abs() < 1e-5);
-        assert!((f64::from(o.y) + p.y).abs() < 1e-5);
-        assert!((f64::from(o.z) + p.z).abs() < 1e-5);
+        assert!((f64::from(o[0]) - p.x).abs() < 1e-5);
+        assert!((f64::from(o[1]) + p.y).abs() < 1e-5);
+        assert!((f64::from(o[2]) + p.z).abs() < 1e-5);
+        assert!((f64::from(rf[0]) - p.x - 0.1).abs() < 1e-5);
+        // The same orientation in both, a unit quaternion.
+        let qn: f32 = o[3..7].iter().map(|x| x * x).sum();
+        assert!((qn - 1.0).abs() < 1e-5 && o[3..7] == rf[3..7]);
         let err = msgs.iter().find_map(|m| match m {
             MavMessage::DEBUG_VECT(d) if d.name.to_str().unwrap() == "EE_ERR" => Some(d.clone()),
             _ => None,
@@ -245,6 +255,9 @@ mod tests {
         assert_eq!(state, Some(3));
         for m in &msgs {
             if let MavMessage::DEBUG_VECT(d) = m {
+                assert!(d.name.to_str().unwrap().len() <= 10);
+            }
+            if let MavMessage::DEBUG_FLOAT_ARRAY(d) = m {
                 assert!(d.name.to_str().unwrap().len() <= 10);
             }
         }

@@ -17,6 +17,7 @@ pub mod peers;
 pub mod rate_gate;
 pub mod retry;
 pub mod routing;
+pub mod sequencer;
 pub mod signing;
 pub mod throttle;
 

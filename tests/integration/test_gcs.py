@@ -153,7 +153,7 @@ def test_routing_serves_every_peer_and_addresses_only_the_target(rig_factory):
         for peer in (a, b, listener):
             # Everyone sees the FCU through the daemon, and the companion's telemetry.
             recv(peer, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 1, "the FCU's heartbeat", tick=alive)
-            recv(peer, "ODOMETRY", 10, lambda m: m.get_srcComponent() == 191, "the end-effector odometry", tick=alive)
+            recv(peer, "DEBUG_FLOAT_ARRAY", 10, lambda m: m.get_srcComponent() == 191 and m.name == "EE_STATE", "the end-effector state", tick=alive)
         # A's heartbeat reaches B and the listener, never A itself.
         recv(b, "HEARTBEAT", 5, lambda m: m.get_srcSystem() == 255, "peer A's heartbeat at B", tick=alive)
         recv(listener, "HEARTBEAT", 5, lambda m: m.get_srcSystem() == 255, "peer A's heartbeat at the listener", tick=alive)
@@ -218,6 +218,51 @@ def test_routing_serves_every_peer_and_addresses_only_the_target(rig_factory):
         assert m is None or m.get_srcComponent() == 191, "an FCU message was forwarded"
 
 
+def test_two_ground_stations_see_no_link_loss_on_thinned_streams_and_private_replies(rig_factory):
+    """Ground stations count loss from sequence numbers (pymavlink's mav_loss is
+    MAVProxy's "link loss"). The FCU's control-rate streams are thinned toward
+    them and the companion answers one peer at a time: neither may open gaps."""
+    rig = rig_factory()
+    rig.start_sitl()
+    port_in = free_port()
+    rig.start_daemon(gcs=[f"udpin:127.0.0.1:{port_in}"])
+    a, b = gcs_peer(port_in, 255), gcs_peer(port_in, 254)
+    alive = lambda: (heartbeats(a), heartbeats(b))
+    try:
+        for peer in (a, b):
+            recv(peer, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 1, "the FCU's heartbeat", tick=alive)
+            recv(peer, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191, "the companion's heartbeat", tick=alive)
+        for peer in (a, b):
+            drain(peer)
+            peer.mav_loss = peer.mav_count = 0
+        seen = {a: {}, b: {}}
+        end = time.monotonic() + 6
+        asked = 0
+        while time.monotonic() < end:
+            alive()
+            if asked < 40:
+                # Answers for A alone: B must not see them as gaps in 191's sequence.
+                a.mav.command_long_send(1, 191, M.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+                asked += 1
+            for peer in (a, b):
+                m = peer.recv_match(blocking=True, timeout=0.005)
+                while m is not None:
+                    key = (m.get_srcSystem(), m.get_srcComponent(), m.get_type())
+                    seen[peer][key] = seen[peer].get(key, 0) + 1
+                    m = peer.recv_match(blocking=False)
+        for peer, name in ((a, "A"), (b, "B")):
+            counts = seen[peer]
+            # The FCU sends ATTITUDE at 250 Hz; a ground station gets it thinned.
+            att = counts.get((1, 1, "ATTITUDE"), 0)
+            assert 20 < att < 6 * 60, (name, att)
+            assert counts.get((1, 191, "DEBUG_FLOAT_ARRAY"), 0) > 20, (name, counts)
+            assert peer.mav_count > 500 and peer.mav_loss == 0, (name, peer.mav_loss, peer.mav_count)
+        assert seen[a].get((1, 191, "COMMAND_ACK"), 0) >= 30 and seen[b].get((1, 191, "COMMAND_ACK"), 0) == 0
+    finally:
+        a.close()
+        b.close()
+
+
 def test_commands_set_servo_select_trajectory_request_message_and_retries(rig_factory):
     rig = rig_factory()
     rig.start_sitl()
@@ -262,14 +307,16 @@ def test_commands_set_servo_select_trajectory_request_message_and_retries(rig_fa
     assert "TRAJ_INDEX 1" in (rig.tmp / "state" / "aeromanip.params").read_text()
     ack, _ = command(gcs, M.MAV_CMD_USER_1, (7, 0, 0, 0, 0, 0, 0))
     assert ack.result == M.MAV_RESULT_DENIED
-    # REQUEST_MESSAGE: AUTOPILOT_VERSION and the companion's odometry; unknown ones denied.
+    # REQUEST_MESSAGE: AUTOPILOT_VERSION and the end-effector state; unknown ones denied, and so
+    # is ODOMETRY, which the companion never sends (clients would take it for the vehicle's).
     ack, _ = command(gcs, M.MAV_CMD_REQUEST_MESSAGE, (148, 0, 0, 0, 0, 0, 0))
     assert ack.result == M.MAV_RESULT_ACCEPTED
     recv(gcs, "AUTOPILOT_VERSION", 5, lambda m: m.get_srcComponent() == 191)
-    ack, _ = command(gcs, M.MAV_CMD_REQUEST_MESSAGE, (331, 0, 0, 0, 0, 0, 0))
+    ack, _ = command(gcs, M.MAV_CMD_REQUEST_MESSAGE, (350, 0, 0, 0, 0, 0, 0))
     assert ack.result == M.MAV_RESULT_ACCEPTED
-    ack, _ = command(gcs, M.MAV_CMD_REQUEST_MESSAGE, (42, 0, 0, 0, 0, 0, 0))
-    assert ack.result == M.MAV_RESULT_DENIED
+    for absent in (42, 331):
+        ack, _ = command(gcs, M.MAV_CMD_REQUEST_MESSAGE, (absent, 0, 0, 0, 0, 0, 0))
+        assert ack.result == M.MAV_RESULT_DENIED, absent
     assert "not run again" in rig.daemon.text()
 
 
@@ -289,9 +336,14 @@ def _quat(roll, pitch, yaw):
             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
 
 
+def _ee_array(gcs, name, cond=lambda d: True, timeout=5, what=None):
+    """The data of the companion's next DEBUG_FLOAT_ARRAY `name` (EE_STATE, EE_REF) with cond(data)."""
+    m = recv(gcs, "DEBUG_FLOAT_ARRAY", timeout, lambda m: m.get_srcComponent() == 191 and m.name == name and cond(m.data), what)
+    return m.data
+
+
 def _ee_ned(gcs):
-    o = recv(gcs, "ODOMETRY", 5, lambda m: m.get_srcComponent() == 191)
-    return o.x, o.y, o.z
+    return tuple(_ee_array(gcs, "EE_STATE")[0:3])
 
 
 def test_streamed_targets_move_the_end_effector_and_unreachable_ones_are_refused(rig_factory):
@@ -310,8 +362,8 @@ def test_streamed_targets_move_the_end_effector_and_unreachable_ones_are_refused
     speeds = []
     while time.monotonic() < end:
         gcs.mav.set_position_target_local_ned_send(0, 1, 191, M.MAV_FRAME_LOCAL_NED, mask, *goal, 0, 0, 0, 0, 0, 0, 0, 0)
-        ref = recv(gcs, "POSITION_TARGET_LOCAL_NED", 5, lambda m: m.get_srcComponent() == 191)
-        speeds.append(math.sqrt(ref.vx ** 2 + ref.vy ** 2 + ref.vz ** 2))
+        ref = _ee_array(gcs, "EE_REF")
+        speeds.append(math.sqrt(ref[7] ** 2 + ref[8] ** 2 + ref[9] ** 2))
         x, y, z = _ee_ned(gcs)
         if math.dist((x, y, z), goal) < 0.03:
             reached = (x, y, z)
@@ -319,21 +371,19 @@ def test_streamed_targets_move_the_end_effector_and_unreachable_ones_are_refused
     assert reached is not None, f"end-effector did not reach {goal}"
     # The path was smooth: the reference never moved faster than TGT_SPEED (0.3 m/s).
     assert speeds and max(speeds) <= 0.3 * 1.01 and max(speeds) > 0.05, max(speeds or [0])
-    recv(gcs, "POSITION_TARGET_LOCAL_NED", 20, lambda m: m.get_srcComponent() == 191 and math.dist((m.x, m.y, m.z), goal) < 1e-3, "the reference at the goal")
+    _ee_array(gcs, "EE_REF", lambda d: math.dist(d[0:3], goal) < 1e-3, 20, "the reference at the goal")
     # Stream stops: the last target is held.
     recv(gcs, "STATUSTEXT", 20, lambda m: "target stream stopped" in m.text, "the hold")
     for _ in range(20):
         assert math.dist(_ee_ned(gcs), goal) < 0.05
     # An orientation target: the end-effector turns 10° in yaw (NED/FRD quaternion in).
-    o = recv(gcs, "ODOMETRY", 5, lambda m: m.get_srcComponent() == 191)
-    roll, pitch, yaw = _euler(o.q)
+    roll, pitch, yaw = _euler(_ee_array(gcs, "EE_STATE")[3:7])
     want = _quat(roll, pitch, yaw + math.radians(10))
     turned = None
     end = time.monotonic() + 60
     while time.monotonic() < end:
         gcs.mav.set_attitude_target_send(0, 1, 191, 0b0000_0111, want, 0, 0, 0, 0.5)
-        o = recv(gcs, "ODOMETRY", 5, lambda m: m.get_srcComponent() == 191)
-        y = _euler(o.q)[2]
+        y = _euler(_ee_array(gcs, "EE_STATE")[3:7])[2]
         if abs(math.remainder(y - (yaw + math.radians(10)), 2 * math.pi)) < math.radians(1):
             turned = y
             break
@@ -432,8 +482,8 @@ def test_the_demo_tlogs_read_back_with_the_setpoints_and_telemetry(tmp_path):
     assert seen.get("SET_ATTITUDE_TARGET", 0) > 10_000, seen
     assert seen.get("HIGHRES_IMU", 0) > 10_000 and seen.get("ATTITUDE", 0) > 10_000
     log = mavutil.mavlink_connection(str(gcs_logs[0]))
-    odo = log.recv_match(type="ODOMETRY")
-    assert odo is not None and odo.get_srcComponent() == 191
+    ee = log.recv_match(type="DEBUG_FLOAT_ARRAY")
+    assert ee is not None and ee.get_srcComponent() == 191
     # And the stock tool reads it.
     dump = subprocess.run([str(REPO / ".venv" / "bin" / "mavlogdump.py"), "--types", "SET_ATTITUDE_TARGET", str(fcu_logs[0])],
                           capture_output=True, text=True, timeout=300)
@@ -524,15 +574,15 @@ def test_a_ground_station_behind_the_fcu_is_served_there_by_the_ground_station_r
         assert ack.result == M.MAV_RESULT_ACCEPTED and ack.target_system == 245
         recv(radio, "AUTOPILOT_VERSION", 5, lambda m: m.get_srcComponent() == 191, tick=alive)
         # Its telemetry is not sent this way, so asking for it is denied, with the reason.
-        radio.mav.command_long_send(1, 191, M.MAV_CMD_REQUEST_MESSAGE, 0, 331, 0, 0, 0, 0, 0, 0)
+        radio.mav.command_long_send(1, 191, M.MAV_CMD_REQUEST_MESSAGE, 0, 350, 0, 0, 0, 0, 0, 0)
         ack = recv(radio, "COMMAND_ACK", 5, lambda m: m.command == M.MAV_CMD_REQUEST_MESSAGE, tick=alive)
         assert ack.result == M.MAV_RESULT_DENIED and ack.target_system == 245
-        recv(radio, "STATUSTEXT", 5, lambda m: "message 331" in m.text, "the reason", tick=alive)
-        # The companion's telemetry still never goes to the FCU (PX4 could fuse the ODOMETRY).
+        recv(radio, "STATUSTEXT", 5, lambda m: "message 350" in m.text, "the reason", tick=alive)
+        # The companion's telemetry still never goes to the FCU.
         end = time.monotonic() + 2
         while time.monotonic() < end:
             alive()
-            m = radio.recv_match(type=["ODOMETRY", "DEBUG_VECT", "NAMED_VALUE_INT"], blocking=True, timeout=0.2)
+            m = radio.recv_match(type=["DEBUG_FLOAT_ARRAY", "ODOMETRY", "DEBUG_VECT", "NAMED_VALUE_INT"], blocking=True, timeout=0.2)
             assert m is None, f"telemetry reached the FCU link: {m}"
     finally:
         radio.close()

@@ -6,6 +6,7 @@ pub mod ardupilot;
 pub mod control;
 pub mod estimate;
 pub mod px4_mode;
+pub mod px4_services;
 pub mod setpoint;
 
 use aeromanip::mav::dialect::*;
@@ -38,9 +39,12 @@ pub enum LossAction {
 }
 
 /// Telemetry the FCU can stream, with PX4-like default intervals (s; None off).
-pub const STREAMS: [(u32, Option<f64>); 7] = [
+pub const STREAMS: [(u32, Option<f64>); 10] = [
     (0, Some(1.0)),    // HEARTBEAT
     (1, Some(1.0)),    // SYS_STATUS
+    (24, Some(1.0)),   // GPS_RAW_INT
+    (33, Some(0.2)),   // GLOBAL_POSITION_INT
+    (242, Some(2.0)),  // HOME_POSITION
     (245, Some(1.0)),  // EXTENDED_SYS_STATE
     (30, Some(0.02)),  // ATTITUDE
     (31, None),        // ATTITUDE_QUATERNION
@@ -103,6 +107,8 @@ pub struct Fcu {
     /// (the daemon's); a REQUEST_DATA_STREAM from elsewhere sets the rates
     /// of that other link, which is not streamed.
     pub on_streamed_link: bool,
+    /// PX4's parameters (ArduCopter has its own, in `ap`).
+    pub params: px4_services::Params,
 }
 
 /// On the ground and still this long is landed, s.
@@ -160,6 +166,11 @@ impl Fcu {
             injected: Vec::new(),
             ap: None,
             on_streamed_link: true,
+            params: px4_services::Params::new(
+                system_id,
+                loss_timeout,
+                loss_action == LossAction::Hold,
+            ),
         }
     }
 
@@ -305,8 +316,42 @@ impl Fcu {
                 self.reply(t, from, &c, s)
             }
             _ if self.ap.is_some() => self.handle_ardupilot(t, from, msg),
-            _ => vec![],
+            _ if !mavlink::Message::target_system_id(msg)
+                .is_none_or(|s| s == self.system_id || s == 0) =>
+            {
+                vec![]
+            }
+            MavMessage::PARAM_REQUEST_LIST(_)
+            | MavMessage::PARAM_REQUEST_READ(_)
+            | MavMessage::PARAM_SET(_) => {
+                let (out, changed) = self.params.handle(msg);
+                if let Some(name) = changed {
+                    self.param_changed(t, name);
+                }
+                out
+            }
+            _ => px4_services::mission(msg, from)
+                .or_else(|| px4_services::timesync(msg, t, from))
+                .into_iter()
+                .collect(),
         }
+    }
+
+    /// A parameter set that changes behaviour: the offboard-loss pair.
+    fn param_changed(&mut self, t: f64, name: &str) {
+        let v = self.params.get(name).map_or(0.0, |v| v.as_f64());
+        match name {
+            "COM_OF_LOSS_T" => self.loss_timeout = v,
+            "COM_OBL_RC_ACT" => {
+                self.loss_action = if v == 4.0 {
+                    LossAction::Land
+                } else {
+                    LossAction::Hold
+                }
+            }
+            _ => {}
+        }
+        self.journal.push((t, format!("param {name} = {v}")));
     }
 
     /// What only ArduCopter takes: the companion's heartbeat (for the
@@ -381,6 +426,7 @@ impl Fcu {
         out
     }
 
+    #[allow(deprecated)] // REQUEST_AUTOPILOT_CAPABILITIES: older ground stations send it.
     fn command(
         &mut self,
         t: f64,
@@ -432,6 +478,22 @@ impl Fcu {
                 }
             }
             MavCmd::MAV_CMD_DO_SET_MODE => self.set_mode_command(t, c, s),
+            MavCmd::MAV_CMD_REQUEST_MESSAGE if self.ap.is_none() => {
+                let m = match c.param1 {
+                    148.0 => px4_services::autopilot_version(self.system_id),
+                    242.0 => px4_services::home_position(t),
+                    _ => return (MAV_RESULT_DENIED, None),
+                };
+                // After the ACK, as the protocol says.
+                self.outbox.push(m);
+                (MAV_RESULT_ACCEPTED, None)
+            }
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES if self.ap.is_none() => {
+                self.outbox
+                    .push(px4_services::autopilot_version(self.system_id));
+                (MAV_RESULT_ACCEPTED, None)
+            }
+            MavCmd::MAV_CMD_NAV_TAKEOFF if self.ap.is_none() => self.takeoff_command(t, c, s),
             MavCmd::MAV_CMD_NAV_LAND => {
                 self.set_mode(t, Px4Mode::AutoLand, s);
                 (MAV_RESULT_ACCEPTED, None)
@@ -545,6 +607,46 @@ impl Fcu {
                 Some(format!("Mode {} not emulated", m.name())),
             ),
         }
+    }
+
+    /// MAV_CMD_NAV_TAKEOFF as PX4 takes it: AUTO.TAKEOFF to MIS_TAKEOFF_ALT
+    /// above where it stands (param7, an AMSL altitude, when given), then
+    /// AUTO.LOITER there. Disarmed it only changes the mode; arming starts
+    /// the climb. In the air it is refused.
+    fn takeoff_command(
+        &mut self,
+        t: f64,
+        c: &COMMAND_LONG_DATA,
+        s: &FcuState,
+    ) -> (MavResult, Option<String>) {
+        if !self.landed {
+            return (
+                MavResult::MAV_RESULT_DENIED,
+                Some("Takeoff denied: already in air".into()),
+            );
+        }
+        let default = self
+            .params
+            .get("MIS_TAKEOFF_ALT")
+            .map_or(2.5, |v| v.as_f64());
+        let climb = if c.param7.is_finite() {
+            f64::from(c.param7) - px4_services::HOME.2 - s.p.z
+        } else {
+            default
+        };
+        if !(0.5..=100.0).contains(&climb) {
+            return (
+                MavResult::MAV_RESULT_DENIED,
+                Some(format!("Takeoff denied: {climb:.1} m climb")),
+            );
+        }
+        self.set_mode(t, Px4Mode::AutoTakeoff, s);
+        self.hold = s.p + Vector3::new(0.0, 0.0, climb);
+        self.hold_yaw = control::yaw_of(&s.r);
+        (
+            MavResult::MAV_RESULT_ACCEPTED,
+            Some("Takeoff detected".into()),
+        )
     }
 
     /// ArduCopter's DO_SET_MODE: the custom mode in param2; GUIDED needs a
@@ -670,6 +772,17 @@ impl Fcu {
                 );
                 (self.ctl.attitude_rates(s, &r), thr)
             }
+            Px4Mode::AutoTakeoff => {
+                if (self.hold - s.p).norm() < 0.15 {
+                    let hold = self.hold;
+                    self.set_mode(t, Px4Mode::AutoLoiter, s);
+                    self.hold = hold;
+                }
+                let (r, thr) =
+                    self.ctl
+                        .position(s, &self.hold, None, self.hold_yaw, self.gravity, dt);
+                (self.ctl.attitude_rates(s, &r), thr)
+            }
             _ if self.landed => (Vector3::zeros(), idle),
             _ => {
                 let (r, thr) =
@@ -747,6 +860,11 @@ impl Fcu {
             },
             mavlink_version: 3,
         })
+    }
+
+    /// SYS_STATUS: everything healthy, pre-arm passed when it would arm now.
+    pub fn sys_status(&self, t: f64) -> MavMessage {
+        px4_services::sys_status(self.armed || (self.landed && self.not_armable(t).is_none()))
     }
 
     pub fn extended_sys_state(&self) -> MavMessage {
@@ -887,6 +1005,105 @@ mod tests {
         });
         f.handle(t, (255, 190), &msg, &still());
         assert!(f.armed);
+    }
+
+    fn long(command: MavCmd, p1: f32, p7: f32) -> MavMessage {
+        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p1,
+            param7: p7,
+            command,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn like_px4_takeoff_climbs_to_mis_takeoff_alt_then_loiters_there() {
+        let mut f = fcu();
+        let ground = still();
+        let out = f.handle(
+            0.0,
+            (255, 190),
+            &long(MavCmd::MAV_CMD_NAV_TAKEOFF, 0.0, f32::NAN),
+            &ground,
+        );
+        assert_eq!(result(&out), MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(f.mode, Px4Mode::AutoTakeoff);
+        assert!((f.hold.z - 2.5).abs() < 1e-9, "{}", f.hold.z);
+        arm(&mut f, 0.1);
+        // Landed, it still climbs, where LOITER on the ground idles.
+        let thrust: f64 = f.control(0.2, 0.01, &ground, 4).iter().sum();
+        let mut idle = fcu();
+        arm(&mut idle, 0.1);
+        let idle: f64 = idle.control(0.2, 0.01, &ground, 4).iter().sum();
+        assert!(thrust > 5.0 * idle, "{thrust} against {idle}");
+        // At the altitude it holds in LOITER.
+        let up = FcuState {
+            p: Vector3::new(0.0, 0.0, 2.45),
+            ..still()
+        };
+        f.landed = false;
+        f.control(5.0, 0.01, &up, 0);
+        assert_eq!((f.mode, f.hold.z), (Px4Mode::AutoLoiter, 2.5));
+        // In the air a takeoff is refused.
+        let out = f.handle(
+            6.0,
+            (255, 190),
+            &long(MavCmd::MAV_CMD_NAV_TAKEOFF, 0.0, f32::NAN),
+            &up,
+        );
+        assert_eq!(result(&out), MavResult::MAV_RESULT_DENIED);
+    }
+
+    #[test]
+    fn like_px4_it_answers_what_ground_stations_ask_at_connect() {
+        let mut f = fcu();
+        let out = f.handle(
+            0.0,
+            (255, 190),
+            &long(MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0, 0.0),
+            &still(),
+        );
+        assert_eq!(result(&out), MavResult::MAV_RESULT_ACCEPTED);
+        let Some(MavMessage::AUTOPILOT_VERSION(v)) = f.outbox.pop() else {
+            panic!("no AUTOPILOT_VERSION")
+        };
+        assert!(v
+            .capabilities
+            .contains(MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE));
+        let out = f.handle(
+            0.0,
+            (255, 190),
+            &long(MavCmd::MAV_CMD_REQUEST_MESSAGE, 77.0, 0.0),
+            &still(),
+        );
+        assert_eq!(result(&out), MavResult::MAV_RESULT_DENIED);
+        // Setting COM_OF_LOSS_T changes what the offboard loss waits for.
+        let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 0.3,
+            target_system: 1,
+            target_component: 1,
+            param_id: "COM_OF_LOSS_T".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        });
+        let out = f.handle(0.0, (255, 190), &set, &still());
+        assert!(matches!(&out[..], [MavMessage::PARAM_VALUE(v)] if v.param_value == 0.3));
+        assert!((f.loss_timeout - 0.3).abs() < 1e-6);
+        // Healthy and armable on the ground in LOITER; not in LAND.
+        let MavMessage::SYS_STATUS(s) = f.sys_status(0.0) else {
+            panic!()
+        };
+        assert!(s
+            .onboard_control_sensors_health
+            .contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK));
+        f.mode = Px4Mode::AutoLand;
+        let MavMessage::SYS_STATUS(s) = f.sys_status(0.0) else {
+            panic!()
+        };
+        assert!(!s
+            .onboard_control_sensors_health
+            .contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK));
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! What the emulated FCU's sensors report and how it goes on the wire:
 //! the plant's state with noise, as ATTITUDE, ATTITUDE_QUATERNION,
-//! LOCAL_POSITION_NED, HIGHRES_IMU and SYS_STATUS in NED/FRD.
+//! LOCAL_POSITION_NED and HIGHRES_IMU in NED/FRD.
 //!
 //! The conversion to NED/FRD here is the SITL's own, written from the
 //! convention (NED = NWU with y and z negated; FRD = FLU likewise, so
@@ -84,12 +84,6 @@ impl Sensed {
         let w = ned(&self.w);
         let r = T * self.r * T;
         Some(match id {
-            1 => MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                voltage_battery: 16_000,
-                current_battery: -1,
-                battery_remaining: -1,
-                ..Default::default()
-            }),
             30 => {
                 let (yaw, pitch, roll) = zyx(&r);
                 MavMessage::ATTITUDE(ATTITUDE_DATA {

@@ -7,7 +7,7 @@ use super::telemetry::{self, Sensed};
 use super::{FcuSpec, ServoSpec, SitlConfig};
 use crate::fcu::control::{FcuController, FcuState};
 use crate::fcu::estimate::Drift;
-use crate::fcu::{ardupilot, Fcu, Injected, Personality};
+use crate::fcu::{ardupilot, px4_services, Fcu, Injected, Personality};
 use crate::plant::{Plant, PlantParams};
 use crate::sim::noise::Noise;
 use crate::sim::scenario::Event;
@@ -258,7 +258,19 @@ impl Vehicle {
         for id in self.fcu.due(t) {
             match id {
                 0 => out.push(self.fcu.heartbeat()),
+                1 => out.push(self.fcu.sys_status(t)),
                 245 => out.push(self.fcu.extended_sys_state()),
+                24 | 33 if !self.fcu.has_position(t) => {}
+                24 => {
+                    let e = self.sensed.estimate();
+                    out.push(px4_services::gps_raw(t, &e.p, &e.v));
+                }
+                33 => {
+                    let e = self.sensed.estimate();
+                    let yaw = crate::fcu::control::yaw_of(&e.r);
+                    out.push(px4_services::global_position(t, &e.p, &e.v, yaw));
+                }
+                242 => out.push(px4_services::home_position(t)),
                 32 if !self.fcu.has_position(t) => {}
                 ardupilot::AHRS2 => out.push(self.sensed.ahrs2()),
                 ardupilot::EKF_STATUS_REPORT => {

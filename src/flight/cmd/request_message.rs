@@ -10,9 +10,9 @@ use crate::mav::MavMessage;
 /// HEARTBEAT.
 const HEARTBEAT: u32 = 0;
 const AUTOPILOT_VERSION: u32 = 148;
-/// What the telemetry report carries: ODOMETRY, POSITION_TARGET_LOCAL_NED,
+/// What the telemetry report carries: DEBUG_FLOAT_ARRAY (the end-effector),
 /// DEBUG_VECT, NAMED_VALUE_INT.
-const FROM_REPORT: [u32; 4] = [331, 85, 250, 252];
+const FROM_REPORT: [u32; 3] = [350, 250, 252];
 
 pub fn run(c: &mut Companion, cmd: &COMMAND_LONG_DATA, now: &Now, out: &mut Outbox) -> Reply {
     let id = cmd.param1;

@@ -374,14 +374,15 @@ fn request_message_sends_what_exists_after_the_ack_and_refuses_the_rest() {
     let (r, out) = run(
         &mut c,
         MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        p(331.0),
+        p(350.0),
         true,
         false,
     );
     assert_eq!(r.result, MavResult::MAV_RESULT_ACCEPTED);
-    assert!(matches!(out.to_gcs[..], [MavMessage::ODOMETRY(_)]));
-    // NaN is no message id (it used to read as HEARTBEAT, id 0).
-    for bad in [f32::NAN, 9999.0, 148.5, -3.0] {
+    assert!(matches!(out.to_gcs[..], [MavMessage::DEBUG_FLOAT_ARRAY(_)]));
+    // NaN is no message id (it used to read as HEARTBEAT, id 0); the
+    // vehicle-state messages the companion no longer sends are refused.
+    for bad in [f32::NAN, 9999.0, 148.5, -3.0, 331.0, 85.0] {
         let (r, _) = run(&mut c, MavCmd::MAV_CMD_REQUEST_MESSAGE, p(bad), true, false);
         assert_eq!(r.result, MavResult::MAV_RESULT_DENIED, "{bad}");
     }
