@@ -29,7 +29,7 @@ impl Value {
     }
 
     /// A PARAM_SET's value as this parameter's type, if it is that type.
-    fn from_wire(self, v: f32, t: MavParamType) -> Option<Value> {
+    fn same_type(self, v: f32, t: MavParamType) -> Option<Value> {
         match (self, t) {
             (Value::Int(_), MavParamType::MAV_PARAM_TYPE_INT32) => {
                 Some(Value::Int(v.to_bits() as i32))
@@ -125,7 +125,7 @@ impl Params {
                 let Some(i) = self.index_of(name) else {
                     return (vec![], None);
                 };
-                let changed = match self.table[i].1.from_wire(s.param_value, s.param_type) {
+                let changed = match self.table[i].1.same_type(s.param_value, s.param_type) {
                     Some(v) if v != self.table[i].1 => {
                         self.table[i].1 = v;
                         Some(self.table[i].0)
