@@ -319,10 +319,10 @@ fn default_gcs_loss_timeout() -> f64 {
     5.0
 }
 fn default_gcs_stream_hz() -> f64 {
-    20.0
+    10.0
 }
 fn default_gcs_telemetry_hz() -> f64 {
-    10.0
+    5.0
 }
 fn default_target_speed() -> f64 {
     0.3
@@ -1393,14 +1393,14 @@ mod tests {
             ("telemetry_hz = 250.0", "telemetry_hz = 1e-9", "daemon.telemetry_hz = 1e-9: must lie in [10, 1000] (the range of parameter TEL_FCU_HZ)"),
             ("link_timeout = 0.5", "link_timeout = 1e30", "daemon.link_timeout = 1e30: must lie in [0.05, 10] (the range of parameter FS_LINK_TO)"),
             ("servo_rate_hz = 50.0", "servo_rate_hz = 1e-20", "daemon.servo_rate_hz = 1e-20: must lie in [1, 500]"),
-            ("gcs_stream_hz = 20.0", "gcs_stream_hz = 1e-20", "daemon.gcs_stream_hz = 1e-20: must lie in [0.1, 1000]"),
+            ("gcs_stream_hz = 10.0", "gcs_stream_hz = 1e-20", "daemon.gcs_stream_hz = 1e-20: must lie in [0.1, 1000]"),
         ] {
             let err = refused(key, bad);
             assert!(err.contains(range), "{bad}: {err}");
             assert!(err.contains("test.toml:"), "names the file and line: {err}");
         }
         assert!(
-            with("gcs_stream_hz = 20.0", "gcs_stream_hz = 0.0").is_ok(),
+            with("gcs_stream_hz = 10.0", "gcs_stream_hz = 0.0").is_ok(),
             "0 is no limit"
         );
         // The file's range is the parameter's: the same declaration.

@@ -420,7 +420,7 @@ fn failsafe(b: &mut Builder) {
         "s",
         (0.05, 10.0),
         Always,
-        "FCU telemetry older than this is a lost link (FAILSAFE)".into(),
+        "no FCU frame for this long is a lost link, ATTITUDE older than this a stale stream (FAILSAFE either way)".into(),
         Box::new(|c| c.daemon.link_timeout),
         Box::new(|c, v| c.daemon.link_timeout = v),
     );

@@ -64,7 +64,13 @@ pub enum Command {
 /// What the companion knows about the FCU and its other links.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Status {
+    /// The FCU is heard: a heartbeat within 3 s and some frame, of any
+    /// kind, within `link_timeout`.
     pub fcu_link: bool,
+    /// The streams the loops fly on (ATTITUDE; HIGHRES_IMU when ticking on
+    /// it) are fresh: within `link_timeout`. Their staleness with the link
+    /// up is not a lost link, but nothing can fly on it either.
+    pub fcu_stream: bool,
     pub servo_link: bool,
     pub armed: bool,
     pub offboard: bool,
@@ -155,6 +161,9 @@ impl Supervisor {
         match c {
             Command::Takeoff => match st {
                 Idle if !s.fcu_link => (TemporarilyRejected("no FCU heartbeat".into()), None),
+                Idle if !s.fcu_stream => {
+                    (TemporarilyRejected("no FCU attitude stream".into()), None)
+                }
                 Idle if !s.landed => deny("FCU reports not landed"),
                 // An arm that cannot be moved is not flown.
                 Idle if !s.servo_link => (TemporarilyRejected(SERVO_SILENT.into()), None),
@@ -208,10 +217,16 @@ impl Supervisor {
         if st.streams() && st != TakingOff && !s.fcu_link {
             return Some(self.go(t, Failsafe, "FCU link lost"));
         }
+        if st.streams() && st != TakingOff && !s.fcu_stream {
+            return Some(self.go(t, Failsafe, "FCU attitude stream stale"));
+        }
         match st {
             TakingOff => {
                 if !s.fcu_link {
                     return Some(self.go(t, Failsafe, "FCU link lost during takeoff"));
+                }
+                if !s.fcu_stream {
+                    return Some(self.go(t, Failsafe, "FCU attitude stream stale during takeoff"));
                 }
                 if s.armed && s.offboard {
                     self.airborne_control = true;
@@ -274,6 +289,7 @@ mod tests {
     fn ok() -> Status {
         Status {
             fcu_link: true,
+            fcu_stream: true,
             servo_link: true,
             armed: false,
             offboard: false,
@@ -357,6 +373,28 @@ mod tests {
         };
         let tr = s.update(20.0, &down, Progress::default()).unwrap();
         assert_eq!((tr.from, tr.to), (State::Landing, State::Idle));
+    }
+
+    #[test]
+    fn a_stale_stream_with_the_link_up_is_a_failsafe_of_its_own_name() {
+        let mut s = Supervisor::default();
+        let mut st = ok();
+        st.fcu_stream = false;
+        assert_eq!(
+            s.command(0.0, Command::Takeoff, &st).0,
+            Decision::TemporarilyRejected("no FCU attitude stream".into())
+        );
+        st.fcu_stream = true;
+        s.command(0.0, Command::Takeoff, &st);
+        st.armed = true;
+        st.offboard = true;
+        assert_eq!(s.update(0.1, &st, Progress::default()), None);
+        st.fcu_stream = false;
+        let tr = s.update(0.2, &st, Progress::default()).unwrap();
+        assert_eq!(
+            (tr.to, tr.why.as_str()),
+            (State::Failsafe, "FCU attitude stream stale during takeoff")
+        );
     }
 
     #[test]

@@ -182,6 +182,8 @@ pub struct ControlTask {
     ticks: u64,
     overruns: u64,
     last_telemetry: f64,
+    /// The last report with the slow part (and the timing's window start).
+    last_full_telemetry: f64,
     last_stream_request: f64,
     streams_requested: bool,
     /// The sample the last lockstep answer was for.
@@ -237,6 +239,7 @@ impl ControlTask {
             ticks: 0,
             overruns: 0,
             last_telemetry: f64::NEG_INFINITY,
+            last_full_telemetry: f64::NEG_INFINITY,
             last_stream_request: f64::NEG_INFINITY,
             streams_requested: false,
             answered: None,
@@ -479,7 +482,7 @@ impl ControlTask {
         // restarted) is back at its default rates (30 Hz position).
         let short = to_fcu::starved(v, now);
         let again = now - self.last_stream_request > STREAM_REQUEST_EVERY
-            && (!st.fcu_link || short.is_some());
+            && (!st.fcu_link || !st.fcu_stream || short.is_some());
         if self.streams_requested && again && st.fcu_link {
             tracing::warn!(
                 starved = short.as_deref().unwrap_or(""),
@@ -506,7 +509,7 @@ impl ControlTask {
 
     fn timing(&self, now: f64) -> LoopTiming {
         let s = &self.stats;
-        let period = (now - self.last_telemetry).max(1e-3);
+        let period = (now - self.last_full_telemetry).max(1e-3);
         let mean = |sum: f64, n: u64| if n > 0 { sum / n as f64 * 1e3 } else { 0.0 };
         LoopTiming {
             loop_rate_hz: if period.is_finite() {
@@ -522,19 +525,24 @@ impl ControlTask {
         }
     }
 
-    /// The companion's telemetry at daemon.gcs_telemetry_hz.
+    /// The companion's telemetry at daemon.gcs_telemetry_hz; its slow part
+    /// (internals, timing) once a second.
     fn telemetry(&mut self, v: &FcuView, now: f64, out: &mut Outbox) {
         let hz = self.core.config().daemon.gcs_telemetry_hz;
         if hz <= 0.0 || now - self.last_telemetry < 1.0 / hz {
             return;
         }
+        let full = now - self.last_full_telemetry >= telemetry::SLOW_EVERY - 0.5 / hz;
         let sample = self
             .core
             .telemetry_sample(v, (now * 1e3) as u32, self.timing(now));
         self.last_telemetry = now;
-        self.stats = TickStats::default();
+        if full {
+            self.last_full_telemetry = now;
+            self.stats = TickStats::default();
+        }
         out.to_gcs
-            .extend(telemetry::report(self.core.config(), &sample));
+            .extend(telemetry::report(self.core.config(), &sample, full));
     }
 
     /// Everything the core asked for, in order; returns when the FCU's

@@ -42,8 +42,16 @@ const PEER_TIMEOUT: Duration = Duration::from_secs(10);
 const WARN_EVERY: f64 = 5.0;
 /// The signing clock is saved this often; a restart adds as much.
 const CLOCK_SAVE_EVERY: Duration = Duration::from_secs(10);
-/// FCU streams that run at control rate and are thinned toward ground stations.
+/// FCU streams that run at control rate and are thinned toward ground
+/// stations, to `gcs_stream_hz`.
 const HIGH_RATE: [u32; 8] = [30, 31, 32, 83, 105, 116, 245, 331];
+/// Of those, the long ones (HIGHRES_IMU, HIL_STATE_QUATERNION, ODOMETRY:
+/// 70–230 bytes) that no ground station's display needs fast: to a fifth
+/// of it. A telemetry radio's budget (docs/mavlink.md) is mostly theirs.
+const HEAVY: [u32; 3] = [105, 116, 331];
+const HEAVY_SHARE: f64 = 0.2;
+/// The link counters go to the ground stations this often, s.
+const LINK_STATS_EVERY: u64 = 5;
 
 /// Whether the companion asks the FCU for this stream (the control
 /// streams and the landed state, as `to_fcu::stream_requests` sends them).
@@ -210,6 +218,8 @@ pub struct Router {
     forward: bool,
     /// The FCU's control-rate streams toward ground stations, per id.
     stream_gate: RateGate<u32>,
+    heavy_gate: RateGate<u32>,
+    seconds: u64,
     out: Channels,
     key: Option<SigningKey>,
     clock: SigningClock,
@@ -320,6 +330,8 @@ impl Router {
             own_sys,
             forward,
             stream_gate: RateGate::new(stream_hz),
+            heavy_gate: RateGate::new(stream_hz * HEAVY_SHARE),
+            seconds: 0,
             out,
             key,
             // Cover whatever was sent between the last save and the end of that run.
@@ -404,7 +416,10 @@ impl Router {
                 _ = second.tick() => {
                     self.save_replay(false);
                     self.heartbeat().await;
-                    self.link_stats().await;
+                    self.seconds += 1;
+                    if self.seconds % LINK_STATS_EVERY == 1 {
+                        self.link_stats().await;
+                    }
                     self.expire_peers();
                     for l in &mut self.links {
                         if let Some(t) = &mut l.tlog {
@@ -929,7 +944,11 @@ impl Router {
     }
 
     fn thinned(&mut self, id: u32) -> bool {
-        HIGH_RATE.contains(&id) && !self.stream_gate.pass(id, self.shared.now())
+        let now = self.shared.now();
+        if HEAVY.contains(&id) {
+            return !self.heavy_gate.pass(id, now);
+        }
+        HIGH_RATE.contains(&id) && !self.stream_gate.pass(id, now)
     }
 
     /// Hand what is addressed to the companion to its services; true when
@@ -1142,8 +1161,8 @@ impl Router {
     }
 
     /// Per-link counters as NAMED_VALUE_INT `L<i>RX`, `L<i>TX`, `L<i>BAD`,
-    /// `L<i>SIG`, `L<i>DROP`, `L<i>POL`, `L<i>FLOOD`, `L<i>UNK`, once a
-    /// second.
+    /// `L<i>SIG`, `L<i>DROP`, `L<i>POL`, `L<i>FLOOD`, `L<i>UNK`, every
+    /// LINK_STATS_EVERY seconds.
     async fn link_stats(&mut self) {
         let ms = self.started.elapsed().as_millis() as u32;
         let mut vals = Vec::new();

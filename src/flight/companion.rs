@@ -253,10 +253,15 @@ impl Companion {
         let timeout = self.cfg.daemon.link_timeout.max(0.05);
         self.stall.observe(now);
         let silent = |id| self.stall.silence(v.age(id, now), now);
-        let mut fcu_link = silent(0) < 3.0 && silent(30) < timeout;
+        // The link is any frame: a stream stalled behind a busy FCU (or a
+        // loaded SITL) with its heartbeat and other streams coming is not
+        // a lost link; it is a stale stream, said so.
+        let newest = self.stall.silence(v.newest_age(now), now);
+        let fcu_link = silent(0) < 3.0 && newest < timeout;
+        let mut fcu_stream = silent(30) < timeout;
         if self.cfg.daemon.tick == TickSource::Telemetry {
             // Ticks come from HIGHRES_IMU: without it nothing can fly.
-            fcu_link &= silent(105) < timeout;
+            fcu_stream &= silent(105) < timeout;
         }
         self.fcu_system = v.system_id.unwrap_or(1);
         let (position_age, landed_state_age) =
@@ -268,6 +273,7 @@ impl Companion {
         self.on_ground = v.landed && !v.armed;
         Status {
             fcu_link,
+            fcu_stream,
             servo_link: servo_alive,
             armed: v.armed,
             offboard: self.session.is_offboard(&FcuMode::of(v)),

@@ -155,6 +155,14 @@ impl FcuView {
             .unwrap_or(f64::INFINITY)
     }
 
+    /// Age of the newest message of any kind, s (infinite if none).
+    pub fn newest_age(&self, now: f64) -> f64 {
+        self.seen
+            .values()
+            .map(|s| now - s.last)
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Fold in one message from the FCU. Returns true for a HIGHRES_IMU
     /// sample (the tick trigger in lockstep).
     pub fn update(&mut self, h: &MavHeader, msg: &MavMessage, now: f64) -> bool {

@@ -134,13 +134,32 @@ pub fn ee_reference(s: &Sample, r: &EeReference) -> MavMessage {
     float_array("EE_REF", EE_REF_ID, s.time_boot_ms, &values)
 }
 
-/// Every telemetry message of one report.
-pub fn report(cfg: &Config, s: &Sample) -> Vec<MavMessage> {
+/// The slow part of the report goes this often, s.
+pub const SLOW_EVERY: f64 = 1.0;
+
+/// One report: what a ground station plots live (the end-effector, its
+/// reference and error, the state) every time; with `full`, the internals
+/// too (attitudes, joints, loop timing, observers, counters), which a
+/// telemetry radio cannot carry at 10 Hz.
+pub fn report(cfg: &Config, s: &Sample, full: bool) -> Vec<MavMessage> {
     let ms = s.time_boot_ms;
     let l = &s.timing;
     let (p, r) = ee_pose(cfg, &s.m);
     let mut out = vec![
         ee_state(cfg, s),
+        named_int("STATE", ms, i64::from(state_number(s.state))),
+    ];
+    if let Some(rf) = &s.reference {
+        let e = rf.p - p;
+        let ae = so3_log(&(rf.r * r.transpose()));
+        out.push(ee_reference(s, rf));
+        out.push(vect("EE_ERR", ms, [e.x, e.y, e.z]));
+        out.push(vect("EE_AERR", ms, [ae.x, ae.y, ae.z]));
+    }
+    if !full {
+        return out;
+    }
+    out.extend([
         vect("EE_ATT", ms, matrix_to_euler_zyx(&r)),
         vect(
             "JOINT_CMD",
@@ -154,18 +173,12 @@ pub fn report(cfg: &Config, s: &Sample) -> Vec<MavMessage> {
         vect("JOINT_EST", ms, [s.joints_est[0], s.joints_est[1], 0.0]),
         vect("LOOP", ms, [l.loop_rate_hz, l.tick_mean_ms, l.tick_max_ms]),
         vect("LATENCY", ms, [l.latency_mean_ms, l.latency_max_ms, 0.0]),
-        named_int("STATE", ms, i64::from(state_number(s.state))),
         named_int("OVERRUNS", ms, l.overruns as i64),
         named_int("IK_FALLBK", ms, s.ik_fallbacks as i64),
         named_int("SERVO_OK", ms, i64::from(s.servo_ok)),
-    ];
+    ]);
     if let Some(rf) = &s.reference {
-        let e = rf.p - p;
-        let ae = so3_log(&(rf.r * r.transpose()));
-        out.push(ee_reference(s, rf));
         out.push(vect("EE_REF_ATT", ms, matrix_to_euler_zyx(&rf.r)));
-        out.push(vect("EE_ERR", ms, [e.x, e.y, e.z]));
-        out.push(vect("EE_AERR", ms, [ae.x, ae.y, ae.z]));
     }
     if let Some(d) = s.dob {
         out.push(vect("DOB_F", ms, [d[0], d[1], d[2]]));
@@ -217,7 +230,10 @@ mod tests {
             ik_fallbacks: 0,
             servo_ok: true,
         };
-        let msgs = report(&cfg, &s);
+        // The fast part is a subset of the full report.
+        let fast = report(&cfg, &s, false);
+        let msgs = report(&cfg, &s, true);
+        assert!(fast.len() < msgs.len() && fast.iter().all(|m| msgs.contains(m)));
         let array = |name: &str| {
             msgs.iter()
                 .find_map(|m| match m {

@@ -214,8 +214,8 @@ def test_a_dead_servo_line_is_reported_holds_the_track_and_refuses_the_arm(rig_f
         lost()
         gcs.mav.set_position_target_local_ned_send(0, 1, 191, M.MAV_FRAME_LOCAL_NED, 0, 0, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0)
         recv(gcs, "STATUSTEXT", 5, lambda m: "target ignored: servo controller not answering" in m.text, "the target refused")
-        ok = recv(gcs, "NAMED_VALUE_INT", 3, lambda m: m.name == "SERVO_OK")
-        assert ok.value == 0
+        # SERVO_OK goes once a second: the line's loss shows within two reports.
+        recv(gcs, "NAMED_VALUE_INT", 5, lambda m: m.name == "SERVO_OK" and m.value == 0, "SERVO_OK 0")
         ack, texts = command(gcs, M.MAV_CMD_MISSION_START)
         assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED, (ack, texts)
         inject(0)
@@ -294,7 +294,7 @@ def test_a_lossy_jittery_corrupting_fcu_link_still_hovers_without_a_failsafe(rig
         elif m.name == "EE_ERR":
             errors.append(m.x ** 2 + m.y ** 2 + m.z ** 2)
     ee_rms = math.sqrt(sum(errors) / len(errors))
-    bad = recv(gcs, "NAMED_VALUE_INT", 5, lambda m: m.name == "L0BAD" and m.value > 0, "corrupted frames counted")
+    bad = recv(gcs, "NAMED_VALUE_INT", 12, lambda m: m.name == "L0BAD" and m.value > 0, "corrupted frames counted")
     flown = rig.daemon.text()
     # (Stopping it in the air hands it to the FCU's hold: FAILSAFE then is the stop's.)
     assert rig.daemon.stop() == 0
@@ -304,7 +304,7 @@ def test_a_lossy_jittery_corrupting_fcu_link_still_hovers_without_a_failsafe(rig
     assert out["lost"] > 0 and back["lost"] > 0 and out["corrupted"] > 0 and out["duplicated"] > 0, summary["link_faults"]
     assert "to=FAILSAFE" not in flown and "link lost" not in flown, flown[-2000:]
     # A clean link hovers at about 1 cm here.
-    assert len(errors) > 50 and ee_rms < 0.03, (len(errors), ee_rms)
+    assert len(errors) > 25 and ee_rms < 0.03, (len(errors), ee_rms)  # EE_ERR at TEL_GCS_HZ, 5 Hz
     print(f"faulty FCU link (5% loss, 5-15 ms, 1% dup, 1% corrupt): hovering 8 s, EE error RMS {ee_rms * 100:.2f} cm "
           f"({len(errors)} EE_ERR); L0BAD {bad.value}; to the daemon {out}, from it {back}")
 

@@ -203,7 +203,7 @@ def test_routing_serves_every_peer_and_addresses_only_the_target(rig_factory):
             assert m is None or m.type != M.MAV_TYPE_GCS or m.get_srcSystem() != 1, "a spoofed vehicle frame was forwarded"
         spoof.close()
         # Link statistics: frames in and out on the FCU link (L0).
-        rx = recv(listener, "NAMED_VALUE_INT", 5, lambda m: m.name == "L0RX" and m.value > 0, "L0RX")
+        rx = recv(listener, "NAMED_VALUE_INT", 12, lambda m: m.name == "L0RX" and m.value > 0, "L0RX")
         assert rx.value > 0
     finally:
         a.close()
@@ -256,11 +256,65 @@ def test_two_ground_stations_see_no_link_loss_on_thinned_streams_and_private_rep
             att = counts.get((1, 1, "ATTITUDE"), 0)
             assert 20 < att < 6 * 60, (name, att)
             assert counts.get((1, 191, "DEBUG_FLOAT_ARRAY"), 0) > 20, (name, counts)
-            assert peer.mav_count > 500 and peer.mav_loss == 0, (name, peer.mav_loss, peer.mav_count)
+            assert peer.mav_count > 250 and peer.mav_loss == 0, (name, peer.mav_loss, peer.mav_count)
         assert seen[a].get((1, 191, "COMMAND_ACK"), 0) >= 30 and seen[b].get((1, 191, "COMMAND_ACK"), 0) == 0
     finally:
         a.close()
         b.close()
+
+
+RADIO_57600 = 57600 / 10  # bytes/s a 57600-baud 8N1 telemetry radio carries
+
+
+def traffic(conn, seconds, tick=None):
+    """Bytes per second at one ground station, by sender and message."""
+    by = {}
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if tick is not None:
+            tick()
+        m = conn.recv_match(blocking=True, timeout=0.1)
+        if m is None or m.get_type() == "BAD_DATA":
+            continue
+        key = f"{m.get_srcSystem()}:{m.get_srcComponent()} {m.get_type()}"
+        if m.get_type() in ("DEBUG_VECT", "NAMED_VALUE_INT", "DEBUG_FLOAT_ARRAY"):
+            key += f" {m.name}"
+        by[key] = by.get(key, 0) + len(m.get_msgbuf())
+    return {k: v / seconds for k, v in by.items()}
+
+
+def print_traffic(phase, rates):
+    total = sum(rates.values())
+    print(f"\n{phase}: {total:.0f} B/s = {100 * total / RADIO_57600:.0f} % of 57600 baud, "
+          f"{100 * total / (2 * RADIO_57600):.0f} % of 115200")
+    for k, v in sorted(rates.items(), key=lambda kv: -kv[1]):
+        print(f"  {v:8.1f} B/s  {k}")
+    return total
+
+
+def test_the_default_ground_station_stream_fits_a_57600_baud_radio_with_40_percent_headroom(rig_factory):
+    """The bandwidth bench: bytes/s by message at the GCS port, idle and
+    flying a trajectory (run with -s to see the table)."""
+    rig = rig_factory()
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    alive = lambda: heartbeats(gcs)
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191, tick=alive)
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 1, tick=alive)
+    idle = print_traffic("idle", traffic(gcs, 10, alive))
+    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way")
+    recv(gcs, "COMMAND_ACK", 120, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and m.result == M.MAV_RESULT_ACCEPTED, "hovering", tick=alive)
+    ack, _ = command(gcs, M.MAV_CMD_MISSION_START)
+    assert ack.result in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_IN_PROGRESS), ack
+    flying = traffic(gcs, 10, alive)
+    assert any("EE_REF" in k for k in flying), sorted(flying)
+    flight = print_traffic("tracking", flying)
+    for phase, total in (("idle", idle), ("tracking", flight)):
+        assert total < 0.6 * RADIO_57600, f"{phase}: {total:.0f} B/s, over 60 % of a 57600-baud radio"
+    # The instrument panel still moves: attitude and position at 10 Hz, the end-effector at 5 Hz.
+    assert flying["1:1 ATTITUDE"] > 40 * 8 and flying["1:1 LOCAL_POSITION_NED"] > 40 * 8
+    assert flying["1:191 DEBUG_FLOAT_ARRAY EE_STATE"] > 84 * 4
 
 
 def test_commands_set_servo_select_trajectory_request_message_and_retries(rig_factory):
@@ -452,7 +506,7 @@ def test_signing_accepts_signed_drops_unsigned_wrong_and_replayed(rig_factory, t
         while time.monotonic() < end:
             m = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
             assert m is None or m.command != M.MAV_CMD_USER_1, "a replayed frame was run"
-        sig = recv(gcs, "NAMED_VALUE_INT", 5, lambda m: m.name == "L1SIG" and m.value >= 4, "4 rejections counted on the GCS link")
+        sig = recv(gcs, "NAMED_VALUE_INT", 12, lambda m: m.name == "L1SIG" and m.value >= 4, "4 rejections counted on the GCS link")
         assert sig.value >= 4
     finally:
         gcs.close()
@@ -533,7 +587,7 @@ def test_signing_policy_per_endpoint_passphrase_allow_list_and_no_laundering(rig
             alive()
             m = s.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
             assert m is None or m.get_srcSystem() != 250, "an unsigned frame was laundered into a require link"
-        drop = recv(s, "NAMED_VALUE_INT", 5, lambda m: m.name == "L1DROP" and m.value > 0, "allow-list drops counted", tick=alive)
+        drop = recv(s, "NAMED_VALUE_INT", 12, lambda m: m.name == "L1DROP" and m.value > 0, "allow-list drops counted", tick=alive)
         assert drop.value > 0
     finally:
         for c in (s, u, x):

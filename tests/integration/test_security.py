@@ -182,7 +182,7 @@ def test_unsigned_network_peers_only_read_and_nobody_changes_the_flight_while_th
         zeta = recv(op, "PARAM_VALUE", 5, lambda m: m.param_id == "ZETA_KP_X",
                     tick=lambda: op.mav.param_request_read_send(1, 191, b"ZETA_KP_X", -1))
         assert zeta.param_value != 1.0
-        pol = recv(op, "NAMED_VALUE_INT", 5, lambda m: m.name == "L2POL" and m.value >= 8, "refusals counted", tick=alive)
+        pol = recv(op, "NAMED_VALUE_INT", 12, lambda m: m.name == "L2POL" and m.value >= 8, "refusals counted", tick=alive)
         print(f"refused on the network endpoint: {pol.value}")
         # The signed peer lands it: the companion's own command is its to give.
         drained(signed)
@@ -327,7 +327,7 @@ def test_spoofed_peers_do_not_lock_out_a_signed_ground_station_and_a_flood_is_he
         for i in range(200):
             gcs.port.sendto(buf.getvalue(), gcs.destination_addr)
             time.sleep(0.005)
-        flood = recv(gcs, "NAMED_VALUE_INT", 5, lambda m: m.name == "L1FLOOD" and m.value > 1000, "the flood counted",
+        flood = recv(gcs, "NAMED_VALUE_INT", 12, lambda m: m.name == "L1FLOOD" and m.value > 1000, "the flood counted",
                      tick=lambda: heartbeats(gcs))
         print(f"spoofers 40, signed station served; flood frames dropped: {flood.value}")
     finally:

@@ -30,7 +30,7 @@ pub fn run(c: &mut Companion, cmd: &COMMAND_LONG_DATA, now: &Now, out: &mut Outb
         })],
         n if FROM_REPORT.contains(&n) => {
             let sample = c.telemetry_sample(now.view, now.time_boot_ms, now.timing);
-            telemetry::report(&c.cfg, &sample)
+            telemetry::report(&c.cfg, &sample, true)
                 .into_iter()
                 .filter(|m| mavlink::Message::message_id(m) == n)
                 .collect()

@@ -338,3 +338,38 @@ fn the_observed_payload_is_the_weight_added_since_the_grab_within_the_rating() {
     c.cfg.servos.gripper.payload_source = crate::config::PayloadSource::Parameter;
     assert_eq!(c.payload(), c.cfg.servos.gripper.payload_kg);
 }
+
+#[test]
+fn the_link_is_any_frame_and_a_stalled_attitude_stream_is_said_to_be_that() {
+    let mut c = companion(crate::config::Config::embedded());
+    let timeout = c.cfg.daemon.link_timeout;
+    let mut v = view_at(10.0, true, false, 0);
+    // ATTITUDE stalls (a busy FCU, a loaded SITL); the rest keeps coming.
+    v.seen.get_mut(&30).unwrap().last = 10.0 - 2.0 * timeout;
+    let st = c.observe(&v, 10.0, true);
+    assert!(st.fcu_link && !st.fcu_stream, "{st:?}");
+    // Every frame silent (observed tick by tick: a jump in the companion's
+    // own clock would be its own stall, counted from the resume): lost.
+    let mut t = 10.0;
+    while t < 10.0 + 2.0 * timeout {
+        t += 0.004;
+        c.observe(&v, t, true);
+    }
+    let st = c.observe(&v, t, true);
+    assert!(!st.fcu_link, "{st:?}");
+    // Only the heartbeat: heard, but nothing to fly on.
+    let mut hb_only = view_at(20.0, true, false, 0);
+    for (id, s) in hb_only.seen.iter_mut() {
+        if *id != 0 {
+            s.last = 20.0 - 2.0 * timeout;
+        }
+    }
+    let mut c = companion(crate::config::Config::embedded());
+    let mut t = 20.0 - 0.1;
+    while t < 20.0 {
+        t += 0.004;
+        c.observe(&hb_only, t, true);
+    }
+    let st = c.observe(&hb_only, t, true);
+    assert!(st.fcu_link && !st.fcu_stream, "{st:?}");
+}
