@@ -1,5 +1,5 @@
 //! The per-frame work of the router: split a datagram into frames, decode,
-//! check a signature, sign, and one route lookup. The FCU link carries
+//! check a signature, sign, one route lookup, and the renumbering per peer. The FCU link carries
 //! ~4 frames per control tick in lockstep, so these bound its cost.
 //!
 //! Run: `cargo bench --bench mavlink`. Figures go in docs/performance.md.
@@ -7,6 +7,7 @@
 use aeromanip::mav::dialect::*;
 use aeromanip::mav::frame::{encode_frame, FrameSplitter};
 use aeromanip::mav::routing::RouteTable;
+use aeromanip::mav::sequencer::Sequencer;
 use aeromanip::mav::signing::{Policy, ReplayTable, SigningKey, Verifier};
 use aeromanip::mav::{MavHeader, MavMessage};
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
@@ -65,6 +66,18 @@ fn frames(c: &mut Criterion) {
     let ports = [0usize, 1, 2, 3];
     c.bench_function("route_addressed", |b| {
         b.iter(|| t.destinations(Some(0), black_box(Some((7, 190))), &ports))
+    });
+    // Per frame sent to a peer: its number in that peer's sequence, and the
+    // frame with it (CRC redone).
+    let mut seq = Sequencer::<usize>::default();
+    let mut n = 0u8;
+    c.bench_function("renumber_for_a_peer", |b| {
+        b.iter(|| {
+            n = n.wrapping_add(1);
+            seq.arrived((1, 1), n);
+            let s = seq.next(black_box(3), (1, 1), n);
+            f.with_sequence(s)
+        })
     });
 }
 

@@ -316,3 +316,58 @@ fn the_exact_planner_writes_its_plan_and_dry_run_finds_the_highest_speed() {
         .unwrap();
     assert!(tilt > 34.0 && tilt <= 35.0, "{tilt}");
 }
+
+#[test]
+fn check_validates_the_files_and_names_a_failing_probe() {
+    // The files alone: the embedded configuration passes.
+    let o = bin().args(["check", "--offline"]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let l = lines(&o);
+    let checks: Vec<&str> = l.iter().map(|v| v["check"].as_str().unwrap()).collect();
+    assert_eq!(checks, ["config", "gains", "trajectories"]);
+    assert!(l.iter().all(|v| v["ok"] == true), "{l:?}");
+    assert!(!l[2]["names"].as_array().unwrap().is_empty());
+    // Nobody on the FCU port and no servo device: both fail, by name, exit 1.
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let fcu = format!("udpin:127.0.0.1:{port}");
+    let o = bin()
+        .args([
+            "check",
+            "--timeout",
+            "0.5",
+            "--fcu",
+            &fcu,
+            "--servo-port",
+            "/nonexistent/tty",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let l = lines(&o);
+    let fcu_line = l.iter().find(|v| v["check"] == "fcu").unwrap();
+    assert_eq!(fcu_line["ok"], false);
+    assert!(
+        fcu_line["error"]
+            .as_str()
+            .unwrap()
+            .contains("no autopilot heartbeat"),
+        "{fcu_line}"
+    );
+    let servo = l.iter().find(|v| v["check"] == "servo").unwrap();
+    assert_eq!(
+        (servo["ok"].as_bool(), servo["port"].as_str()),
+        (Some(false), Some("/nonexistent/tty"))
+    );
+    // A bad timeout is bad input.
+    let o = bin().args(["check", "--timeout", "-1"]).output().unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}

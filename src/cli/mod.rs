@@ -2,6 +2,7 @@
 //! to stderr. Exit codes: 0 success, 1 the trajectory cannot be tracked or
 //! flown, 2 bad input or configuration.
 
+mod check;
 mod daemon;
 mod keygen;
 mod kin;
@@ -58,6 +59,10 @@ pub enum Command {
     Demo(daemon::DemoArgs),
     /// The companion's MAVLink parameters with this configuration's defaults (Markdown).
     Params,
+    /// Validate a vehicle configuration, its gains and trajectories (planned
+    /// as `run` would), and probe the FCU link and the servo port, without
+    /// flying. One JSON line per check; exit 1 if one fails.
+    Check(check::CheckArgs),
     /// A MAVLink 2 signing key: writes the key file (0600), prints the
     /// passphrase and how to give it to MAVProxy, QGC and pymavlink.
     Keygen {
@@ -128,6 +133,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Run(a) => daemon::run(cfg, &cli.config, &a),
         Command::Demo(a) => daemon::demo(cfg, &cli.config, &a),
         Command::Params => daemon::params(cfg, &cli.config),
+        Command::Check(a) => check::check(cfg, &cli.config, &a),
         Command::Keygen { .. } => unreachable!("handled before the configuration"),
     }
 }

@@ -188,13 +188,20 @@ fn open_serial(
     link: usize,
     inbound: mpsc::Sender<Inbound>,
 ) -> Result<Opened> {
+    // serial:/dev/ttyS1:921600, or …:921600:rtscts for hardware flow control
+    // (an FCU telemetry port at 921600 drops bytes without it).
+    let (rest, flow) = match rest.strip_suffix(":rtscts") {
+        Some(r) => (r, serialport::FlowControl::Hardware),
+        None => (rest, serialport::FlowControl::None),
+    };
     let (path, baud) = rest
         .rsplit_once(':')
-        .with_context(|| format!("{addr}: expected serial:/dev/…:baud"))?;
+        .with_context(|| format!("{addr}: expected serial:/dev/…:baud[:rtscts]"))?;
     let baud: u32 = baud
         .parse()
         .with_context(|| format!("{addr}: baud {baud:?} is not a number"))?;
     let mut port = serialport::new(path, baud)
+        .flow_control(flow)
         .timeout(std::time::Duration::from_millis(100))
         .open()
         .with_context(|| format!("{addr}: cannot open {path}"))?;

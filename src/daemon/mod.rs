@@ -20,6 +20,7 @@
 
 pub mod commands;
 pub mod control;
+pub mod ftp_service;
 pub mod link;
 pub mod param_service;
 pub mod router;
@@ -160,6 +161,7 @@ pub async fn start(
     let (cmd_tx, cmd_rx) = mpsc::channel::<CommandRequest>(64);
     let (target_tx, target_rx) = mpsc::channel::<TargetUpdate>(64);
     let (param_tx, param_rx) = mpsc::channel(64);
+    let (ftp_tx, ftp_rx) = mpsc::channel(64);
     let params_for_control = param_tx.clone();
     let (state_tx, state_rx) = watch::channel(control::Snapshot::default());
     let (cfg_tx, cfg_rx) = watch::channel(cfg.clone());
@@ -175,6 +177,7 @@ pub async fn start(
             commands: cmd_tx.clone(),
             targets: target_tx,
             params: param_tx,
+            ftp: ftp_tx,
         },
         router::Signing {
             key,
@@ -202,6 +205,12 @@ pub async fn start(
         publish: cfg_tx,
     };
     let param_task = tokio::spawn(params.run(param_rx, shutdown_rx.clone()));
+    let mounts = ftp_service::Mounts::new(
+        &opts.log_dir,
+        &state_dir.join("aeromanip.params"),
+        &state_dir.join("trajectories"),
+    );
+    let ftp_thread = ftp_service::spawn(mounts, ftp_rx, to_gcs_tx.clone());
 
     let servo = servo_port::spawn(
         d.servo_port.clone(),
@@ -243,6 +252,8 @@ pub async fn start(
         let _ = stop_all.send(true);
         let _ = router_task.await;
         let _ = param_task.await;
+        // The router's end dropped: the FTP thread ends with it.
+        let _ = tokio::task::spawn_blocking(move || ftp_thread.join()).await;
         drop(servo.tx);
         let _ = tokio::task::spawn_blocking(move || servo.handle.join()).await;
         match r {

@@ -61,12 +61,13 @@ fn ours(id: u32) -> bool {
 /// The companion's messages that also go toward the FCU while a ground
 /// station talks to us through it. Never its telemetry: PX4 could take the
 /// end-effector's ODOMETRY for the vehicle's.
-const TOWARD_FCU: [u32; 5] = [
+const TOWARD_FCU: [u32; 6] = [
     HEARTBEAT_DATA::ID,
     PARAM_VALUE_DATA::ID,
     COMMAND_ACK_DATA::ID,
     AUTOPILOT_VERSION_DATA::ID,
     STATUSTEXT_DATA::ID,
+    FILE_TRANSFER_PROTOCOL_DATA::ID,
 ];
 
 /// Where a checked frame came from, for routing it on.
@@ -208,6 +209,7 @@ pub struct Channels {
     pub commands: mpsc::Sender<CommandRequest>,
     pub targets: mpsc::Sender<TargetUpdate>,
     pub params: mpsc::Sender<super::ParamRequest>,
+    pub ftp: mpsc::Sender<super::ftp_service::FtpRequest>,
 }
 
 pub struct Router {
@@ -1038,6 +1040,15 @@ impl Router {
                     })
                     .is_err()
             }
+            MavMessage::FILE_TRANSFER_PROTOCOL(f) if to_us(target, false) => self
+                .out
+                .ftp
+                .try_send(super::ftp_service::FtpRequest {
+                    payload: f.payload,
+                    from,
+                    trusted: origin.trusted,
+                })
+                .is_err(),
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) | MavMessage::SET_ATTITUDE_TARGET(_)
                 if to_us(target, false) =>
             {

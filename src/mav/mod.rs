@@ -11,6 +11,7 @@ pub use mavlink::MavHeader;
 use mavlink::MavlinkVersion;
 
 pub mod frame;
+pub mod ftp;
 pub mod gcs_policy;
 pub mod param_encoding;
 pub mod peers;

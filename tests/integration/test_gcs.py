@@ -317,6 +317,95 @@ def test_the_default_ground_station_stream_fits_a_57600_baud_radio_with_40_perce
     assert flying["1:191 DEBUG_FLOAT_ARRAY EE_STATE"] > 84 * 4
 
 
+FTP_ACK, FTP_NAK = 128, 129
+FTP_NAK_EOF, FTP_NAK_NOT_FOUND, FTP_NAK_PROTECTED = 6, 10, 9
+
+
+class Ftp:
+    """A MAVLink FTP client over pymavlink (mavlink.io/en/services/ftp.html)."""
+
+    def __init__(self, conn):
+        self.conn, self.seq = conn, 0
+
+    def __call__(self, opcode, path=b"", session=0, offset=0, data=None, size=None, timeout=5):
+        body = path if data is None else data
+        head = struct.pack("<HBBBBBBI", self.seq, session, opcode, len(body) if size is None else size, 0, 0, 0, offset)
+        self.conn.mav.file_transfer_protocol_send(0, 1, 191, list((head + body).ljust(251, b"\0")))
+        want = (self.seq + 1) & 0xFFFF
+        self.seq = (self.seq + 2) & 0xFFFF
+        m = recv(self.conn, "FILE_TRANSFER_PROTOCOL", timeout,
+                 lambda m: m.get_srcComponent() == 191 and struct.unpack_from("<H", bytes(m.payload))[0] == want,
+                 f"the FTP answer to opcode {opcode}")
+        raw = bytes(m.payload)
+        seq, sess, op, n, req, burst, _, off = struct.unpack_from("<HBBBBBBI", raw)
+        return op, sess, off, raw[12:12 + n]
+
+    def download(self, path):
+        op, session, _, data = self(4, path)  # OpenFileRO
+        assert op == FTP_ACK, (path, data)
+        size = struct.unpack("<I", data[:4])[0]
+        got = b""
+        while True:
+            op, _, off, data = self(5, session=session, offset=len(got), size=239)  # ReadFile
+            if op == FTP_NAK:
+                assert data[0] == FTP_NAK_EOF, data
+                break
+            assert off == len(got)
+            got += data
+        self(1, session=session)  # TerminateSession
+        return size, got
+
+    def upload(self, path, content):
+        op, session, _, data = self(6, path)  # CreateFile
+        assert op == FTP_ACK, (path, data)
+        for at in range(0, len(content), 200):
+            op, _, _, data = self(7, session=session, offset=at, data=content[at:at + 200])  # WriteFile
+            assert op == FTP_ACK, data
+        assert self(1, session=session)[0] == FTP_ACK
+
+
+def test_mavlink_ftp_lists_downloads_a_tlog_uploads_a_trajectory_and_stays_in_its_directories(rig_factory):
+    import zlib
+    rig = rig_factory()
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    # The FCU's tlog has been flushed a few times (once a second).
+    wait_for(lambda: any(p.stat().st_size > 20_000 for p in (rig.tmp / "daemon").glob("fcu-*.tlog")), 20, "an FCU tlog")
+    ftp = Ftp(gcs)
+    # What QGroundControl and MAVProxy ask first is refused at once: they fall back to the
+    # parameter protocol without their ~11 s wait.
+    t0 = time.monotonic()
+    op, _, _, data = ftp(4, b"@PARAM/param.pck")
+    assert (op, data[0]) == (FTP_NAK, FTP_NAK_NOT_FOUND) and time.monotonic() - t0 < 1.0
+    op, _, _, data = ftp(3, b"/")  # ListDirectory
+    assert op == FTP_ACK and data.split(b"\0")[:3] == [b"Dlogs", b"Dparams", b"Dtrajectories"], data
+    op, _, _, data = ftp(3, b"/logs")
+    logs = [e[1:].split(b"\t")[0].decode() for e in data.split(b"\0") if e.startswith(b"F")]
+    tlog = next(n for n in logs if n.startswith("fcu-") and n.endswith(".tlog"))
+    size, got = ftp.download(f"/logs/{tlog}".encode())
+    on_disk = (rig.tmp / "daemon" / tlog).read_bytes()
+    # The tlog grows while it is read: what came is its beginning, byte for byte.
+    assert len(got) >= size > 0 and on_disk[:len(got)] == got
+    set_param(gcs, "ZETA_KP_X", 5.5)  # the parameter file exists once a value is set
+    size, got = ftp.download(b"/params/aeromanip.params")
+    assert got == (rig.tmp / "state" / "aeromanip.params").read_bytes()
+    # A trajectory up, checked by the server's CRC32 and on disk.
+    content = (REPO / "config" / "trajectories" / "helix.toml").read_bytes()
+    ftp.upload(b"/trajectories/uploaded.toml", content)
+    assert (rig.tmp / "state" / "trajectories" / "uploaded.toml").read_bytes() == content
+    op, _, _, data = ftp(14, b"/trajectories/uploaded.toml")  # CalcFileCRC32
+    assert op == FTP_ACK and struct.unpack("<I", data[:4])[0] == zlib.crc32(content)
+    # Nothing outside: no escape, no write where only reading is allowed.
+    for path in (b"/logs/../state/signing.replay", b"/params/signing.replay", b"/../etc/passwd"):
+        op, _, _, data = ftp(4, path)
+        assert (op, data[0]) == (FTP_NAK, FTP_NAK_NOT_FOUND), path
+    op, _, _, data = ftp(6, f"/logs/{tlog}".encode())
+    assert (op, data[0]) == (FTP_NAK, FTP_NAK_PROTECTED)
+    assert (rig.tmp / "daemon" / tlog).stat().st_size > 0
+
+
 def test_commands_set_servo_select_trajectory_request_message_and_retries(rig_factory):
     rig = rig_factory()
     rig.start_sitl()
@@ -408,19 +497,25 @@ def test_streamed_targets_move_the_end_effector_and_unreachable_ones_are_refused
     recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
     wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way")
     recv(gcs, "COMMAND_ACK", 120, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and m.result == M.MAV_RESULT_ACCEPTED, "hovering")
+    # The telemetry runs on the wall clock and this SITL at ~16x: at the default
+    # 5 Hz a 1.5 s move would be one or two samples. At 100 Hz it is dozens.
+    assert math.isclose(set_param(gcs, "TEL_GCS_HZ", 100.0)[0].param_value, 100.0)
     x0, y0, z0 = _ee_ned(gcs)
     goal = (x0 + 0.3, y0 - 0.2, z0 - 0.15)  # north, west, up
     mask = 0b0000_1111_1111_1000  # position only
     end = time.monotonic() + 60
     reached = None
     speeds = []
+    sent = 0.0
     while time.monotonic() < end:
-        gcs.mav.set_position_target_local_ned_send(0, 1, 191, M.MAV_FRAME_LOCAL_NED, mask, *goal, 0, 0, 0, 0, 0, 0, 0, 0)
-        ref = _ee_array(gcs, "EE_REF")
-        speeds.append(math.sqrt(ref[7] ** 2 + ref[8] ** 2 + ref[9] ** 2))
-        x, y, z = _ee_ned(gcs)
-        if math.dist((x, y, z), goal) < 0.03:
-            reached = (x, y, z)
+        if time.monotonic() - sent > 0.1:
+            gcs.mav.set_position_target_local_ned_send(0, 1, 191, M.MAV_FRAME_LOCAL_NED, mask, *goal, 0, 0, 0, 0, 0, 0, 0, 0)
+            sent = time.monotonic()
+        m = recv(gcs, "DEBUG_FLOAT_ARRAY", 5, lambda m: m.get_srcComponent() == 191)
+        if m.name == "EE_REF":
+            speeds.append(math.sqrt(m.data[7] ** 2 + m.data[8] ** 2 + m.data[9] ** 2))
+        elif m.name == "EE_STATE" and math.dist(m.data[0:3], goal) < 0.03:
+            reached = tuple(m.data[0:3])
             break
     assert reached is not None, f"end-effector did not reach {goal}"
     # The path was smooth: the reference never moved faster than TGT_SPEED (0.3 m/s).

@@ -838,6 +838,9 @@ impl Fcu {
 
     pub fn heartbeat(&self) -> MavMessage {
         let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if self.ap.is_none() {
+            base |= self.mode.base_mode_flags();
+        }
         if self.armed {
             base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
         }

@@ -11,6 +11,8 @@
 //!   LAND 6. Other main modes have sub mode 0, and PX4's commander ignores
 //!   the sub mode of a request for one of them.
 
+use aeromanip::mav::dialect::MavModeFlag;
+
 /// `PX4_CUSTOM_MAIN_MODE_*`.
 pub mod main_mode {
     pub const MANUAL: u8 = 1;
@@ -116,6 +118,30 @@ impl Px4Mode {
     }
 
     /// Modes in which the emulated FCU holds its position.
+    /// The standard flags PX4 adds to HEARTBEAT.base_mode for the mode
+    /// (`get_mavlink_mode_state` in PX4's mavlink module); pymavlink and
+    /// MAVProxy name a PX4 mode from them and the custom mode together
+    /// (without them MAVProxy shows "UNKNOWN").
+    pub fn base_mode_flags(self) -> MavModeFlag {
+        use MavModeFlag as F;
+        let manual = F::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED;
+        let stab = F::MAV_MODE_FLAG_STABILIZE_ENABLED;
+        let guided = F::MAV_MODE_FLAG_GUIDED_ENABLED;
+        let auto = F::MAV_MODE_FLAG_AUTO_ENABLED;
+        match self {
+            Px4Mode::Manual | Px4Mode::Stabilized | Px4Mode::Altitude => manual | stab,
+            Px4Mode::Acro => manual,
+            Px4Mode::Position => manual | stab | guided,
+            Px4Mode::Offboard
+            | Px4Mode::AutoTakeoff
+            | Px4Mode::AutoLoiter
+            | Px4Mode::AutoMission
+            | Px4Mode::AutoRtl
+            | Px4Mode::AutoLand => auto | stab | guided,
+            Px4Mode::Unknown { .. } => F::empty(),
+        }
+    }
+
     pub fn holds(self) -> bool {
         matches!(self, Px4Mode::Position | Px4Mode::AutoLoiter)
     }

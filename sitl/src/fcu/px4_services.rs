@@ -284,6 +284,9 @@ pub fn sys_status(armable: bool) -> MavMessage {
     if !armable {
         health.remove(S::MAV_SYS_STATUS_PREARM_CHECK);
     }
+    // No fence (not present), and not breached: MAVProxy announces "fence
+    // breach" whenever the fence's health bit is clear, present or not.
+    health |= S::MAV_SYS_STATUS_GEOFENCE;
     MavMessage::SYS_STATUS(SYS_STATUS_DATA {
         onboard_control_sensors_present: all,
         onboard_control_sensors_enabled: all,

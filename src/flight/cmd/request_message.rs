@@ -69,6 +69,7 @@ pub fn autopilot_version(profile: crate::config::Profile) -> MavMessage {
             | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
             | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
             | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_FTP
             | crate::mav::param_encoding::Encoding::of(profile).capability(),
         uid: 0,
         flight_sw_version: sw,

@@ -1,0 +1,112 @@
+"""MAVProxy (from PyPI, unmodified, scripted through its console) as the
+ground station against the daemon and the SITL: no link loss on a clean
+link with the FCU's streams thinned, the companion's parameters listed
+without waiting out an FTP timeout, read and set, and a command."""
+
+import queue
+import re
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from conftest import REPO
+
+MAVPROXY = REPO / ".venv" / "bin" / "mavproxy.py"
+pytestmark = pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed (tests/requirements-nodeps.txt)")
+
+
+class Console:
+    """MAVProxy's console: lines in, output lines collected by a thread."""
+
+    def __init__(self, args, cwd):
+        self.p = subprocess.Popen([sys.executable, str(MAVPROXY)] + args, cwd=cwd, stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+        self.lines = queue.Queue()
+        self.seen = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.p.stdout:
+            self.lines.put(line.rstrip("\n"))
+
+    def send(self, line):
+        self.p.stdin.write(line + "\n")
+        self.p.stdin.flush()
+
+    def wait(self, pattern, timeout):
+        """The first output line matching `pattern` within `timeout` s."""
+        end = time.monotonic() + timeout
+        rx = re.compile(pattern)
+        for line in self.seen:
+            if rx.search(line):
+                self.seen.remove(line)
+                return line
+        while time.monotonic() < end:
+            try:
+                line = self.lines.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if rx.search(line):
+                return line
+            self.seen.append(line)
+        raise AssertionError(f"MAVProxy never printed /{pattern}/ within {timeout} s; last lines:\n"
+                             + "\n".join(self.seen[-30:]))
+
+    def close(self):
+        if self.p.poll() is None:
+            try:
+                self.send("exit")
+                self.p.wait(10)
+            except (BrokenPipeError, subprocess.TimeoutExpired):
+                self.p.kill()
+                self.p.wait(5)
+
+
+def test_mavproxy_lists_sets_and_commands_the_companion_with_no_link_loss(rig_factory, tmp_path):
+    rig = rig_factory()
+    rig.start_sitl()
+    rig.start_daemon()
+    mp = Console([f"--master=udpin:127.0.0.1:{rig.gcs_port}", "--source-system=255", "--nowait", "--mav20"],
+                 cwd=tmp_path)
+    try:
+        mp.wait(r"Detected vehicle 1:1 on link", 30)
+        t0 = time.monotonic()
+        mp.send("set target_component 191")
+        mp.wait(r"Detected vehicle 1:191 on link", 30)
+        # MAVProxy tries MAVLink FTP first (@PARAM/param.pck): refused at once, it
+        # falls back to PARAM_REQUEST_LIST instead of timing out.
+        got = mp.wait(r"Received \d+ parameters", 30)
+        fetch_s = time.monotonic() - t0
+        assert int(re.search(r"Received (\d+)", got).group(1)) >= 59, got
+        assert fetch_s < 8.0, f"parameters after {fetch_s:.1f} s (an FTP timeout is ~11 s)"
+        mp.send("param show FS_LINK_TO")
+        mp.wait(r"FS_LINK_TO\s+0\.5", 10)
+        mp.send("param set FS_LINK_TO 0.6")
+        # The set is answered with the value in force; MAVProxy's table shows it.
+        end = time.monotonic() + 10
+        while time.monotonic() < end:
+            mp.send("param show FS_LINK_TO")
+            if re.search(r"0\.6", mp.wait(r"FS_LINK_TO\s+\d", 5)):
+                break
+        else:
+            raise AssertionError("FS_LINK_TO never showed 0.6")
+        # A command to the companion: USER_1 -1 lists the trajectories (STATUSTEXT), ACCEPTED.
+        mp.send("long USER_1 -1")
+        mp.wait(r"Got COMMAND_ACK: USER_1: ACCEPTED", 10)
+        mp.wait(r"AP: .*helix", 10)
+        # MAVProxy's own count of frames missing by sequence, once it has counted
+        # a thousand frames (the FCU's streams thinned, the companion answering it alone).
+        end = time.monotonic() + 30
+        packets = 0
+        while packets < 1000 and time.monotonic() < end:
+            mp.send("link")
+            line = mp.wait(r"link 1 (OK|DOWN)", 10)
+            packets = int(re.search(r"\((\d+) packets", line).group(1))
+        assert packets >= 1000, line
+        assert " 0 lost" in line and "0.0% loss" in line, line
+        print(f"MAVProxy: {got.strip()} {fetch_s:.1f} s after selecting 191; {line.strip()}")
+    finally:
+        mp.close()
+    assert "0.6" in (rig.tmp / "state" / "aeromanip.params").read_text()
