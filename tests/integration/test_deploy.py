@@ -4,6 +4,7 @@ the daemon from a temporary root."""
 
 import json
 import shlex
+import shutil
 import signal
 import subprocess
 
@@ -55,6 +56,15 @@ def test_the_installed_unit_starts_the_daemon_from_a_temporary_root(rig_factory,
     r = subprocess.run([str(REPO / "scripts" / "install"), "--bin", str(BIN / "aeromanip"), "--destdir", str(root)],
                        capture_output=True, text=True, cwd=REPO, timeout=120)
     assert r.returncode == 0 and "edited on the vehicle" in (root / "etc" / "aeromanip" / "aeromanip.toml").read_text()
+    # systemd's own check of the unit (where systemd-analyze exists), the binary
+    # path pointed into the staging root.
+    if shutil.which("systemd-analyze"):
+        copy = tmp_path / "aeromanip.service"
+        copy.write_text(unit_path.read_text().replace("/usr/bin/aeromanip", f"{root}/usr/bin/aeromanip"))
+        v = subprocess.run(["systemd-analyze", "verify", str(copy)], capture_output=True, text=True, timeout=60)
+        assert v.returncode == 0 and not v.stderr.strip() and not v.stdout.strip(), (v.stdout, v.stderr)
+    else:
+        print("systemd-analyze not found: the unit's syntax is not checked by systemd here")
     # The unit's own command, re-rooted, with the directories systemd would make
     # (StateDirectory, LogsDirectory) and the SITL's ports: the daemon comes up.
     argv = [a.replace("/usr/bin/", f"{root}/usr/bin/").replace("/etc/aeromanip/", f"{root}/etc/aeromanip/")
