@@ -130,6 +130,28 @@ pub fn trajectories(cfg: &Config, src: &Source) -> Result<Vec<Trajectory>> {
     Ok(out)
 }
 
+/// The trajectory files a ground station put in `dir` (MAVLink FTP's
+/// `/trajectories`), in name order, each with the reason it cannot be
+/// flown if it cannot: one bad upload never stops the daemon from starting.
+pub fn uploaded_trajectories(dir: &Path) -> Vec<(PathBuf, Result<Trajectory>)> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut paths: Vec<PathBuf> = entries
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml") && p.is_file())
+        .collect();
+    paths.sort();
+    paths
+        .into_iter()
+        .map(|p| {
+            let t = trajectory(&p);
+            (p, t)
+        })
+        .collect()
+}
+
 /// A trajectory file named on the command line.
 pub fn trajectory(path: &Path) -> Result<Trajectory> {
     let text = std::fs::read_to_string(path)

@@ -324,7 +324,7 @@ fn check_validates_the_files_and_names_a_failing_probe() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let l = lines(&o);
     let checks: Vec<&str> = l.iter().map(|v| v["check"].as_str().unwrap()).collect();
-    assert_eq!(checks, ["config", "gains", "trajectories"]);
+    assert_eq!(checks, ["config", "gains", "trajectories", "uploads"]);
     assert!(l.iter().all(|v| v["ok"] == true), "{l:?}");
     assert!(!l[2]["names"].as_array().unwrap().is_empty());
     // Nobody on the FCU port and no servo device: both fail, by name, exit 1.

@@ -105,6 +105,32 @@ fn trajectories(cfg: &Config, src: &Source, r: &mut Report) {
         true,
         json!({ "names": names, "planned": planned }),
     );
+    // What a ground station uploaded (offered after these at start; one
+    // that cannot be flown is left out, which fails nothing).
+    let dir = src.path(&cfg.daemon.state_dir).join("trajectories");
+    let mut offered = Vec::new();
+    let mut left_out = serde_json::Map::new();
+    for (path, t) in crate::files::uploaded_trajectories(&dir) {
+        let file = path.display().to_string();
+        let checked = t.map_err(|e| format!("{e:#}")).and_then(|t| {
+            if planned {
+                aeromanip::flight::companion::plan_within_limits(cfg, &t).map(|_| t)
+            } else {
+                Ok(t)
+            }
+        });
+        match checked {
+            Ok(t) => offered.push(json!({ "file": file, "name": t.name })),
+            Err(why) => {
+                left_out.insert(file, json!(why));
+            }
+        }
+    }
+    r.say(
+        "uploads",
+        true,
+        json!({ "dir": dir.display().to_string(), "offered": offered, "left_out": left_out }),
+    );
 }
 
 /// Open the FCU endpoint, heartbeat as the companion, and listen: an

@@ -34,6 +34,7 @@ use aeromanip::mav::dialect::*;
 use aeromanip::mav::signing::{SigningKey, Verifier};
 use aeromanip::mav::MavMessage;
 use aeromanip::params::ParamTable;
+use aeromanip::trajectory::Trajectory;
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -122,9 +123,10 @@ pub async fn start(
 ) -> Result<(Handle, tokio::task::JoinHandle<Result<()>>)> {
     // The gains file's tuning is what the parameters expose and change.
     crate::files::apply_gains(&mut cfg, &opts.source)?;
-    let trajectories = crate::files::trajectories(&cfg, &opts.source)?;
+    let mut trajectories = crate::files::trajectories(&cfg, &opts.source)?;
     let state_dir = opts.source.path(&cfg.daemon.state_dir);
-    let table = ParamTable::new(1 + cfg.daemon.trajectories.len());
+    offer_uploads(&cfg, &state_dir.join("trajectories"), &mut trajectories);
+    let table = ParamTable::new(trajectories.len());
     let param_path = state_dir.join("aeromanip.params");
     let param_values = param_service::load(&mut cfg, &table, &param_path)?;
     if !param_values.is_empty() {
@@ -262,6 +264,31 @@ pub async fn start(
         }
     });
     Ok((handle, joined))
+}
+
+/// Trajectories uploaded by MAVLink FTP join the configured ones (USER_1 and
+/// TRAJ_INDEX count on after them), each checked as a configured one would
+/// be at start; one that cannot be flown is left out and said so.
+fn offer_uploads(cfg: &Config, dir: &std::path::Path, trajectories: &mut Vec<Trajectory>) {
+    let planned = cfg.ik.references == aeromanip::config::References::Planned;
+    for (path, t) in crate::files::uploaded_trajectories(dir) {
+        let checked = t.map_err(|e| format!("{e:#}")).and_then(|t| {
+            if planned {
+                aeromanip::flight::companion::plan_within_limits(cfg, &t).map(|_| t)
+            } else {
+                Ok(t)
+            }
+        });
+        match checked {
+            Ok(t) => {
+                tracing::info!(file = %path.display(), trajectory = %t.name, index = trajectories.len(), "uploaded trajectory offered");
+                trajectories.push(t);
+            }
+            Err(why) => {
+                tracing::warn!(file = %path.display(), reason = %why, "uploaded trajectory left out")
+            }
+        }
+    }
 }
 
 /// An endpoint whose unsigned peers command the vehicle: said at every start.

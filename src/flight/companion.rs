@@ -301,25 +301,8 @@ impl Companion {
     }
 
     fn try_plans(&mut self) -> Result<(), (String, String)> {
-        let p = crate::tracker::TrackerParams::from_config(&self.cfg);
-        let limits = crate::dry_run::FlightLimits {
-            max_tilt: self.cfg.limits.max_tilt,
-            max_thrust: 4.0 * self.cfg.vehicle.max_rotor_thrust,
-        };
-        let o = PlanOptions::default();
         for (k, t) in self.trajectories.iter().enumerate() {
-            let plan =
-                crate::planner::plan(t, &p, &o).map_err(|e| (t.name.clone(), e.to_string()))?;
-            if !crate::planner::within(&plan, &p, &limits) {
-                let why = format!(
-                    "its plan tilts {:.1}° (limit {:.1}°) and needs {:.1} N (limit {:.1} N)",
-                    crate::planner::max_tilt(&plan).to_degrees(),
-                    limits.max_tilt.to_degrees(),
-                    crate::planner::max_thrust(&plan, p.body_mass),
-                    limits.max_thrust
-                );
-                return Err((t.name.clone(), why));
-            }
+            let plan = plan_within_limits(&self.cfg, t).map_err(|why| (t.name.clone(), why))?;
             tracing::info!(trajectory = %t.name, residual = plan.max_residual, iterations = plan.iterations, "trajectory planned");
             self.plans[k] = Some(Arc::new(plan));
         }
@@ -1109,6 +1092,27 @@ fn planning_inputs(c: &Config) -> String {
         c.limits.max_tilt,
         c.vehicle.max_rotor_thrust
     )
+}
+
+/// The exact plan of a trajectory, if there is one inside the tilt and
+/// thrust limits (else why not).
+pub fn plan_within_limits(cfg: &Config, t: &Trajectory) -> Result<crate::planner::Plan, String> {
+    let p = crate::tracker::TrackerParams::from_config(cfg);
+    let limits = crate::dry_run::FlightLimits {
+        max_tilt: cfg.limits.max_tilt,
+        max_thrust: 4.0 * cfg.vehicle.max_rotor_thrust,
+    };
+    let plan = crate::planner::plan(t, &p, &PlanOptions::default()).map_err(|e| e.to_string())?;
+    if !crate::planner::within(&plan, &p, &limits) {
+        return Err(format!(
+            "its plan tilts {:.1}° (limit {:.1}°) and needs {:.1} N (limit {:.1} N)",
+            crate::planner::max_tilt(&plan).to_degrees(),
+            limits.max_tilt.to_degrees(),
+            crate::planner::max_thrust(&plan, p.body_mass),
+            limits.max_thrust
+        ));
+    }
+    Ok(plan)
 }
 
 #[cfg(test)]

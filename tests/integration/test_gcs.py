@@ -392,8 +392,10 @@ def test_mavlink_ftp_lists_downloads_a_tlog_uploads_a_trajectory_and_stays_in_it
     size, got = ftp.download(b"/params/aeromanip.params")
     assert got == (rig.tmp / "state" / "aeromanip.params").read_bytes()
     # A trajectory up, checked by the server's CRC32 and on disk.
-    content = (REPO / "config" / "trajectories" / "helix.toml").read_bytes()
+    content = (REPO / "config" / "trajectories" / "helix.toml").read_bytes().replace(b'name = "helix"', b'name = "uploaded"')
+    assert b'name = "uploaded"' in content
     ftp.upload(b"/trajectories/uploaded.toml", content)
+    ftp.upload(b"/trajectories/broken.toml", b"this is = not [a trajectory\n")
     assert (rig.tmp / "state" / "trajectories" / "uploaded.toml").read_bytes() == content
     op, _, _, data = ftp(14, b"/trajectories/uploaded.toml")  # CalcFileCRC32
     assert op == FTP_ACK and struct.unpack("<I", data[:4])[0] == zlib.crc32(content)
@@ -404,6 +406,19 @@ def test_mavlink_ftp_lists_downloads_a_tlog_uploads_a_trajectory_and_stays_in_it
     op, _, _, data = ftp(6, f"/logs/{tlog}".encode())
     assert (op, data[0]) == (FTP_NAK, FTP_NAK_PROTECTED)
     assert (rig.tmp / "daemon" / tlog).stat().st_size > 0
+    # At the next start the upload is offered after the configured trajectories (USER_1
+    # lists and selects it); the broken one is left out, said so, and stops nothing.
+    rig.daemon.stop()
+    rig.start_daemon(log="daemon-uploads.log")
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191, "the daemon again")
+    assert "uploaded trajectory left out" in rig.daemon.text() and "broken.toml" in rig.daemon.text()
+    ack, texts = command(gcs, M.MAV_CMD_USER_1, (-1, 0, 0, 0, 0, 0, 0), after_ack=1.0)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    assert any("traj 2: uploaded" in t for t in texts), texts
+    ack, texts = command(gcs, M.MAV_CMD_USER_1, (2, 0, 0, 0, 0, 0, 0))
+    assert ack.result in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_IN_PROGRESS), (ack, texts)
+    ack, _ = command(gcs, M.MAV_CMD_USER_1, (3, 0, 0, 0, 0, 0, 0))
+    assert ack.result == M.MAV_RESULT_DENIED
 
 
 def test_commands_set_servo_select_trajectory_request_message_and_retries(rig_factory):
