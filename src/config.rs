@@ -185,6 +185,10 @@ pub struct GcsLink {
     /// (warned at every start and to each new peer).
     #[serde(default)]
     pub insecure: bool,
+    /// This endpoint's rate for the FCU's control-rate streams instead of
+    /// `gcs_stream_hz` (a telemetry radio's budget), Hz; 0: no limit.
+    #[serde(default)]
+    pub stream_hz: Option<f64>,
 }
 
 impl GcsLink {
@@ -193,6 +197,7 @@ impl GcsLink {
             address: address.into(),
             signing: None,
             insecure: false,
+            stream_hz: None,
         }
     }
 }
@@ -790,6 +795,11 @@ impl Config {
                 value: "[]".into(),
                 why: "needs at least one ground-station endpoint".into(),
             });
+        }
+        for (i, g) in d.gcs.iter().enumerate() {
+            if let Some(hz) = g.stream_hz.filter(|hz| *hz != 0.0) {
+                v.in_range(&format!("daemon.gcs[{i}].stream_hz"), hz, 0.1, 1000.0);
+            }
         }
         if d.gcs_stream_hz != 0.0 {
             v.in_range("daemon.gcs_stream_hz", d.gcs_stream_hz, 0.1, 1000.0);
@@ -1402,6 +1412,16 @@ mod tests {
         assert!(
             with("gcs_stream_hz = 10.0", "gcs_stream_hz = 0.0").is_ok(),
             "0 is no limit"
+        );
+        // An endpoint's own rate (a telemetry radio's), in the same range.
+        let gcs = r#"gcs = ["udpout:127.0.0.1:14550"]"#;
+        let radio = r#"gcs = ["udpout:127.0.0.1:14550", { address = "udpout:127.0.0.1:14551", stream_hz = 4.0 }]"#;
+        let c = with(gcs, radio).unwrap();
+        assert_eq!(c.daemon.gcs[1].stream_hz, Some(4.0));
+        let err = refused(gcs, &radio.replace("stream_hz = 4.0", "stream_hz = 1e-9"));
+        assert!(
+            err.contains("daemon.gcs[1].stream_hz = 1e-9: must lie in [0.1, 1000]"),
+            "{err}"
         );
         // The file's range is the parameter's: the same declaration.
         let t = crate::params::ParamTable::new(2);

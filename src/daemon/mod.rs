@@ -174,7 +174,15 @@ pub async fn start(
         shared.clone(),
         own_sys.clone(),
         d.forward,
-        d.gcs_stream_hz,
+        router::StreamRates {
+            default_hz: d.gcs_stream_hz,
+            per_link: d
+                .gcs
+                .iter()
+                .enumerate()
+                .filter_map(|(i, g)| g.stream_hz.map(|hz| (i + 1, hz)))
+                .collect(),
+        },
         router::Channels {
             commands: cmd_tx.clone(),
             targets: target_tx,

@@ -15,12 +15,12 @@ use aeromanip::mav::dialect::*;
 use aeromanip::mav::frame::{encode_frame, FrameSplitter, RawFrame};
 use aeromanip::mav::gcs_policy::{self, Refusal, Sender};
 use aeromanip::mav::peers::{Admission, PeerTable};
-use aeromanip::mav::rate_gate::RateGate;
 use aeromanip::mav::routing::RouteTable;
 use aeromanip::mav::sequencer::Sequencer;
 use aeromanip::mav::signing::{
     timestamp_from_unix_us, Policy, ReplayTable, SigningClock, SigningKey, Verifier,
 };
+use aeromanip::mav::stream_budget::{self, Budget};
 use aeromanip::mav::throttle::Throttle;
 use aeromanip::mav::{MavHeader, MavMessage, COMPANION_COMPONENT};
 use mavlink::{Message, MessageData};
@@ -42,14 +42,6 @@ const PEER_TIMEOUT: Duration = Duration::from_secs(10);
 const WARN_EVERY: f64 = 5.0;
 /// The signing clock is saved this often; a restart adds as much.
 const CLOCK_SAVE_EVERY: Duration = Duration::from_secs(10);
-/// FCU streams that run at control rate and are thinned toward ground
-/// stations, to `gcs_stream_hz`.
-const HIGH_RATE: [u32; 8] = [30, 31, 32, 83, 105, 116, 245, 331];
-/// Of those, the long ones (HIGHRES_IMU, HIL_STATE_QUATERNION, ODOMETRY:
-/// 70–230 bytes) that no ground station's display needs fast: to a fifth
-/// of it. A telemetry radio's budget (docs/mavlink.md) is mostly theirs.
-const HEAVY: [u32; 3] = [105, 116, 331];
-const HEAVY_SHARE: f64 = 0.2;
 /// The link counters go to the ground stations this often, s.
 const LINK_STATS_EVERY: u64 = 5;
 
@@ -219,8 +211,8 @@ pub struct Router {
     own_sys: Arc<std::sync::Mutex<u8>>,
     forward: bool,
     /// The FCU's control-rate streams toward ground stations, per id.
-    stream_gate: RateGate<u32>,
-    heavy_gate: RateGate<u32>,
+    /// Each ground-station peer's message rates (its endpoint's, or what it asked).
+    budget: Budget<Port>,
     seconds: u64,
     out: Channels,
     key: Option<SigningKey>,
@@ -297,6 +289,13 @@ pub fn load_clock(path: &std::path::Path) -> anyhow::Result<u64> {
 }
 
 /// The key and what signing keeps across runs.
+/// The FCU's control-rate streams toward ground stations: the default
+/// rate, and each endpoint's own (by link index).
+pub struct StreamRates {
+    pub default_hz: f64,
+    pub per_link: Vec<(usize, f64)>,
+}
+
 pub struct Signing {
     pub key: Option<SigningKey>,
     pub clock_file: Option<PathBuf>,
@@ -312,7 +311,7 @@ impl Router {
         shared: Arc<Shared>,
         own_sys: Arc<std::sync::Mutex<u8>>,
         forward: bool,
-        stream_hz: f64,
+        streams: StreamRates,
         out: Channels,
         signing: Signing,
         policy: Security,
@@ -331,8 +330,7 @@ impl Router {
             shared,
             own_sys,
             forward,
-            stream_gate: RateGate::new(stream_hz),
-            heavy_gate: RateGate::new(stream_hz * HEAVY_SHARE),
+            budget: Budget::with_rates(streams.default_hz, &streams.per_link),
             seconds: 0,
             out,
             key,
@@ -806,10 +804,6 @@ impl Router {
     ) {
         let li = from.link;
         let is_fcu = self.links[li].is_fcu;
-        if is_fcu && target.is_none_or(|(s, _)| s == 0) && self.thinned(f.message_id()) {
-            self.links[li].stats.thinned += 1;
-            return;
-        }
         let mut dests = self
             .table
             .destinations(Some(from.port), target, &self.all_ports());
@@ -890,6 +884,7 @@ impl Router {
                 tracing::info!(link = %l.name, peer = %peer, evicted = %old, signed, "new peer, in an older one's place");
                 self.table.forget_port((li, old));
                 self.sequencer.forget((li, old));
+                self.budget.forget((li, old));
             }
             Admission::New => tracing::info!(link = %l.name, peer = %peer, signed, "new peer"),
         }
@@ -945,12 +940,44 @@ impl Router {
         }
     }
 
-    fn thinned(&mut self, id: u32) -> bool {
-        let now = self.shared.now();
-        if HEAVY.contains(&id) {
-            return !self.heavy_gate.pass(id, now);
+    /// A peer's SET_MESSAGE_INTERVAL for itself: taken (ACCEPTED) or not
+    /// (DENIED, with the reason in a STATUSTEXT to it).
+    async fn pace(&mut self, msg: &MavMessage, from: (u8, u8), port: Port) {
+        let (p1, p2) = match msg {
+            MavMessage::COMMAND_LONG(c) => (c.param1, c.param2),
+            MavMessage::COMMAND_INT(c) => (c.param1, c.param2),
+            _ => return,
+        };
+        let (result, text) = match stream_budget::parse_request(p1, p2) {
+            Ok((id, asked)) => {
+                self.budget.ask(port, id, asked);
+                tracing::info!(peer = %port.1, message = id, interval_us = p2, "a ground station's rate for a message");
+                (MavResult::MAV_RESULT_ACCEPTED, None)
+            }
+            Err(stream_budget::Refused::NotAnId) => (
+                MavResult::MAV_RESULT_DENIED,
+                Some(format!("SET_MESSAGE_INTERVAL: {p1} is no message id")),
+            ),
+            Err(stream_budget::Refused::BadInterval) => (
+                MavResult::MAV_RESULT_DENIED,
+                Some(format!("SET_MESSAGE_INTERVAL: {p2} us is no interval")),
+            ),
+        };
+        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            result,
+            progress: 0,
+            result_param2: 0,
+            target_system: from.0,
+            target_component: from.1,
+        });
+        let f = self.own_frame(&ack);
+        self.send(&[port], &f).await;
+        if let Some(t) = text {
+            let m = aeromanip::mav::status_text(MavSeverity::MAV_SEVERITY_WARNING, &t);
+            let f = self.own_frame(&m);
+            self.send(&[port], &f).await;
         }
-        HIGH_RATE.contains(&id) && !self.stream_gate.pass(id, now)
     }
 
     /// Hand what is addressed to the companion to its services; true when
@@ -977,6 +1004,14 @@ impl Router {
             MavMessage::COMMAND_INT(c) => Some((c.command, c.param1)),
             _ => None,
         };
+        // SET_MESSAGE_INTERVAL to the companion from a ground-station peer:
+        // that peer's own budget, whoever sends the message (docs/mavlink.md).
+        if let (Some((MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, _)), true, false) =
+            (request, to_us(target, false), self.links[li].is_fcu)
+        {
+            self.pace(msg, from, origin.port).await;
+            return true;
+        }
         if let Some((MavCmd::MAV_CMD_REQUEST_MESSAGE, id)) = request {
             let sent_there = id.fract() == 0.0 && TOWARD_FCU.contains(&(id as u32));
             if to_us(target, false) && self.links[li].is_fcu && !sent_there {
@@ -1107,9 +1142,19 @@ impl Router {
         let us = unix_us();
         let now = self.shared.now();
         let from = (f.system_id(), f.component_id());
+        let id = f.message_id();
+        // An addressed frame (an answer) is never held back.
+        let paced = MavMessage::default_message_from_id(id).is_some()
+            && f.decode()
+                .is_ok_and(|m| m.target_system_id().is_none_or(|s| s == 0));
+        let instance = stream_budget::instance(id, f.payload());
         let mut logged: Vec<usize> = Vec::new();
         for &port in ports {
             let li = port.0;
+            if paced && !self.links[li].is_fcu && !self.budget.pass(port, id, instance, now) {
+                self.links[li].stats.thinned += 1;
+                continue;
+            }
             // An unknown message's CRC cannot be redone: it goes as it came.
             let known = MavMessage::default_message_from_id(f.message_id()).is_some();
             let seq = if known {
@@ -1208,6 +1253,7 @@ impl Router {
                 tracing::info!(link = %l.name, peer = %a, "peer silent: forgotten");
                 self.table.forget_port((i, a));
                 self.sequencer.forget((i, a));
+                self.budget.forget((i, a));
             }
         }
     }

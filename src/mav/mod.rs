@@ -20,6 +20,7 @@ pub mod retry;
 pub mod routing;
 pub mod sequencer;
 pub mod signing;
+pub mod stream_budget;
 pub mod throttle;
 
 /// Our component id on the vehicle (MAV_COMP_ID_ONBOARD_COMPUTER).

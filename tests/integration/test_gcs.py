@@ -263,6 +263,55 @@ def test_two_ground_stations_see_no_link_loss_on_thinned_streams_and_private_rep
         b.close()
 
 
+def test_each_peer_sets_its_own_rates_with_set_message_interval_to_the_companion(rig_factory):
+    """SET_MESSAGE_INTERVAL addressed to 191 sets the asking peer's rate for a
+    message, the FCU's or the companion's; the other peer is unaffected, and
+    neither sees a gap in the sequence."""
+    rig = rig_factory()
+    rig.start_sitl()
+    port_in = free_port()
+    rig.start_daemon(gcs=[f"udpin:127.0.0.1:{port_in}"])
+    a, b = gcs_peer(port_in, 255), gcs_peer(port_in, 254)
+    alive = lambda: (heartbeats(a), heartbeats(b))
+    try:
+        for peer in (a, b):
+            recv(peer, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 1, "the FCU's heartbeat", tick=alive)
+        # A: ATTITUDE at 2 Hz, the end-effector state at 1 Hz, LOCAL_POSITION_NED off.
+        for msg_id, interval_us in ((30, 5e5), (350, 1e6), (32, -1)):
+            ack, texts = command(a, M.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us, 0, 0, 0, 0, 0))
+            assert ack.result == M.MAV_RESULT_ACCEPTED and ack.get_srcComponent() == 191, (msg_id, ack, texts)
+        ack, texts = command(a, M.MAV_CMD_SET_MESSAGE_INTERVAL, (float("nan"), 1e6, 0, 0, 0, 0, 0))
+        assert ack.result == M.MAV_RESULT_DENIED and any("no message id" in t for t in texts), (ack, texts)
+        for peer in (a, b):
+            drain(peer)
+            peer.mav_loss = peer.mav_count = 0
+        seen = {a: {}, b: {}}
+        end = time.monotonic() + 5
+        while time.monotonic() < end:
+            alive()
+            for peer in (a, b):
+                m = peer.recv_match(blocking=True, timeout=0.005)
+                while m is not None:
+                    key = (m.get_srcComponent(), m.get_type(), getattr(m, "name", ""))
+                    seen[peer][key] = seen[peer].get(key, 0) + 1
+                    m = peer.recv_match(blocking=False)
+        att = lambda p: seen[p].get((1, "ATTITUDE", ""), 0)
+        ee = lambda p: seen[p].get((191, "DEBUG_FLOAT_ARRAY", "EE_STATE"), 0)
+        pos = lambda p: seen[p].get((1, "LOCAL_POSITION_NED", ""), 0)
+        assert 7 <= att(a) <= 12 and att(b) >= 40, (att(a), att(b))
+        assert 3 <= ee(a) <= 6 and ee(b) >= 20, (ee(a), ee(b))
+        assert pos(a) == 0 and pos(b) >= 40, (pos(a), pos(b))
+        for peer in (a, b):
+            assert peer.mav_loss == 0, peer.mav_loss
+        # 0 gives A its default back.
+        ack, _ = command(a, M.MAV_CMD_SET_MESSAGE_INTERVAL, (32, 0, 0, 0, 0, 0, 0))
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        recv(a, "LOCAL_POSITION_NED", 5, what="LOCAL_POSITION_NED again", tick=alive)
+    finally:
+        a.close()
+        b.close()
+
+
 RADIO_57600 = 57600 / 10  # bytes/s a 57600-baud 8N1 telemetry radio carries
 
 
