@@ -55,7 +55,7 @@ pub fn parse_request(p1: f32, p2: f32) -> Result<(u32, Option<Asked>), Refused> 
         return Err(Refused::NotAnId);
     }
     let asked = match p2 {
-        v if v == -1.0 => Some(Asked::Off),
+        -1.0 => Some(Asked::Off),
         0.0 => None,
         v if v.is_finite() && v > 0.0 => Some(Asked::Every(f64::from(v) * 1e-6)),
         _ => return Err(Refused::BadInterval),
