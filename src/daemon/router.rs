@@ -220,6 +220,8 @@ pub struct Router {
     clock_file: Option<PathBuf>,
     seq: u8,
     sequencer: Sequencer<Port>,
+    /// When the companion's heartbeat last went to the ground stations.
+    gcs_heartbeat_at: Option<Instant>,
     state: watch::Receiver<Snapshot>,
     /// When a ground station's heartbeat last came through the FCU link.
     gcs_behind_fcu: Option<Instant>,
@@ -339,6 +341,7 @@ impl Router {
             clock_file,
             seq: 0,
             sequencer: Sequencer::default(),
+            gcs_heartbeat_at: None,
             state,
             gcs_behind_fcu: None,
             started: Instant::now(),
@@ -696,6 +699,7 @@ impl Router {
             self.table.claim(sys, comp, from.port);
             if matches!(msg, MavMessage::HEARTBEAT(_)) {
                 self.fcu_port = Some((from.port, now));
+                self.heartbeat_before_fcus().await;
             }
         } else if !(sys == own && comp == COMPANION_COMPONENT) {
             self.table.learn(sys, comp, from.port);
@@ -1192,28 +1196,61 @@ impl Router {
         }
     }
 
+    /// The companion's heartbeat to the ground stations rides just ahead of
+    /// the FCU's: pymavlink's `set_mode("POSCTL")` takes the autopilot type
+    /// from the latest HEARTBEAT of any component of the vehicle's system,
+    /// and with ours (MAV_AUTOPILOT_INVALID) last it sends a PX4 mode as
+    /// ArduPilot's and fails (about half of the calls, by timing). The timer
+    /// still sends ours to the FCU, and to the ground stations when the
+    /// FCU's heartbeat is missing.
     async fn heartbeat(&mut self) {
+        let f = self.own_frame(&self.own_heartbeat());
+        let mut ports = self.fcu_ports();
+        let fcu_beats = self
+            .fcu_port
+            .is_some_and(|(_, t)| t.elapsed() < Duration::from_millis(1500));
+        let ours_late = self
+            .gcs_heartbeat_at
+            .is_none_or(|t| t.elapsed() > Duration::from_millis(1500));
+        if !fcu_beats || ours_late {
+            ports.extend(self.gcs_ports());
+            self.gcs_heartbeat_at = Some(Instant::now());
+        }
+        self.send(&ports, &f).await;
+    }
+
+    /// Called as the FCU's heartbeat arrives, before it is forwarded.
+    async fn heartbeat_before_fcus(&mut self) {
+        if self
+            .gcs_heartbeat_at
+            .is_some_and(|t| t.elapsed() < Duration::from_millis(900))
+        {
+            return;
+        }
+        let f = self.own_frame(&self.own_heartbeat());
+        let ports = self.gcs_ports();
+        self.gcs_heartbeat_at = Some(Instant::now());
+        self.send(&ports, &f).await;
+    }
+
+    fn own_heartbeat(&self) -> MavMessage {
         let s = *self.state.borrow();
         let status = if s.state.streams() {
             MavState::MAV_STATE_ACTIVE
         } else {
             MavState::MAV_STATE_STANDBY
         };
-        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        // The FCU hears it too: ArduPilot's companion watch
+        // (scripts/ardupilot/companion_watch.lua) lands on its silence, and
+        // PX4 lists the onboard computer among its link's components.
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode: aeromanip::flight::telemetry::state_number(s.state) as u32,
             mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
             autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
             base_mode: MavModeFlag::empty(),
             system_status: status,
             mavlink_version: 3,
-        });
-        // The FCU hears it too: ArduPilot's companion watch
-        // (scripts/ardupilot/companion_watch.lua) lands on its silence, and
-        // PX4 lists the onboard computer among its link's components.
-        let f = self.own_frame(&hb);
-        let mut ports = self.gcs_ports();
-        ports.extend(self.fcu_ports());
-        self.send(&ports, &f).await;
+        })
     }
 
     /// Per-link counters as NAMED_VALUE_INT `L<i>RX`, `L<i>TX`, `L<i>BAD`,

@@ -312,6 +312,27 @@ def test_each_peer_sets_its_own_rates_with_set_message_interval_to_the_companion
         b.close()
 
 
+def test_pymavlinks_set_mode_reaches_the_px4_whenever_it_is_called(rig_factory):
+    """pymavlink's set_mode(name) picks PX4 or ArduPilot from the latest
+    HEARTBEAT of the vehicle's system, any component: the companion's own
+    heartbeat goes just ahead of the FCU's, so that it is never the latest."""
+    rig = rig_factory()
+    rig.start_sitl()
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 1)
+    for i in range(8):
+        # At different points between the heartbeats.
+        end = time.monotonic() + 0.13 * (i + 1)
+        while time.monotonic() < end:
+            gcs.recv_match(blocking=True, timeout=0.02)
+        want = "POSCTL" if i % 2 == 0 else "LOITER"
+        assert gcs.field("HEARTBEAT", "autopilot") == M.MAV_AUTOPILOT_PX4, i
+        gcs.set_mode(want)
+        recv(gcs, "HEARTBEAT", 5, lambda m: m.get_srcComponent() == 1 and mavutil.mode_string_v10(m) == want, f"mode {want}")
+
+
 RADIO_57600 = 57600 / 10  # bytes/s a 57600-baud 8N1 telemetry radio carries
 
 

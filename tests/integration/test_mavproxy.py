@@ -11,7 +11,7 @@ import threading
 import time
 
 import pytest
-from conftest import REPO
+from conftest import REPO, free_port
 
 MAVPROXY = REPO / ".venv" / "bin" / "mavproxy.py"
 pytestmark = pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed (tests/requirements-nodeps.txt)")
@@ -110,3 +110,52 @@ def test_mavproxy_lists_sets_and_commands_the_companion_with_no_link_loss(rig_fa
     finally:
         mp.close()
     assert "0.6" in (rig.tmp / "state" / "aeromanip.params").read_text()
+
+
+def test_mavproxy_changes_the_fcus_mode_and_arms_it_through_the_companion(rig_factory, tmp_path):
+    rig = rig_factory()
+    rig.start_sitl()
+    rig.start_daemon()
+    mp = Console([f"--master=udpin:127.0.0.1:{rig.gcs_port}", "--source-system=255", "--nowait", "--mav20"],
+                 cwd=tmp_path)
+    try:
+        # The emulated PX4's mode as MAVProxy names it (from base_mode and custom_mode).
+        mp.wait(r"Mode LOITER", 30)
+        mp.wait(r"Detected vehicle 1:191", 30)
+        # MAVProxy 1.8.75's `mode POSCTL` cannot set a PX4 mode (it hands
+        # pymavlink's set_mode a tuple: "required argument is not a float", with
+        # any PX4); DO_SET_MODE with the PX4 main mode is what works.
+        for main, mode in ((3, "POSCTL"), (4, "LOITER")):
+            sub = 3 if mode == "LOITER" else 0
+            mp.send(f"long DO_SET_MODE 1 {main} {sub}")
+            mp.wait(rf"Mode {mode}", 10)
+        mp.send("arm throttle")
+        mp.wait(r"ARMED", 10)
+        mp.send("disarm")
+        mp.wait(r"DISARMED", 10)
+    finally:
+        mp.close()
+
+
+def test_mavproxy_with_the_signing_key_is_served_on_a_require_endpoint(rig_factory, tmp_path):
+    import hashlib
+    passphrase = "correct-horse-battery"
+    kfile = tmp_path / "signing.key"
+    kfile.write_text(hashlib.sha256(passphrase.encode()).hexdigest())
+    rig = rig_factory()
+    rig.start_sitl()
+    port = free_port()
+    rig.start_daemon(gcs=[f"udpin:127.0.0.1:{port}"], extra=("--signing-key-file", str(kfile), "--signing", "require"))
+    mp = Console([f"--master=udpout:127.0.0.1:{port}", "--source-system=255", "--nowait", "--mav20"], cwd=tmp_path)
+    try:
+        # Unsigned, it is not served: nothing of the vehicle is heard.
+        with pytest.raises(AssertionError):
+            mp.wait(r"Detected vehicle 1:", 4)
+        # With the key (MAVProxy derives it from the passphrase as we do), everything.
+        mp.send(f"signing key {passphrase}")
+        mp.wait(r"Detected vehicle 1:191", 20)
+        mp.send("set target_component 191")
+        got = mp.wait(r"Received \d+ parameters", 30)
+        assert int(re.search(r"Received (\d+)", got).group(1)) >= 59, got
+    finally:
+        mp.close()
