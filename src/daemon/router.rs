@@ -1200,7 +1200,7 @@ impl Router {
     /// the FCU's: pymavlink's `set_mode("POSCTL")` takes the autopilot type
     /// from the latest HEARTBEAT of any component of the vehicle's system,
     /// and with ours (MAV_AUTOPILOT_INVALID) last it sends a PX4 mode as
-    /// ArduPilot's and fails (whenever ours came last). The timer
+    /// ArduPilot's, which fails. The timer
     /// still sends ours to the FCU, and to the ground stations when the
     /// FCU's heartbeat is missing.
     async fn heartbeat(&mut self) {
