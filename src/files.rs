@@ -131,9 +131,31 @@ pub fn trajectories(cfg: &Config, src: &Source) -> Result<Vec<Trajectory>> {
 }
 
 /// The trajectory files a ground station put in `dir` (MAVLink FTP's
-/// `/trajectories`), in name order, each with the reason it cannot be
-/// flown if it cannot: one bad upload never stops the daemon from starting.
-pub fn uploaded_trajectories(dir: &Path) -> Vec<(PathBuf, Result<Trajectory>)> {
+/// `/trajectories`), in name order, each checked as a configured one is at
+/// start (planned inside the limits, with `ik.references = "planned"`),
+/// or with the reason it cannot be flown: one bad upload never stops the
+/// daemon from starting.
+pub fn uploaded_trajectories(
+    cfg: &Config,
+    dir: &Path,
+) -> Vec<(PathBuf, std::result::Result<Trajectory, String>)> {
+    let planned = cfg.ik.references == aeromanip::config::References::Planned;
+    uploaded_files(dir)
+        .into_iter()
+        .map(|(path, t)| {
+            let checked = t.map_err(|e| format!("{e:#}")).and_then(|t| {
+                if planned {
+                    aeromanip::flight::companion::plan_within_limits(cfg, &t).map(|_| t)
+                } else {
+                    Ok(t)
+                }
+            });
+            (path, checked)
+        })
+        .collect()
+}
+
+fn uploaded_files(dir: &Path) -> Vec<(PathBuf, Result<Trajectory>)> {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return Vec::new();
     };

@@ -110,15 +110,8 @@ fn trajectories(cfg: &Config, src: &Source, r: &mut Report) {
     let dir = src.path(&cfg.daemon.state_dir).join("trajectories");
     let mut offered = Vec::new();
     let mut left_out = serde_json::Map::new();
-    for (path, t) in crate::files::uploaded_trajectories(&dir) {
+    for (path, checked) in crate::files::uploaded_trajectories(cfg, &dir) {
         let file = path.display().to_string();
-        let checked = t.map_err(|e| format!("{e:#}")).and_then(|t| {
-            if planned {
-                aeromanip::flight::companion::plan_within_limits(cfg, &t).map(|_| t)
-            } else {
-                Ok(t)
-            }
-        });
         match checked {
             Ok(t) => offered.push(json!({ "file": file, "name": t.name })),
             Err(why) => {

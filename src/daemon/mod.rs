@@ -278,15 +278,7 @@ pub async fn start(
 /// TRAJ_INDEX count on after them), each checked as a configured one would
 /// be at start; one that cannot be flown is left out and said so.
 fn offer_uploads(cfg: &Config, dir: &std::path::Path, trajectories: &mut Vec<Trajectory>) {
-    let planned = cfg.ik.references == aeromanip::config::References::Planned;
-    for (path, t) in crate::files::uploaded_trajectories(dir) {
-        let checked = t.map_err(|e| format!("{e:#}")).and_then(|t| {
-            if planned {
-                aeromanip::flight::companion::plan_within_limits(cfg, &t).map(|_| t)
-            } else {
-                Ok(t)
-            }
-        });
+    for (path, checked) in crate::files::uploaded_trajectories(cfg, dir) {
         match checked {
             Ok(t) => {
                 tracing::info!(file = %path.display(), trajectory = %t.name, index = trajectories.len(), "uploaded trajectory offered");

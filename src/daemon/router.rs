@@ -1147,8 +1147,10 @@ impl Router {
         let now = self.shared.now();
         let from = (f.system_id(), f.component_id());
         let id = f.message_id();
-        // An addressed frame (an answer) is never held back.
-        let paced = MavMessage::default_message_from_id(id).is_some()
+        // An addressed frame (an answer) is never held back. Only frames for a
+        // ground station are looked at (not the setpoints to the FCU).
+        let paced = ports.iter().any(|p| !self.links[p.0].is_fcu)
+            && MavMessage::default_message_from_id(id).is_some()
             && f.decode()
                 .is_ok_and(|m| m.target_system_id().is_none_or(|s| s == 0));
         let instance = stream_budget::instance(id, f.payload());

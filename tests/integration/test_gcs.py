@@ -218,6 +218,25 @@ def test_routing_serves_every_peer_and_addresses_only_the_target(rig_factory):
         assert m is None or m.get_srcComponent() == 191, "an FCU message was forwarded"
 
 
+def count_by_sender(peers, seconds, tick):
+    """Messages each peer receives in `seconds`, by (component, type, name),
+    with pymavlink's loss count (mav_loss) started afresh."""
+    for peer in peers:
+        drain(peer)
+        peer.mav_loss = peer.mav_count = 0
+    seen = {p: {} for p in peers}
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        tick()
+        for peer in peers:
+            m = peer.recv_match(blocking=True, timeout=0.005)
+            while m is not None:
+                key = (m.get_srcComponent(), m.get_type(), getattr(m, "name", ""))
+                seen[peer][key] = seen[peer].get(key, 0) + 1
+                m = peer.recv_match(blocking=False)
+    return seen
+
+
 def test_two_ground_stations_see_no_link_loss_on_thinned_streams_and_private_replies(rig_factory):
     """Ground stations count loss from sequence numbers (pymavlink's mav_loss is
     MAVProxy's "link loss"). The FCU's control-rate streams are thinned toward
@@ -232,32 +251,24 @@ def test_two_ground_stations_see_no_link_loss_on_thinned_streams_and_private_rep
         for peer in (a, b):
             recv(peer, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 1, "the FCU's heartbeat", tick=alive)
             recv(peer, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191, "the companion's heartbeat", tick=alive)
-        for peer in (a, b):
-            drain(peer)
-            peer.mav_loss = peer.mav_count = 0
-        seen = {a: {}, b: {}}
-        end = time.monotonic() + 6
-        asked = 0
-        while time.monotonic() < end:
+        asked = [0]
+
+        def tick():
             alive()
-            if asked < 40:
+            if asked[0] < 40:
                 # Answers for A alone: B must not see them as gaps in 191's sequence.
                 a.mav.command_long_send(1, 191, M.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
-                asked += 1
-            for peer in (a, b):
-                m = peer.recv_match(blocking=True, timeout=0.005)
-                while m is not None:
-                    key = (m.get_srcSystem(), m.get_srcComponent(), m.get_type())
-                    seen[peer][key] = seen[peer].get(key, 0) + 1
-                    m = peer.recv_match(blocking=False)
+                asked[0] += 1
+
+        seen = count_by_sender((a, b), 6, tick)
         for peer, name in ((a, "A"), (b, "B")):
             counts = seen[peer]
             # The FCU sends ATTITUDE at 250 Hz; a ground station gets it thinned.
-            att = counts.get((1, 1, "ATTITUDE"), 0)
+            att = counts.get((1, "ATTITUDE", ""), 0)
             assert 20 < att < 6 * 60, (name, att)
-            assert counts.get((1, 191, "DEBUG_FLOAT_ARRAY"), 0) > 20, (name, counts)
+            assert counts.get((191, "DEBUG_FLOAT_ARRAY", "EE_STATE"), 0) > 20, (name, counts)
             assert peer.mav_count > 250 and peer.mav_loss == 0, (name, peer.mav_loss, peer.mav_count)
-        assert seen[a].get((1, 191, "COMMAND_ACK"), 0) >= 30 and seen[b].get((1, 191, "COMMAND_ACK"), 0) == 0
+        assert seen[a].get((191, "COMMAND_ACK", ""), 0) >= 30 and seen[b].get((191, "COMMAND_ACK", ""), 0) == 0
     finally:
         a.close()
         b.close()
@@ -282,19 +293,7 @@ def test_each_peer_sets_its_own_rates_with_set_message_interval_to_the_companion
             assert ack.result == M.MAV_RESULT_ACCEPTED and ack.get_srcComponent() == 191, (msg_id, ack, texts)
         ack, texts = command(a, M.MAV_CMD_SET_MESSAGE_INTERVAL, (float("nan"), 1e6, 0, 0, 0, 0, 0))
         assert ack.result == M.MAV_RESULT_DENIED and any("no message id" in t for t in texts), (ack, texts)
-        for peer in (a, b):
-            drain(peer)
-            peer.mav_loss = peer.mav_count = 0
-        seen = {a: {}, b: {}}
-        end = time.monotonic() + 5
-        while time.monotonic() < end:
-            alive()
-            for peer in (a, b):
-                m = peer.recv_match(blocking=True, timeout=0.005)
-                while m is not None:
-                    key = (m.get_srcComponent(), m.get_type(), getattr(m, "name", ""))
-                    seen[peer][key] = seen[peer].get(key, 0) + 1
-                    m = peer.recv_match(blocking=False)
+        seen = count_by_sender((a, b), 5, alive)
         att = lambda p: seen[p].get((1, "ATTITUDE", ""), 0)
         ee = lambda p: seen[p].get((191, "DEBUG_FLOAT_ARRAY", "EE_STATE"), 0)
         pos = lambda p: seen[p].get((1, "LOCAL_POSITION_NED", ""), 0)

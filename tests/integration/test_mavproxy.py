@@ -13,8 +13,8 @@ import time
 import pytest
 from conftest import REPO, free_port
 
+# Installed by scripts/test (tests/requirements-nodeps.txt): a missing one fails the tests.
 MAVPROXY = REPO / ".venv" / "bin" / "mavproxy.py"
-pytestmark = pytest.mark.skipif(not MAVPROXY.exists(), reason="MAVProxy not installed (tests/requirements-nodeps.txt)")
 
 
 class Console:
@@ -64,12 +64,20 @@ class Console:
                 self.p.wait(5)
 
 
-def test_mavproxy_lists_sets_and_commands_the_companion_with_no_link_loss(rig_factory, tmp_path):
+def mavproxy(master, cwd):
+    return Console([f"--master={master}", "--source-system=255", "--nowait", "--mav20"], cwd=cwd)
+
+
+def mavproxy_on_the_default_endpoint(rig_factory, tmp_path):
+    """The SITL, the daemon on its default udpout endpoint, MAVProxy listening there."""
     rig = rig_factory()
     rig.start_sitl()
     rig.start_daemon()
-    mp = Console([f"--master=udpin:127.0.0.1:{rig.gcs_port}", "--source-system=255", "--nowait", "--mav20"],
-                 cwd=tmp_path)
+    return rig, mavproxy(f"udpin:127.0.0.1:{rig.gcs_port}", tmp_path)
+
+
+def test_mavproxy_lists_sets_and_commands_the_companion_with_no_link_loss(rig_factory, tmp_path):
+    rig, mp = mavproxy_on_the_default_endpoint(rig_factory, tmp_path)
     try:
         mp.wait(r"Detected vehicle 1:1 on link", 30)
         t0 = time.monotonic()
@@ -113,11 +121,7 @@ def test_mavproxy_lists_sets_and_commands_the_companion_with_no_link_loss(rig_fa
 
 
 def test_mavproxy_changes_the_fcus_mode_and_arms_it_through_the_companion(rig_factory, tmp_path):
-    rig = rig_factory()
-    rig.start_sitl()
-    rig.start_daemon()
-    mp = Console([f"--master=udpin:127.0.0.1:{rig.gcs_port}", "--source-system=255", "--nowait", "--mav20"],
-                 cwd=tmp_path)
+    rig, mp = mavproxy_on_the_default_endpoint(rig_factory, tmp_path)
     try:
         # The emulated PX4's mode as MAVProxy names it (from base_mode and custom_mode).
         mp.wait(r"Mode LOITER", 30)
@@ -146,7 +150,7 @@ def test_mavproxy_with_the_signing_key_is_served_on_a_require_endpoint(rig_facto
     rig.start_sitl()
     port = free_port()
     rig.start_daemon(gcs=[f"udpin:127.0.0.1:{port}"], extra=("--signing-key-file", str(kfile), "--signing", "require"))
-    mp = Console([f"--master=udpout:127.0.0.1:{port}", "--source-system=255", "--nowait", "--mav20"], cwd=tmp_path)
+    mp = mavproxy(f"udpout:127.0.0.1:{port}", tmp_path)
     try:
         # Unsigned, it is not served: nothing of the vehicle is heard.
         with pytest.raises(AssertionError):

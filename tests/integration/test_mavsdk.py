@@ -8,15 +8,14 @@ import asyncio
 import math
 import time
 
-import pytest
 from conftest import gcs_peer, mavutil, recv
 
-mavsdk = pytest.importorskip("mavsdk.asyncio")
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
-from mavsdk.plugins.param import ParamError, ParamResult, ProtocolVersion  # noqa: E402
+# Installed by scripts/test (tests/requirements.txt): a missing one is a failure, not a skip.
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.param import ParamError, ParamResult, ProtocolVersion
 
 M = mavutil.mavlink
 
