@@ -431,6 +431,42 @@ pub struct ControlGains {
     pub kd_sigma: [f64; 2],
     /// DOb bandwidths in q order x, y, z, psi, theta, phi, theta1, theta2, rad/s.
     pub dob_bandwidth: [f64; 8],
+    /// What the x, y, z observers difference: the measured acceleration
+    /// (the paper's (51)) or the velocity (docs/control.md).
+    #[serde(default)]
+    pub translation_dob: TranslationDob,
+    /// σb,r is low passed at this bandwidth, rad/s, before the IK re-solves
+    /// ζr at it (Fig. 7); absent: unfiltered, as in the paper.
+    #[serde(default)]
+    pub ik_sigma_bandwidth: Option<f64>,
+    /// The body attitude the arm's joints are solved at.
+    #[serde(default)]
+    pub arm_attitude: ArmAttitude,
+}
+
+/// The translational observers' measurement.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum TranslationDob {
+    /// τ̂ = Q[τ − Mn·a], a from the IMU (the paper's (51)).
+    #[default]
+    Acceleration,
+    /// τ̂ = Q[τ − Mn·v̇], v the FCU's velocity: the observers then see the
+    /// estimate's own accelerations, which the loops track and an IMU
+    /// cannot see.
+    Velocity,
+}
+
+/// Which body attitude the IK solves the joints at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ArmAttitude {
+    /// ζr's joints, solved at σb,r (the paper).
+    #[default]
+    Reference,
+    /// Solved at the measured attitude: the arm keeps the end-effector's
+    /// orientation against the attitude the body has, not the one asked.
+    Measured,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -915,6 +951,9 @@ fn check_gains(v: &mut Checker, table: &str, c: &ControlGains) {
         for (i, x) in vals.iter().enumerate() {
             v.positive(&format!("{table}.{name}[{i}]"), *x);
         }
+    }
+    if let Some(b) = c.ik_sigma_bandwidth {
+        v.in_range_open_low(&format!("{table}.ik_sigma_bandwidth"), b, 0.0, 1000.0);
     }
 }
 

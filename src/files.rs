@@ -16,6 +16,10 @@ const EMBEDDED: &[(&str, &str)] = &[
         include_str!("../config/gains/rate_mode.toml"),
     ),
     (
+        "gains/px4_sih.toml",
+        include_str!("../config/gains/px4_sih.toml"),
+    ),
+    (
         "gains/dob_1khz.toml",
         include_str!("../config/gains/dob_1khz.toml"),
     ),

@@ -56,6 +56,10 @@ pub struct RunArgs {
     /// The FCU's autopilot instead of daemon.profile: px4 or ardupilot.
     #[arg(long)]
     pub profile: Option<String>,
+    /// The controller tuning instead of daemon.gains: a file (relative to
+    /// the configuration's), or one shipped, e.g. gains/px4_sih.toml.
+    #[arg(long)]
+    pub gains: Option<String>,
 }
 
 pub fn init_tracing() {
@@ -117,6 +121,9 @@ fn apply(cfg: &mut Config, a: &RunArgs) -> Result<()> {
     }
     if let Some(l) = &a.log_dir {
         d.log_dir = l.display().to_string();
+    }
+    if let Some(g) = &a.gains {
+        d.gains = g.clone();
     }
     if let Some(m) = &a.actuation {
         d.actuation = match m.as_str() {

@@ -14,8 +14,8 @@ use super::nominal::NominalModel;
 use super::reference::{Reference, ReferenceGenerator};
 use super::sigma_ref::SigmaForm;
 use super::thrust_curve::ThrustCurve;
-use crate::config::{ActuationMode, Config, ControlGains};
-use crate::kinematics::Q8;
+use crate::config::{ActuationMode, ArmAttitude, Config, ControlGains};
+use crate::kinematics::{idx, Q8};
 use crate::rotation::euler_zyx_to_matrix;
 use crate::tracker::{TrackError, TrackPoint, TrackerParams};
 use crate::trajectory::EeReference;
@@ -125,6 +125,9 @@ pub enum Setpoint {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoopOutput {
     pub setpoint: Setpoint,
+    /// The joint angles the arm's servos are told to hold: ζr's, or solved
+    /// at the measured attitude (`arm_attitude`).
+    pub joints: [f64; 2],
     /// ζr and its rates, what the loops tracked.
     pub reference: Reference,
     /// The tracker's planned q (nominal dynamics).
@@ -138,7 +141,7 @@ pub struct LoopOutput {
 impl LoopOutput {
     /// The joint angles the arm's servos are told to hold.
     pub fn joints(&self) -> [f64; 2] {
-        [self.reference.zeta[4], self.reference.zeta[5]]
+        self.joints
     }
 }
 
@@ -159,7 +162,9 @@ pub struct ControlLoop {
     params: ControlLoopParams,
     refgen: ReferenceGenerator,
     controller: Controller,
-    sigma_r: Option<[f64; 2]>,
+    /// The σ the IK re-solves ζr at: σb,r of the last tick, low passed
+    /// when `ik_sigma_bandwidth` says.
+    ik_sigma: Option<[f64; 2]>,
 }
 
 impl ControlLoop {
@@ -173,7 +178,7 @@ impl ControlLoop {
         ControlLoop {
             refgen: ReferenceGenerator::new(params.tracker.clone()),
             controller: Controller::new(params.controller.clone()),
-            sigma_r: None,
+            ik_sigma: None,
             params,
         }
     }
@@ -195,6 +200,11 @@ impl ControlLoop {
     /// New PD gains from the next tick; the observers keep their state.
     pub fn retune(&mut self, g: &ControlGains) {
         self.controller.retune(g);
+    }
+
+    /// Rate commands held safe from the next tick (see `HoldBound`).
+    pub fn set_hold_bound(&mut self, hold: Option<super::HoldBound>) {
+        self.controller.set_hold_bound(hold);
     }
 
     /// New thrust limits from the next tick (see `Controller`).
@@ -225,14 +235,30 @@ impl ControlLoop {
     ) -> Result<LoopOutput, LoopError> {
         check_reference(ee)?;
         let at = match self.params.ik_sigma {
-            IkSigma::Controller => self.sigma_r,
+            IkSigma::Controller => self.ik_sigma,
             IkSigma::Plan => None,
         };
         let before = self.refgen.fallbacks;
         let (reference, plan) = self.refgen.step_planned(ee, at, planned)?;
         let ik_fallback = self.refgen.fallbacks > before;
         let control = self.controller.step(dt, m, &reference)?;
-        self.sigma_r = Some(control.sigma_r);
+        let gains = &self.controller.params().gains;
+        self.ik_sigma = Some(ik_sigma_next(
+            self.ik_sigma,
+            control.sigma_r,
+            gains.ik_sigma_bandwidth,
+            dt,
+        ));
+        let planned_joints = [reference.zeta[4], reference.zeta[5]];
+        let joints = match gains.arm_attitude {
+            ArmAttitude::Reference => planned_joints,
+            // Where the IK at the body's attitude has no solution (a
+            // transient past a joint limit) the arm holds ζr's.
+            ArmAttitude::Measured => self
+                .refgen
+                .joints_at(ee, [m.q[idx::THETA], m.q[idx::PHI]])
+                .unwrap_or(planned_joints),
+        };
         let setpoint = match (self.params.setpoint, control.rates) {
             (SetpointKind::Rates, Some(sp)) => Setpoint::Rates {
                 body_rates: sp.body_rates,
@@ -246,6 +272,7 @@ impl ControlLoop {
         };
         Ok(LoopOutput {
             setpoint,
+            joints,
             reference,
             plan,
             control,
@@ -269,6 +296,29 @@ impl ControlLoop {
         ee: &EeReference,
     ) -> Result<(Reference, Q8), TrackError> {
         Self::first_plan(params, &ee.at_rest())
+    }
+}
+
+/// σb,r for the IK's next tick. Low passed, the σ loop's fast motion no
+/// longer moves ζr (through the arm's lever, a tilt moves the body's
+/// position reference, which asks for more tilt: a positive feedback of
+/// gain kp·ℓ/g that destabilised the pitch loop against PX4 at kp = 20);
+/// the steady σb,r, a payload's, still reaches the IK as Fig. 7 wants.
+fn ik_sigma_next(
+    prev: Option<[f64; 2]>,
+    sigma_r: [f64; 2],
+    bandwidth: Option<f64>,
+    dt: f64,
+) -> [f64; 2] {
+    match (prev, bandwidth) {
+        (Some(p), Some(b)) => {
+            let a = super::dob::lowpass_alpha(b, dt);
+            [
+                p[0] + a * (sigma_r[0] - p[0]),
+                p[1] + a * (sigma_r[1] - p[1]),
+            ]
+        }
+        _ => sigma_r,
     }
 }
 

@@ -1,6 +1,7 @@
 //! The ζ and σ loops with their observers, eqs. (50)–(54), and the mixer (55).
 
-use super::dob::{AccelerationDob, VelocityDob};
+use super::dob::{TranslationObserver, VelocityDob};
+use super::hold_bound::HoldBound;
 use super::mixer::{Mixer, MixerParams};
 use super::nominal::NominalModel;
 use super::reference::Reference;
@@ -109,11 +110,14 @@ pub enum ControlError {
 pub struct Controller {
     p: ControllerParams,
     mixer: Mixer,
-    accel_dob: [AccelerationDob; 3],
+    /// x, y, z: on the acceleration or the velocity (`translation_dob`).
+    accel_dob: [TranslationObserver; 3],
     /// ψ, θ, φ, θ1, θ2 (q indices 3..8).
     vel_dob: [VelocityDob; 5],
     /// Generalised forces delivered over the last tick, q order.
     last_applied: Option<[f64; 8]>,
+    /// Rate mode: how long the FCU would hold a command (`HoldBound`).
+    hold: Option<HoldBound>,
 }
 
 impl Controller {
@@ -123,9 +127,12 @@ impl Controller {
         let bw = g.dob_bandwidth;
         Controller {
             mixer: Mixer::new(p.mixer.clone()),
-            accel_dob: std::array::from_fn(|i| AccelerationDob::new(mn[i], bw[i])),
+            accel_dob: std::array::from_fn(|i| {
+                TranslationObserver::new(g.translation_dob, mn[i], bw[i])
+            }),
             vel_dob: std::array::from_fn(|i| VelocityDob::new(mn[3 + i], bw[3 + i])),
             last_applied: None,
+            hold: None,
             p,
         }
     }
@@ -181,6 +188,12 @@ impl Controller {
         }
     }
 
+    /// From the next tick, rate commands are kept to ones the FCU could
+    /// hold for `hold.seconds` (None: unbounded).
+    pub fn set_hold_bound(&mut self, hold: Option<HoldBound>) {
+        self.hold = hold;
+    }
+
     /// Current disturbance estimates, q order.
     pub fn estimates(&self) -> [f64; 8] {
         std::array::from_fn(|i| {
@@ -208,8 +221,8 @@ impl Controller {
             // nominal holding forces, not at zero.
             None => {
                 let g0 = self.p.nominal.gravity_forces(q);
-                for (dob, g) in self.accel_dob.iter_mut().zip(&g0[..3]) {
-                    dob.reset(*g);
+                for (k, dob) in self.accel_dob.iter_mut().enumerate() {
+                    dob.reset(g0[k], qd[k]);
                 }
                 for (k, dob) in self.vel_dob.iter_mut().enumerate() {
                     dob.reset(g0[3 + k], qd[3 + k]);
@@ -217,7 +230,7 @@ impl Controller {
             }
             Some(prev) => {
                 for (k, dob) in self.accel_dob.iter_mut().enumerate() {
-                    dob.update(prev[k], m.accel[k], dt);
+                    dob.update(prev[k], m.accel[k], qd[k], dt);
                 }
                 self.bound_translation();
                 for (k, dob) in self.vel_dob.iter_mut().enumerate() {
@@ -267,7 +280,7 @@ impl Controller {
                 (a.u, a.saturated, a.tau, None)
             }
             Actuation::Rates(rm) => {
-                let (sp, applied) = self.rate_setpoint(&rm, q, qd, &tau);
+                let (sp, applied) = self.rate_setpoint(&rm, q, qd, &tau, &disturbance);
                 ([0.0; 6], [false; 6], applied, Some(sp))
             }
         };
@@ -293,6 +306,7 @@ impl Controller {
         q: &Q8,
         qd: &Q8,
         tau: &[f64; 8],
+        disturbance: &[f64; 8],
     ) -> (RateSetpoint, [f64; 8]) {
         let (theta, phi) = (q[idx::THETA], q[idx::PHI]);
         let tilt = (theta.cos() * phi.cos()).max(0.1);
@@ -303,7 +317,22 @@ impl Controller {
         let eta_dd = Vector3::new(tau[3] / mn[3], tau[4] / mn[4], tau[5] / mn[5]);
         let omega = w * Vector3::new(qd[3], qd[4], qd[5]);
         let want = omega + w * eta_dd / rm.rate_bandwidth;
-        let body_rates = want.map(|r| r.clamp(-rm.max_rate, rm.max_rate));
+        let mut body_rates = want.map(|r| r.clamp(-rm.max_rate, rm.max_rate));
+        if let Some(h) = &self.hold {
+            // Held, the FCU's rate settles at the command less the part
+            // that offsets what its rate loop misses (the observers'): the
+            // rate the vehicle would turn at is the rest, and only that is
+            // scaled.
+            let offset = w * Vector3::new(
+                disturbance[3] / mn[3],
+                disturbance[4] / mn[4],
+                disturbance[5] / mn[5],
+            ) / rm.rate_bandwidth;
+            let turn = body_rates - offset;
+            let s = h.scale(phi, theta, turn.x, turn.y);
+            body_rates.x = offset.x + s * turn.x;
+            body_rates.y = offset.y + s * turn.y;
+        }
         // What that rate command delivers, back in Euler coordinates.
         let got = w
             .lu()

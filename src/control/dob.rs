@@ -5,6 +5,8 @@
 //! over a tick): y⁺ = y + α(u − y), α = 1 − e^(−gΔt). The estimate at tick k
 //! uses τ applied over the tick before and the measurement at k.
 
+use crate::config::TranslationDob;
+
 /// α of the ZOH-exact discretisation of g/(s + g) at step `dt`.
 #[inline]
 pub fn lowpass_alpha(bandwidth: f64, dt: f64) -> f64 {
@@ -93,6 +95,59 @@ impl VelocityDob {
     pub fn estimate(&self) -> f64 {
         self.estimate
     }
+
+    /// Keep the estimate within what the disturbance can physically be.
+    pub fn bound(&mut self, lo: f64, hi: f64) {
+        self.estimate = self.estimate.clamp(lo, hi);
+    }
+}
+
+/// One translational coordinate's observer, on the measured acceleration
+/// (the paper's) or on the velocity (`TranslationDob`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TranslationObserver {
+    Acceleration(AccelerationDob),
+    Velocity(VelocityDob),
+}
+
+impl TranslationObserver {
+    pub fn new(kind: TranslationDob, mn: f64, bandwidth: f64) -> Self {
+        match kind {
+            TranslationDob::Acceleration => Self::Acceleration(AccelerationDob::new(mn, bandwidth)),
+            TranslationDob::Velocity => Self::Velocity(VelocityDob::new(mn, bandwidth)),
+        }
+    }
+
+    /// Start from a known disturbance at velocity `v`.
+    pub fn reset(&mut self, estimate: f64, v: f64) {
+        match self {
+            Self::Acceleration(d) => d.reset(estimate),
+            Self::Velocity(d) => d.reset(estimate, v),
+        }
+    }
+
+    /// The force applied over the last `dt`, and the acceleration and
+    /// velocity measured at its end.
+    pub fn update(&mut self, tau_applied: f64, accel: f64, v: f64, dt: f64) -> f64 {
+        match self {
+            Self::Acceleration(d) => d.update(tau_applied, accel, dt),
+            Self::Velocity(d) => d.update(tau_applied, v, dt),
+        }
+    }
+
+    pub fn estimate(&self) -> f64 {
+        match self {
+            Self::Acceleration(d) => d.estimate(),
+            Self::Velocity(d) => d.estimate(),
+        }
+    }
+
+    pub fn bound(&mut self, lo: f64, hi: f64) {
+        match self {
+            Self::Acceleration(d) => d.bound(lo, hi),
+            Self::Velocity(d) => d.bound(lo, hi),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -153,6 +208,31 @@ mod tests {
             est = dob.update(1.0, 0.0, 1e-3);
         }
         assert!((est - (1.0 - (-1.0f64).exp())).abs() < 1e-12, "{est}");
+    }
+
+    #[test]
+    fn a_translation_observer_on_the_velocity_sees_what_the_imu_cannot() {
+        // The estimate the loops fly on moves at 0.5 m/s² with the vehicle
+        // still (an estimator's correction): the IMU reads 0, the velocity
+        // rises. Only the velocity form attributes a force to it.
+        let (mn, dt) = (1.2, 0.004);
+        let mut acc = TranslationObserver::new(TranslationDob::Acceleration, mn, 10.0);
+        let mut vel = TranslationObserver::new(TranslationDob::Velocity, mn, 10.0);
+        acc.reset(0.0, 0.0);
+        vel.reset(0.0, 0.0);
+        for k in 1..=500 {
+            let v = 0.5 * k as f64 * dt;
+            acc.update(0.0, 0.0, v, dt);
+            vel.update(0.0, 0.0, v, dt);
+        }
+        assert_eq!(acc.estimate(), 0.0);
+        assert!(
+            (vel.estimate() + mn * 0.5).abs() < 1e-6,
+            "{}",
+            vel.estimate()
+        );
+        vel.bound(-0.1, 0.1);
+        assert_eq!(vel.estimate(), -0.1);
     }
 
     #[test]

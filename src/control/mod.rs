@@ -11,6 +11,7 @@ pub mod control_loop;
 pub mod controller;
 pub mod desaturation;
 pub mod dob;
+pub mod hold_bound;
 pub mod mixer;
 pub mod nominal;
 pub mod reference;
@@ -28,6 +29,7 @@ pub use controller::{
 };
 pub use desaturation::{Compromise, Desaturation};
 pub use dob::{AccelerationDob, VelocityDob};
+pub use hold_bound::HoldBound;
 pub use mixer::{Applied, Mixer, MixerParams};
 pub use nominal::NominalModel;
 pub use reference::{Reference, ReferenceGenerator};

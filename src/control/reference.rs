@@ -105,6 +105,26 @@ impl ReferenceGenerator {
     }
 }
 
+impl ReferenceGenerator {
+    /// The joints that put the end-effector's orientation at `ee` with the
+    /// body at `sigma` (None where the IK fails).
+    pub fn joints_at(&self, ee: &EeReference, sigma: [f64; 2]) -> Option<[f64; 2]> {
+        let p = self.tracker.params();
+        let hint = self.hint?;
+        solve_ik(
+            &p.geometry,
+            &ee.p,
+            &ee.r,
+            sigma,
+            &hint,
+            p.limits.as_ref(),
+            p.singular_tol,
+        )
+        .ok()
+        .map(|s| [s.zeta[4], s.zeta[5]])
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

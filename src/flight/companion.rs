@@ -79,6 +79,37 @@ fn short_command(c: MavCmd) -> String {
 /// LOCAL_POSITION_NED's id, and how old it may be at a take-off, s.
 const LOCAL_POSITION: u32 = 32;
 const POSITION_FRESH: f64 = 0.2;
+/// The tilt a rate command held by PX4 after the companion stops may
+/// reach, rad (`HoldBound`): with PX4's attitude loop taking over after
+/// it, under the 30° the PX4 tests allow.
+pub const HOLD_TILT: f64 = 25.0 * std::f64::consts::PI / 180.0;
+/// PX4's hold time assumed until COM_OF_LOSS_T is read, s: the most the
+/// connect check calls safe.
+pub const HOLD_ASSUMED: f64 = 0.5;
+
+/// Under PX4, each rate command is one it could hold for COM_OF_LOSS_T.
+/// Not under ArduPilot: its hold (GUID_TIMEOUT, after which GUIDED levels
+/// the vehicle) is not read.
+fn hold_bound(profile: Profile, v: &FcuView) -> Option<crate::control::HoldBound> {
+    if profile != Profile::Px4 {
+        return None;
+    }
+    let seconds = v
+        .params
+        .get("COM_OF_LOSS_T")
+        .map(|(t, _)| f64::from(*t))
+        .filter(|t| t.is_finite() && *t >= 0.0)
+        .unwrap_or(HOLD_ASSUMED);
+    Some(crate::control::HoldBound {
+        seconds,
+        max_tilt: HOLD_TILT,
+    })
+}
+
+/// After a gripper command, this long is not an impact, s: the gripper's
+/// travel (about 0.1 s) and the grasp.
+pub const GRIPPER_JOLT: f64 = 1.0;
+
 /// A profile that does not match the FCU is said again this often, s.
 const MISMATCH_SAY_EVERY: f64 = 10.0;
 /// EXTENDED_SYS_STATE comes at 1 Hz: three missed is unknown.
@@ -99,6 +130,8 @@ pub struct Companion {
     pub(super) last_ee: Option<EeReference>,
     last_flown: Option<Flown>,
     pub(super) joints_ref: [f64; 2],
+    /// What the FCU would hold if the companion stopped (`hold_bound`).
+    hold: Option<crate::control::HoldBound>,
     pub(super) servo: ServoDriver,
     /// The servos' static deflection, fed forward.
     sag: SagCompensation,
@@ -107,6 +140,8 @@ pub struct Companion {
     /// The z observer's estimate when the gripper closed, N.
     pub(super) weight_at_grab: Option<f64>,
     pub(super) gripper_closed: bool,
+    /// When the gripper was last told to move (control clock, s).
+    pub(super) gripper_moved_at: f64,
     pause_offset: Option<f64>,
     pending_cfg: Option<Config>,
     params: ParamTable,
@@ -162,6 +197,7 @@ impl Companion {
             weight_at_grab: None,
             session: FcuSession::new(cfg.daemon.profile),
             joints_ref: [cfg.ik.initial_theta1, 20f64.to_radians()],
+            hold: None,
             plans: vec![None; n],
             plan: None,
             cfg,
@@ -173,6 +209,7 @@ impl Companion {
             last_ee: None,
             last_flown: None,
             gripper_closed: false,
+            gripper_moved_at: f64::NEG_INFINITY,
             pause_offset: None,
             pending_cfg: None,
             params: ParamTable::new(n),
@@ -365,6 +402,7 @@ impl Companion {
         self.watch_gcs(k, st, out);
         self.targets_housekeeping(k.now, out);
         self.check_fcu_params(k.now, v, st.fcu_link, out);
+        self.hold = hold_bound(self.cfg.daemon.profile, v);
         self.adopt_airborne(k.now, v, st, out);
         let progress = Progress {
             takeoff_done: self.follow.takeoff_done(k.t),
@@ -759,6 +797,7 @@ impl Companion {
         let limits = self.thrust_limits(m.q[2]);
         let lp = self.control.as_mut()?;
         lp.set_thrust_limits(limits.0, limits.1);
+        lp.set_hold_bound(self.hold);
         let planned = match (&self.plan, self.follow.trajectory_time(k.t)) {
             (Some(p), Some(tt)) => Some(p.at(tt)),
             _ => None,
@@ -816,8 +855,12 @@ impl Companion {
             (Follow::Takeoff { .. }, Some(z0)) => m.q[2] - z0 < liftoff::CLEARANCE,
             _ => false,
         };
+        // A grasp or a release jolts it as well (the SITL: 21 g in the
+        // millisecond a 0.2 kg payload is taken at the helix's speed).
+        let gripping = k.t - self.gripper_moved_at < GRIPPER_JOLT;
         let flying = self.sup.in_control()
             && !leaving
+            && !gripping
             && !matches!(self.follow, Follow::Ground(_) | Follow::Nothing);
         if !flying {
             return;

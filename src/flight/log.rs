@@ -1,5 +1,7 @@
 //! Rows of daemon.csv: the reference, the measured q, ζr and σb,r, the
-//! setpoint and the observers, at 100 Hz of the control clock.
+//! setpoint, the observers, and the measured world acceleration, velocity
+//! and Euler rates (what `scripts/fcu_rate_fit.py` fits), at 100 Hz of the
+//! control clock.
 
 use crate::control::{LoopOutput, Measurement};
 use crate::rotation::matrix_to_euler_zyx;
@@ -7,7 +9,7 @@ use crate::supervisor::State;
 use crate::trajectory::EeReference;
 use std::fmt::Write;
 
-pub const HEADER: &str = "t,state,traj_t,xe_ref,ye_ref,ze_ref,psie_ref,thetae_ref,phie_ref,x,y,z,psi,theta,phi,th1,th2,x_r,y_r,z_r,psi_r,th1_r,th2_r,theta_r,phi_r,throttle,p_cmd,q_cmd,r_cmd,dob_x,dob_y,dob_z,dob_psi,dob_theta,dob_phi";
+pub const HEADER: &str = "t,state,traj_t,xe_ref,ye_ref,ze_ref,psie_ref,thetae_ref,phie_ref,x,y,z,psi,theta,phi,th1,th2,x_r,y_r,z_r,psi_r,th1_r,th2_r,theta_r,phi_r,throttle,p_cmd,q_cmd,r_cmd,dob_x,dob_y,dob_z,dob_psi,dob_theta,dob_phi,ax,ay,az,vx,vy,vz,psi_d,theta_d,phi_d";
 
 /// One row (without the newline); `flown` is this tick's reference and
 /// loop output when the loop ran.
@@ -35,7 +37,7 @@ pub fn row(
         let _ = write!(s, ",{v:.6}");
     }
     let Some((_, o)) = flown else {
-        s.push_str(&",".repeat(18));
+        s.push_str(&",".repeat(27));
         return s;
     };
     for v in o.reference.zeta.iter().chain(&o.control.sigma_r) {
@@ -48,6 +50,9 @@ pub fn row(
         .unwrap_or((f64::NAN, nalgebra::Vector3::repeat(f64::NAN)));
     let _ = write!(s, ",{throttle:.4},{:.4},{:.4},{:.4}", w.x, w.y, w.z);
     for v in &o.control.disturbance[..6] {
+        let _ = write!(s, ",{v:.4}");
+    }
+    for v in m.accel.iter().chain(&m.qd.as_slice()[..6]) {
         let _ = write!(s, ",{v:.4}");
     }
     s

@@ -24,6 +24,15 @@ def px4_dir(tmp_path_factory):
     return px4mod.runnable(BUILD, tmp_path_factory.mktemp("px4-build"))
 
 
+# The default tuning, and the one for SIH's arm-less vehicle that the
+# accuracy test flies (config/gains/px4_sih.toml: stiffer, and observers on
+# PX4's velocity; its take-offs tilted to 16° where the default's stay
+# under 11°, and a kill -9 in its hover once left 32°: the take-off cycles
+# and the kill in hover fly the default).
+DEFAULT_GAINS = "gains/rate_mode.toml"
+PX4_GAINS = "gains/px4_sih.toml"
+
+
 class Px4Rig:
     """PX4 SITL, an SSC-32 on a pty, the daemon, and two ground stations."""
 
@@ -39,7 +48,9 @@ class Px4Rig:
         # Take-offs the daemon gave up safely (and that were asked again).
         self.abandoned = []
 
-    def start(self, daemon_extra=()):
+    def start(self, daemon_extra=(), gains=DEFAULT_GAINS):
+        # Every daemon of this rig (a restarted one too) flies these gains.
+        self.gains = gains
         self.px4.start()
         self.ssc32, self.servo = px4mod.start_ssc32(self.tmp, BIN)
         self.witness = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.px4.gcs_port}", source_system=254)
@@ -55,7 +66,8 @@ class Px4Rig:
         self.daemons += 1
         args = [str(BIN / "aeromanip"), "run", "--fcu", f"udpin:127.0.0.1:{self.px4.onboard_port}",
                 "--gcs", f"udpout:127.0.0.1:{self.gcs_port}", "--servo-port", str(self.servo),
-                "--log-dir", str(self.tmp / f"daemon{self.daemons}"), "--state-dir", str(self.tmp / "state")]
+                "--log-dir", str(self.tmp / f"daemon{self.daemons}"), "--state-dir", str(self.tmp / "state"),
+                "--gains", self.gains]
         self.daemon = Proc(args + list(extra), self.tmp / f"daemon{self.daemons}.log")
         return self.daemon
 
@@ -372,26 +384,35 @@ def test_takeoff_hover_land_cycles_arm_into_offboard_and_stay_level(px4_rig):
     assert lifted >= CYCLES, lifted
     # At most one take-off in five given up, each one safely.
     assert len(rig.abandoned) <= CYCLES // 5, rig.abandoned
-    assert rms < HOVER_EE_RMS, rms
+    assert rms < CYCLES_EE_RMS, rms
 
 
-# What the daemon achieves against PX4 SIH today (docs/performance.md); the
-# issue's targets are 3 cm hover and 5 cm helix.
-HOVER_EE_RMS = 0.12
-HELIX_EE_RMS = 0.15
+# The default tuning's short hovers after each take-off (8–9 cm measured).
+CYCLES_EE_RMS = 0.12
+# With px4_sih.toml: the issue's helix target (5 cm; 2.9–3.3 measured); its
+# hover target is 3 cm, measured 3.0–3.2 cm over 20–30 s, asserted with
+# the margin the run-to-run spread needs (docs/performance.md).
+HOVER_EE_RMS = 0.04
+HELIX_EE_RMS = 0.05
+# Attitude mode flies the default tuning (rate_mode.toml): what it gives.
+ATTITUDE_EE_RMS = 0.15
 
 
-def test_helix_then_kill9_is_caught_by_px4_and_a_restarted_daemon_lands_it(px4_rig):
-    rig = px4_rig().start()
+def test_hover_and_helix_accuracy_then_kill9_is_caught_by_px4_and_a_restarted_daemon_lands_it(px4_rig):
+    rig = px4_rig().start(gains=PX4_GAINS)
     w = Witness(rig.witness)
-    takeoff_and_hover(rig, w, hover_for=2.0)
+    takeoff_and_hover(rig, w, hover_for=22.0)
+    hover, n_hover = ee_rms(rig.tmp / "daemon1" / "daemon.csv")
+    hover_tilt = w.max_tilt
     wait_tracking_seconds(rig, w, 15.0)
     helix_tilt = w.max_tilt
     rms, n = ee_rms(rig.tmp / "daemon1" / "daemon.csv", states=("TRACKING",), after=1.0)
     tilt = kill_daemon_and_watch(rig, w)
-    print(f"PX4 helix: EE RMS {rms * 100:.2f} cm over {n} rows, tilt {helix_tilt:.1f}°; "
+    print(f"PX4 ({PX4_GAINS}) hover: EE RMS {hover * 100:.2f} cm over {n_hover} rows, tilt {hover_tilt:.1f}°; "
+          f"helix: EE RMS {rms * 100:.2f} cm over {n} rows, tilt {helix_tilt:.1f}°; "
           f"after kill -9: worst tilt {tilt:.1f}° in 3 s; estimate vs truth {w.estimate_error()}")
     assert tilt < 30.0
+    assert hover < HOVER_EE_RMS, hover
     assert rms < HELIX_EE_RMS, rms
     adopt_and_land(rig, w)
 
@@ -427,7 +448,7 @@ def test_sigterm_in_hover_hands_px4_to_its_hold_before_the_daemon_exits(px4_rig)
 
 
 def test_attitude_mode_flies_point_to_point_and_lands(px4_rig):
-    rig = px4_rig().start(["--actuation", "attitude"])
+    rig = px4_rig().start(["--actuation", "attitude"], gains="gains/rate_mode.toml")
     w = Witness(rig.witness)
     # The point-to-point (index 1), chosen on the ground: the take-off
     # climbs to its start.
@@ -441,7 +462,7 @@ def test_attitude_mode_flies_point_to_point_and_lands(px4_rig):
     recv(rig.gcs, "STATUSTEXT", 60, lambda m: "trajectory complete" in m.text, "the end of the point-to-point")
     rms, n = ee_rms(rig.tmp / "daemon1" / "daemon.csv", states=("TRACKING",), after=0.5)
     print(f"PX4 attitude mode, point-to-point: EE RMS {rms * 100:.2f} cm over {n} rows, tilt {w.max_tilt:.1f}°")
-    assert rms < HELIX_EE_RMS, rms
+    assert rms < ATTITUDE_EE_RMS, rms
     land(rig, w)
 
 

@@ -222,3 +222,51 @@ fn a_planned_point_replaces_the_trackers_in_the_reference() {
     let o = lp.step_planned(0.001, &ee, None, &m).unwrap();
     assert_eq!(o.plan, tracked);
 }
+
+#[test]
+fn the_arm_is_solved_at_the_measured_attitude_when_asked() {
+    use crate::config::ArmAttitude;
+    use crate::kinematics::fk::fk;
+    let (_, ee, mut m) = at_start(SetpointKind::Rates);
+    // The body rolled 0.1 rad and pitched 0.05 rad away from what the loop
+    // asks (σb,r stays near the plan's).
+    m.q[idx::PHI] += 0.1;
+    m.q[idx::THETA] += 0.05;
+    let orientation_error = |arm: ArmAttitude| {
+        let mut p = ControlLoopParams::for_fcu(&cfg(), 250.0);
+        p.controller.gains.arm_attitude = arm;
+        let geometry = p.tracker.geometry;
+        let o = ControlLoop::new(p).step(0.004, &ee, &m).unwrap();
+        let mut q = m.q;
+        q[6] = o.joints()[0];
+        q[7] = o.joints()[1];
+        (fk(&geometry, &q).r - ee.r).amax()
+    };
+    // At the measured attitude the end-effector keeps its orientation (but
+    // for the yaw the body has not yet turned to); at σb,r it turns with
+    // the body.
+    let (measured, reference) = (
+        orientation_error(ArmAttitude::Measured),
+        orientation_error(ArmAttitude::Reference),
+    );
+    eprintln!("EE orientation error: {measured:.5} (measured) against {reference:.5}");
+    assert!(measured < 0.4 * reference, "{measured} {reference}");
+}
+
+#[test]
+fn the_ik_takes_sigma_low_passed_at_its_bandwidth() {
+    let s = [0.2, -0.1];
+    // Unfiltered (the paper's Fig. 7): σb,r itself.
+    assert_eq!(ik_sigma_next(Some([0.0, 0.0]), s, None, 0.004), s);
+    assert_eq!(ik_sigma_next(None, s, Some(1.0), 0.004), s);
+    // At 1 rad/s, one second of a held σb,r gets 1 − 1/e of the way.
+    let mut at = [0.0, 0.0];
+    for _ in 0..250 {
+        at = ik_sigma_next(Some(at), s, Some(1.0), 0.004);
+    }
+    let k = 1.0 - (-1.0f64).exp();
+    assert!(
+        (at[0] - k * 0.2).abs() < 1e-9 && (at[1] + k * 0.1).abs() < 1e-9,
+        "{at:?}"
+    );
+}

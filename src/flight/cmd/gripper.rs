@@ -15,6 +15,7 @@ pub fn run(c: &mut Companion, cmd: &COMMAND_LONG_DATA, now: &Now, out: &mut Outb
     let reply = c.supervise(cmd.command, Command::Gripper(closed), now, out);
     if reply.result == MavResult::MAV_RESULT_ACCEPTED {
         c.gripper_closed = closed;
+        c.gripper_moved_at = now.t;
         // The z observer's weight before the payload, to tell its mass.
         c.weight_at_grab = if closed { c.z_estimate() } else { None };
         c.servo.manual_gripper_us = None;
