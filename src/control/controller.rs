@@ -280,7 +280,7 @@ impl Controller {
                 (a.u, a.saturated, a.tau, None)
             }
             Actuation::Rates(rm) => {
-                let (sp, applied) = self.rate_setpoint(&rm, q, qd, &tau, &disturbance);
+                let (sp, applied) = self.rate_setpoint(&rm, q, qd, &tau, &disturbance, sigma_r);
                 ([0.0; 6], [false; 6], applied, Some(sp))
             }
         };
@@ -307,6 +307,7 @@ impl Controller {
         qd: &Q8,
         tau: &[f64; 8],
         disturbance: &[f64; 8],
+        sigma_r: [f64; 2],
     ) -> (RateSetpoint, [f64; 8]) {
         let (theta, phi) = (q[idx::THETA], q[idx::PHI]);
         let tilt = (theta.cos() * phi.cos()).max(0.1);
@@ -320,18 +321,20 @@ impl Controller {
         let mut body_rates = want.map(|r| r.clamp(-rm.max_rate, rm.max_rate));
         if let Some(h) = &self.hold {
             // Held, the FCU's rate settles at the command less the part
-            // that offsets what its rate loop misses (the observers'): the
-            // rate the vehicle would turn at is the rest, and only that is
-            // scaled.
-            let offset = w * Vector3::new(
+            // that offsets what its rate loop misses (the observers',
+            // within the rate limit): the rate the vehicle would turn at
+            // is the rest, and only that is scaled.
+            let offset = (w * Vector3::new(
                 disturbance[3] / mn[3],
                 disturbance[4] / mn[4],
                 disturbance[5] / mn[5],
-            ) / rm.rate_bandwidth;
+            ) / rm.rate_bandwidth)
+                .map(|r| r.clamp(-rm.max_rate, rm.max_rate));
             let turn = body_rates - offset;
-            let s = h.scale(phi, theta, turn.x, turn.y);
-            body_rates.x = offset.x + s * turn.x;
-            body_rates.y = offset.y + s * turn.y;
+            let wanted = (sigma_r[0] * sigma_r[0] + sigma_r[1] * sigma_r[1]).sqrt();
+            let s = h.scale(phi, theta, turn.x, turn.y, wanted);
+            body_rates.x = (offset.x + s * turn.x).clamp(-rm.max_rate, rm.max_rate);
+            body_rates.y = (offset.y + s * turn.y).clamp(-rm.max_rate, rm.max_rate);
         }
         // What that rate command delivers, back in Euler coordinates.
         let got = w

@@ -83,15 +83,18 @@ const POSITION_FRESH: f64 = 0.2;
 /// reach, rad (`HoldBound`): with PX4's attitude loop taking over after
 /// it, under the 30° the PX4 tests allow.
 pub const HOLD_TILT: f64 = 25.0 * std::f64::consts::PI / 180.0;
-/// PX4's hold time assumed until COM_OF_LOSS_T is read, s: the most the
-/// connect check calls safe.
+/// PX4's hold time assumed until COM_OF_LOSS_T is read, s, and the most
+/// the bound assumes: what the connect check calls safe. Beyond it the
+/// bound would leave the loops no authority (at 5 s, 0.09 rad/s away from
+/// level); the connect check warns instead.
 pub const HOLD_ASSUMED: f64 = 0.5;
 
-/// Under PX4, each rate command is one it could hold for COM_OF_LOSS_T.
-/// Not under ArduPilot: its hold (GUID_TIMEOUT, after which GUIDED levels
-/// the vehicle) is not read.
-fn hold_bound(profile: Profile, v: &FcuView) -> Option<crate::control::HoldBound> {
-    if profile != Profile::Px4 {
+/// Under PX4 in rate mode, each rate command is one it could hold for
+/// COM_OF_LOSS_T. Not in attitude mode (PX4 holds an attitude), and not
+/// under ArduPilot: its hold (GUID_TIMEOUT, after which GUIDED levels the
+/// vehicle) is not read.
+fn hold_bound(d: &crate::config::DaemonSettings, v: &FcuView) -> Option<crate::control::HoldBound> {
+    if d.profile != Profile::Px4 || d.actuation != crate::config::ActuationMode::Rates {
         return None;
     }
     let seconds = v
@@ -99,7 +102,7 @@ fn hold_bound(profile: Profile, v: &FcuView) -> Option<crate::control::HoldBound
         .get("COM_OF_LOSS_T")
         .map(|(t, _)| f64::from(*t))
         .filter(|t| t.is_finite() && *t >= 0.0)
-        .unwrap_or(HOLD_ASSUMED);
+        .map_or(HOLD_ASSUMED, |t| t.min(HOLD_ASSUMED));
     Some(crate::control::HoldBound {
         seconds,
         max_tilt: HOLD_TILT,
@@ -402,7 +405,7 @@ impl Companion {
         self.watch_gcs(k, st, out);
         self.targets_housekeeping(k.now, out);
         self.check_fcu_params(k.now, v, st.fcu_link, out);
-        self.hold = hold_bound(self.cfg.daemon.profile, v);
+        self.hold = hold_bound(&self.cfg.daemon, v);
         self.adopt_airborne(k.now, v, st, out);
         let progress = Progress {
             takeoff_done: self.follow.takeoff_done(k.t),
@@ -857,7 +860,7 @@ impl Companion {
         };
         // A grasp or a release jolts it as well (the SITL: 21 g in the
         // millisecond a 0.2 kg payload is taken at the helix's speed).
-        let gripping = k.t - self.gripper_moved_at < GRIPPER_JOLT;
+        let gripping = (0.0..GRIPPER_JOLT).contains(&(k.t - self.gripper_moved_at));
         let flying = self.sup.in_control()
             && !leaving
             && !gripping

@@ -136,7 +136,7 @@ def test_sigkill_mid_flight_makes_the_fcu_leave_offboard_and_hold(rig_factory):
         left = time.monotonic() - killed
         assert hb.custom_mode == (4 << 16 | 3 << 24), "Hold (AUTO.LOITER) is the configured action"
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, "still armed, holding"
-        # COM_OF_LOSS_T is 0.5 s (config/sitl.toml); heartbeats come at 1 Hz.
+        # COM_OF_LOSS_T is 1 s; heartbeats come at 1 Hz.
         assert left < 1.0 + 1.2, left
         # Holding: two seconds later (60 samples at 30 Hz) it is still in
         # the air near where it was. The emulated FCU's own altitude loop
