@@ -76,19 +76,10 @@ impl ReferenceGenerator {
             |v: &crate::kinematics::Q8| -> [f64; 6] { std::array::from_fn(|i| v[ZETA_IN_Q[i]]) };
         let mut zeta = pick(&plan.q);
         if let Some(sigma) = sigma_r {
-            let p = self.tracker.params();
             let hint = self.hint.unwrap_or_else(|| IkHint::continuing(&zeta));
             // Where σb,r asks the arm for something it cannot do, the plan
             // (feasible by construction) stands in: the tick goes on.
-            match solve_ik(
-                &p.geometry,
-                &ee.p,
-                &ee.r,
-                sigma,
-                &hint,
-                p.limits.as_ref(),
-                p.singular_tol,
-            ) {
+            match self.solve_at(ee, sigma, &hint) {
                 Ok(sol) => zeta = sol.zeta,
                 Err(_) => self.fallbacks += 1,
             }
@@ -109,19 +100,29 @@ impl ReferenceGenerator {
     /// The joints that put the end-effector's orientation at `ee` with the
     /// body at `sigma` (None where the IK fails).
     pub fn joints_at(&self, ee: &EeReference, sigma: [f64; 2]) -> Option<[f64; 2]> {
-        let p = self.tracker.params();
         let hint = self.hint?;
+        self.solve_at(ee, sigma, &hint)
+            .ok()
+            .map(|s| [s.zeta[4], s.zeta[5]])
+    }
+
+    /// The IK at `sigma` with the tracker's arm and limits.
+    fn solve_at(
+        &self,
+        ee: &EeReference,
+        sigma: [f64; 2],
+        hint: &IkHint,
+    ) -> Result<crate::kinematics::IkSolution, crate::kinematics::IkError> {
+        let p = self.tracker.params();
         solve_ik(
             &p.geometry,
             &ee.p,
             &ee.r,
             sigma,
-            &hint,
+            hint,
             p.limits.as_ref(),
             p.singular_tol,
         )
-        .ok()
-        .map(|s| [s.zeta[4], s.zeta[5]])
     }
 }
 
