@@ -111,7 +111,7 @@ pub struct Controller {
     p: ControllerParams,
     mixer: Mixer,
     /// x, y, z: on the acceleration or the velocity (`translation_dob`).
-    accel_dob: [TranslationObserver; 3],
+    translation_dob: [TranslationObserver; 3],
     /// ψ, θ, φ, θ1, θ2 (q indices 3..8).
     vel_dob: [VelocityDob; 5],
     /// Generalised forces delivered over the last tick, q order.
@@ -127,7 +127,7 @@ impl Controller {
         let bw = g.dob_bandwidth;
         Controller {
             mixer: Mixer::new(p.mixer.clone()),
-            accel_dob: std::array::from_fn(|i| {
+            translation_dob: std::array::from_fn(|i| {
                 TranslationObserver::new(g.translation_dob, mn[i], bw[i])
             }),
             vel_dob: std::array::from_fn(|i| VelocityDob::new(mn[3 + i], bw[3 + i])),
@@ -166,10 +166,10 @@ impl Controller {
     fn bound_translation(&mut self) {
         let w = self.p.nominal.gravity * self.p.nominal.total_mass();
         let side = DOB_SIDE_FRACTION * w;
-        self.accel_dob[0].bound(-side, side);
-        self.accel_dob[1].bound(-side, side);
+        self.translation_dob[0].bound(-side, side);
+        self.translation_dob[1].bound(-side, side);
         let (lo, hi) = DOB_WEIGHT_RANGE;
-        self.accel_dob[2].bound(lo * w, hi * w);
+        self.translation_dob[2].bound(lo * w, hi * w);
     }
 
     /// The least lift is a fraction of the weight as the z observer now
@@ -178,7 +178,7 @@ impl Controller {
     /// vehicle from hovering or descending.
     fn thrust_limit(&self) -> ThrustLimit {
         let weight = if self.p.use_dob {
-            self.accel_dob[2].estimate()
+            self.translation_dob[2].estimate()
         } else {
             self.p.nominal.gravity * self.p.nominal.total_mass()
         };
@@ -198,7 +198,7 @@ impl Controller {
     pub fn estimates(&self) -> [f64; 8] {
         std::array::from_fn(|i| {
             if i < 3 {
-                self.accel_dob[i].estimate()
+                self.translation_dob[i].estimate()
             } else {
                 self.vel_dob[i - 3].estimate()
             }
@@ -221,7 +221,7 @@ impl Controller {
             // nominal holding forces, not at zero.
             None => {
                 let g0 = self.p.nominal.gravity_forces(q);
-                for (k, dob) in self.accel_dob.iter_mut().enumerate() {
+                for (k, dob) in self.translation_dob.iter_mut().enumerate() {
                     dob.reset(g0[k], qd[k]);
                 }
                 for (k, dob) in self.vel_dob.iter_mut().enumerate() {
@@ -229,7 +229,7 @@ impl Controller {
                 }
             }
             Some(prev) => {
-                for (k, dob) in self.accel_dob.iter_mut().enumerate() {
+                for (k, dob) in self.translation_dob.iter_mut().enumerate() {
                     dob.update(prev[k], m.accel[k], qd[k], dt);
                 }
                 self.bound_translation();
