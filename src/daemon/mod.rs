@@ -21,6 +21,7 @@
 pub mod commands;
 pub mod control;
 pub mod ftp_service;
+pub mod heartbeat_cadence;
 pub mod link;
 pub mod param_service;
 pub mod router;

@@ -6,6 +6,7 @@
 //! too, signed per link.
 
 use super::control::Snapshot;
+use super::heartbeat_cadence::GcsHeartbeat;
 use super::link::{Inbound, Kind, Opened, SERIAL_PEER};
 use super::tlog::Tlog;
 use super::{CommandRequest, Shared, TargetUpdate};
@@ -220,8 +221,12 @@ pub struct Router {
     clock_file: Option<PathBuf>,
     seq: u8,
     sequencer: Sequencer<Port>,
-    /// When the companion's heartbeat last went to the ground stations.
-    gcs_heartbeat_at: Option<Instant>,
+    /// When the companion's heartbeat goes to the ground stations.
+    gcs_heartbeat: GcsHeartbeat,
+    /// While set, `send` holds its bytes per port instead of sending them;
+    /// the next datagram to that port carries them first (`held`).
+    holding: bool,
+    held: Vec<(Port, Vec<u8>)>,
     state: watch::Receiver<Snapshot>,
     /// When a ground station's heartbeat last came through the FCU link.
     gcs_behind_fcu: Option<Instant>,
@@ -341,7 +346,9 @@ impl Router {
             clock_file,
             seq: 0,
             sequencer: Sequencer::default(),
-            gcs_heartbeat_at: None,
+            gcs_heartbeat: GcsHeartbeat::default(),
+            holding: false,
+            held: Vec::new(),
             state,
             gcs_behind_fcu: None,
             started: Instant::now(),
@@ -409,7 +416,10 @@ impl Router {
         }
         loop {
             tokio::select! {
-                Some(m) = inbound.recv() => self.on_inbound(m).await,
+                Some(m) = inbound.recv() => {
+                    self.on_inbound(m).await;
+                    self.flush_held().await;
+                }
                 Some(m) = to_fcu.recv() => {
                     let f = self.own_frame(&m);
                     let ports = self.fcu_ports();
@@ -1190,6 +1200,21 @@ impl Router {
                 }
             }
             let bytes = signed.as_ref().map_or(&g.bytes, |s| &s.bytes);
+            if self.holding {
+                self.held.push((port, bytes.clone()));
+                continue;
+            }
+            let joined;
+            let bytes = match self.held.iter().position(|(p, _)| *p == port) {
+                Some(i) => {
+                    let (_, mut first) = self.held.swap_remove(i);
+                    first.extend_from_slice(bytes);
+                    joined = first;
+                    l.stats.tx += 1;
+                    &joined
+                }
+                None => bytes,
+            };
             if l.opened.tx.send(bytes, port.1).await {
                 l.stats.tx += 1;
             } else {
@@ -1198,41 +1223,41 @@ impl Router {
         }
     }
 
-    /// The companion's heartbeat to the ground stations rides just ahead of
-    /// the FCU's: pymavlink's `set_mode("POSCTL")` takes the autopilot type
-    /// from the latest HEARTBEAT of any component of the vehicle's system,
-    /// and with ours (MAV_AUTOPILOT_INVALID) last it sends a PX4 mode as
-    /// ArduPilot's, which fails. The timer
-    /// still sends ours to the FCU, and to the ground stations when the
-    /// FCU's heartbeat is missing.
+    /// The companion's heartbeat, each second: to the FCU, and to the
+    /// ground stations only while the FCU's is missing (`heartbeat_cadence`).
     async fn heartbeat(&mut self) {
         let f = self.own_frame(&self.own_heartbeat());
         let mut ports = self.fcu_ports();
-        let fcu_beats = self
-            .fcu_port
-            .is_some_and(|(_, t)| t.elapsed() < Duration::from_millis(1500));
-        let ours_late = self
-            .gcs_heartbeat_at
-            .is_none_or(|t| t.elapsed() > Duration::from_millis(1500));
-        if !fcu_beats || ours_late {
+        if self.gcs_heartbeat.on_timer(Instant::now()) {
             ports.extend(self.gcs_ports());
-            self.gcs_heartbeat_at = Some(Instant::now());
         }
         self.send(&ports, &f).await;
     }
 
-    /// Called as the FCU's heartbeat arrives, before it is forwarded.
+    /// Called as the FCU's heartbeat arrives, before it is forwarded: ours
+    /// goes in the same datagram, just ahead, so that a ground station that
+    /// has read all that arrived never has ours as the latest.
     async fn heartbeat_before_fcus(&mut self) {
-        if self
-            .gcs_heartbeat_at
-            .is_some_and(|t| t.elapsed() < Duration::from_millis(900))
-        {
-            return;
+        if self.gcs_heartbeat.before_fcus(Instant::now()) {
+            let f = self.own_frame(&self.own_heartbeat());
+            let ports = self.gcs_ports();
+            self.holding = true;
+            self.send(&ports, &f).await;
+            self.holding = false;
         }
-        let f = self.own_frame(&self.own_heartbeat());
-        let ports = self.gcs_ports();
-        self.gcs_heartbeat_at = Some(Instant::now());
-        self.send(&ports, &f).await;
+    }
+
+    /// Held bytes that no forwarded frame took (a port the FCU's heartbeat
+    /// does not go to) go on their own.
+    async fn flush_held(&mut self) {
+        for (port, bytes) in std::mem::take(&mut self.held) {
+            let l = &mut self.links[port.0];
+            if l.opened.tx.send(&bytes, port.1).await {
+                l.stats.tx += 1;
+            } else {
+                l.stats.dropped += 1;
+            }
+        }
     }
 
     fn own_heartbeat(&self) -> MavMessage {

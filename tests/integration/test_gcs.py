@@ -314,7 +314,8 @@ def test_each_peer_sets_its_own_rates_with_set_message_interval_to_the_companion
 def test_pymavlinks_set_mode_reaches_the_px4_whenever_it_is_called(rig_factory):
     """pymavlink's set_mode(name) picks PX4 or ArduPilot from the latest
     HEARTBEAT of the vehicle's system, any component: the companion's own
-    heartbeat goes just ahead of the FCU's, so that it is never the latest."""
+    heartbeat goes just ahead of the FCU's, in the same datagram, so that it
+    is never the latest once the script has read what arrived."""
     rig = rig_factory()
     rig.start_sitl()
     rig.start_daemon()
@@ -326,10 +327,25 @@ def test_pymavlinks_set_mode_reaches_the_px4_whenever_it_is_called(rig_factory):
         end = time.monotonic() + 0.13 * (i + 1)
         while time.monotonic() < end:
             gcs.recv_match(blocking=True, timeout=0.02)
+        while gcs.recv_match(blocking=False) is not None:
+            pass
         want = "POSCTL" if i % 2 == 0 else "LOITER"
         assert gcs.field("HEARTBEAT", "autopilot") == M.MAV_AUTOPILOT_PX4, i
         gcs.set_mode(want)
         recv(gcs, "HEARTBEAT", 5, lambda m: m.get_srcComponent() == 1 and mavutil.mode_string_v10(m) == want, f"mode {want}")
+    # Ours is never left the latest: each is followed at once by the FCU's
+    # (CI once read ours, ended its wait and found ours the latest).
+    beats = []
+    end = time.monotonic() + 6
+    while time.monotonic() < end:
+        m = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.1)
+        if m is not None and m.get_srcSystem() == 1:
+            beats.append((time.monotonic(), m.get_srcComponent()))
+    ours = [i for i, (_, c) in enumerate(beats) if c == 191]
+    assert len(ours) >= 4, beats
+    for i in ours[:-1] if ours[-1] == len(beats) - 1 else ours:
+        nxt_t, nxt_c = beats[i + 1]
+        assert nxt_c == 1 and nxt_t - beats[i][0] < 0.01, (i, beats)
 
 
 RADIO_57600 = 57600 / 10  # bytes/s a 57600-baud 8N1 telemetry radio carries
