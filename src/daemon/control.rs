@@ -111,6 +111,7 @@ pub struct Links {
     pub servo_alive: Arc<AtomicBool>,
     pub servo_handled: Arc<std::sync::atomic::AtomicU64>,
     pub servo_written: Arc<std::sync::atomic::AtomicU64>,
+    pub servo_polls: Arc<std::sync::Mutex<aeromanip::ssc32::poll_monitor::PollCounts>>,
     pub state_tx: watch::Sender<Snapshot>,
     pub cfg_rx: watch::Receiver<Config>,
     pub params_tx: mpsc::Sender<ParamRequest>,
@@ -533,9 +534,10 @@ impl ControlTask {
             return;
         }
         let full = now - self.last_full_telemetry >= telemetry::SLOW_EVERY - 0.5 / hz;
-        let sample = self
+        let mut sample = self
             .core
             .telemetry_sample(v, (now * 1e3) as u32, self.timing(now));
+        sample.servo_polls = *self.links.servo_polls.lock().unwrap();
         self.last_telemetry = now;
         if full {
             self.last_full_telemetry = now;

@@ -9,14 +9,12 @@
 //! A reader sends every datagram (or serial read) to the router as an
 //! [`Inbound`]; the router writes through the [`LinkTx`].
 
+use super::serial_queue::{Pacer, SerialQueue};
 use anyhow::{bail, Context, Result};
 use std::net::SocketAddr;
 use std::sync::Arc;
 use tokio::net::UdpSocket;
 use tokio::sync::{mpsc, watch};
-
-/// Frames waiting for a serial line (about 0.3 s at 921600 baud).
-const SERIAL_QUEUE: usize = 512;
 
 /// The address a serial link's bytes appear to come from.
 pub const SERIAL_PEER: SocketAddr =
@@ -43,13 +41,15 @@ pub enum Kind {
 #[derive(Clone)]
 pub enum LinkTx {
     Udp(Arc<UdpSocket>),
-    /// Bounded: a slow radio drops frames (counted) instead of queueing
-    /// stale setpoints without end.
-    Serial(std::sync::mpsc::SyncSender<Vec<u8>>),
+    /// Bounded, own frames first (`serial_queue`): a slow radio drops
+    /// frames (counted) instead of queueing stale setpoints without end.
+    Serial(Arc<SerialQueue>),
 }
 
 impl LinkTx {
-    pub async fn send(&self, bytes: &[u8], to: SocketAddr) -> bool {
+    /// `own`: the companion's own frame (on a serial line it goes ahead of
+    /// forwarded traffic).
+    pub async fn send(&self, bytes: &[u8], to: SocketAddr, own: bool) -> bool {
         match self {
             // A connected udpout is told "refused" (an earlier datagram's
             // ICMP error) while nobody listens yet: not a drop of ours.
@@ -57,7 +57,7 @@ impl LinkTx {
                 Ok(_) => true,
                 Err(e) => e.kind() == std::io::ErrorKind::ConnectionRefused,
             },
-            LinkTx::Serial(tx) => tx.try_send(bytes.to_vec()).is_ok(),
+            LinkTx::Serial(q) => q.push(bytes.to_vec(), own),
         }
     }
 }
@@ -208,7 +208,8 @@ fn open_serial(
     let mut writer = port
         .try_clone()
         .with_context(|| format!("{addr}: cannot share the port"))?;
-    let (byte_tx, byte_rx) = std::sync::mpsc::sync_channel::<Vec<u8>>(SERIAL_QUEUE);
+    let queue = Arc::new(SerialQueue::default());
+    let to_write = queue.clone();
     std::thread::spawn(move || {
         use std::io::Read;
         let mut buf = [0u8; 4096];
@@ -240,7 +241,20 @@ fn open_serial(
     });
     std::thread::spawn(move || {
         use std::io::Write;
-        while let Ok(b) = byte_rx.recv() {
+        let mut pacer = Pacer::new(baud, std::time::Instant::now());
+        loop {
+            let free = pacer.free_in(std::time::Instant::now());
+            if !free.is_zero() {
+                std::thread::sleep(free);
+            }
+            let Some(b) = to_write.pop(std::time::Duration::from_millis(200)) else {
+                // Nobody else holds the queue: the link is gone.
+                if Arc::strong_count(&to_write) == 1 {
+                    break;
+                }
+                continue;
+            };
+            pacer.sent(b.len());
             match writer.write_all(&b) {
                 Ok(()) => {}
                 // A write timeout loses this frame, not the link.
@@ -253,7 +267,7 @@ fn open_serial(
         }
     });
     Ok(Opened {
-        tx: LinkTx::Serial(byte_tx),
+        tx: LinkTx::Serial(queue),
         kind: Kind::Serial,
         fixed: None,
         description: format!("serial {path} at {baud} baud"),
@@ -393,7 +407,7 @@ mod tests {
             },
             &hb,
         );
-        assert!(ep.tx.send(&out_frame, SERIAL_PEER).await);
+        assert!(ep.tx.send(&out_frame, SERIAL_PEER, true).await);
         let mut out = vec![0u8; bytes.len()];
         let mut n = 0;
         let end = std::time::Instant::now() + std::time::Duration::from_secs(5);

@@ -25,6 +25,7 @@ pub mod heartbeat_cadence;
 pub mod link;
 pub mod param_service;
 pub mod router;
+pub mod serial_queue;
 pub mod servo_port;
 pub mod tlog;
 
@@ -240,6 +241,7 @@ pub async fn start(
             servo_alive: servo.alive.clone(),
             servo_handled: servo.handled.clone(),
             servo_written: servo.written.clone(),
+            servo_polls: servo.polls.clone(),
             state_tx,
             cfg_rx,
             params_tx: params_for_control,

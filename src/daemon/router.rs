@@ -1156,6 +1156,7 @@ impl Router {
         let us = unix_us();
         let now = self.shared.now();
         let from = (f.system_id(), f.component_id());
+        let own = from == (self.own(), COMPANION_COMPONENT);
         let id = f.message_id();
         // An addressed frame (an answer) is never held back. Only frames for a
         // ground station are looked at (not the setpoints to the FCU).
@@ -1215,7 +1216,7 @@ impl Router {
                 }
                 None => bytes,
             };
-            if l.opened.tx.send(bytes, port.1).await {
+            if l.opened.tx.send(bytes, port.1, own).await {
                 l.stats.tx += 1;
             } else {
                 l.stats.dropped += 1;
@@ -1252,7 +1253,7 @@ impl Router {
     async fn flush_held(&mut self) {
         for (port, bytes) in std::mem::take(&mut self.held) {
             let l = &mut self.links[port.0];
-            if l.opened.tx.send(&bytes, port.1).await {
+            if l.opened.tx.send(&bytes, port.1, true).await {
                 l.stats.tx += 1;
             } else {
                 l.stats.dropped += 1;
@@ -1292,9 +1293,14 @@ impl Router {
             vals.push((format!("L{i}TX"), l.stats.tx));
             vals.push((format!("L{i}BAD"), l.bad_frames()));
             vals.push((format!("L{i}SIG"), c.rejected()));
+            // Own frames a serial line's queue let newer ones replace.
+            let stale = match &l.opened.tx {
+                super::link::LinkTx::Serial(q) => q.own_dropped(),
+                super::link::LinkTx::Udp(_) => 0,
+            };
             vals.push((
                 format!("L{i}DROP"),
-                l.stats.unroutable + l.stats.dropped + l.stats.looped + c.not_allowed,
+                l.stats.unroutable + l.stats.dropped + l.stats.looped + c.not_allowed + stale,
             ));
             vals.push((format!("L{i}POL"), l.stats.refused));
             vals.push((format!("L{i}FLOOD"), l.stats.flood));

@@ -1,12 +1,14 @@
 //! The SSC-32 serial port, on a thread of its own (blocking I/O): writes the
-//! moves it is given, polls QP at 2 Hz to know the board is alive, and holds
-//! the arm where it is when told to stop.
+//! moves it is given, polls QP at 2 Hz to know the board is alive (only a
+//! whole, plausible reply counts: `ssc32::poll_monitor`), and holds the arm
+//! where it is when told to stop.
 
+use aeromanip::ssc32::poll_monitor::{PollCounts, PollMonitor};
 use aeromanip::ssc32::{encode, Command};
 use std::io::{Read, Write};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 pub struct ServoPort {
@@ -17,6 +19,8 @@ pub struct ServoPort {
     pub handled: Arc<AtomicU64>,
     /// Moves written to the port.
     pub written: Arc<AtomicU64>,
+    /// What the polls found (telemetry `SERVO_BAD`, `SERVO_MISS`).
+    pub polls: Arc<Mutex<PollCounts>>,
     pub handle: std::thread::JoinHandle<()>,
 }
 
@@ -29,11 +33,14 @@ pub fn spawn(path: String, baud: u32, channels: Vec<u8>) -> ServoPort {
     let count = handled.clone();
     let written = Arc::new(AtomicU64::new(0));
     let wrote = written.clone();
+    let polls = Arc::new(Mutex::new(PollCounts::default()));
+    let poll_counts = polls.clone();
     let handle = std::thread::spawn(move || {
+        let clock = Instant::now();
+        let mut monitor = PollMonitor::new(channels.len());
         let mut port: Option<Box<dyn serialport::SerialPort>> = None;
         let mut last_poll = Instant::now() - Duration::from_secs(10);
         let mut last_try = Instant::now() - Duration::from_secs(10);
-        let mut last_answer = Instant::now() - Duration::from_secs(10);
         loop {
             if port.is_none() && last_try.elapsed() > Duration::from_millis(500) {
                 last_try = Instant::now();
@@ -70,6 +77,13 @@ pub fn spawn(path: String, baud: u32, channels: Vec<u8>) -> ServoPort {
                 match p.write_all(&encode(cmd)) {
                     Ok(()) => {
                         wrote.fetch_add(1, Ordering::Release);
+                        if let Command::Move { moves, .. } = cmd {
+                            for m in moves {
+                                if let Some(i) = channels.iter().position(|&c| c == m.channel) {
+                                    monitor.target(i, m.pulse_us);
+                                }
+                            }
+                        }
                     }
                     Err(e) => {
                         tracing::warn!(error = %e, "servo write failed; reopening");
@@ -86,18 +100,16 @@ pub fn spawn(path: String, baud: u32, channels: Vec<u8>) -> ServoPort {
                     let _ = p.write_all(&encode(&Command::QueryPulse {
                         channels: channels.clone(),
                     }));
+                    monitor.polled(clock.elapsed().as_secs_f64());
                 }
                 let mut buf = [0u8; 64];
                 if let Ok(n) = p.read(&mut buf) {
-                    if n > 0 {
-                        last_answer = Instant::now();
-                    }
+                    monitor.received(clock.elapsed().as_secs_f64(), &buf[..n]);
                 }
             }
-            flag.store(
-                last_answer.elapsed() < Duration::from_millis(1500),
-                Ordering::Relaxed,
-            );
+            let answering = monitor.answering(clock.elapsed().as_secs_f64());
+            flag.store(answering, Ordering::Relaxed);
+            *poll_counts.lock().unwrap() = monitor.counts();
             if closed {
                 break;
             }
@@ -109,6 +121,7 @@ pub fn spawn(path: String, baud: u32, channels: Vec<u8>) -> ServoPort {
         alive,
         handled,
         written,
+        polls,
         handle,
     }
 }

@@ -117,6 +117,11 @@ pub const GRIPPER_JOLT: f64 = 1.0;
 const MISMATCH_SAY_EVERY: f64 = 10.0;
 /// EXTENDED_SYS_STATE comes at 1 Hz: three missed is unknown.
 const LANDED_STATE_FRESH: f64 = 3.0;
+/// The FCU's heartbeat (1 Hz) counts as lost after this long, s. MAVLink's
+/// heartbeat protocol counts a system gone after four or five missed; at
+/// 3 s two lost on a 5 % lossy link, plus its latency, were a failsafe
+/// (seen in the soak) with every control stream arriving.
+pub const FCU_HEARTBEAT_LOST: f64 = 5.0;
 
 pub struct Companion {
     pub(super) cfg: Config,
@@ -163,6 +168,8 @@ pub struct Companion {
     pub telemetry_changed: bool,
     /// The FCU's failsafe parameters, checked once per connection.
     param_check: super::fcu_params::ParamCheck,
+    /// The FCU reboots already reported (`FcuView::reboots`).
+    reboots_seen: u64,
     fcu_link: bool,
     /// When an airborne FCU found with nobody in control was adopted (or
     /// last asked to hold); None on the ground or without a link.
@@ -226,6 +233,7 @@ impl Companion {
             last_log: f64::NEG_INFINITY,
             telemetry_changed: false,
             param_check: Default::default(),
+            reboots_seen: 0,
             fcu_link: false,
             adopted: None,
             stall: Default::default(),
@@ -297,7 +305,7 @@ impl Companion {
         // loaded SITL) with its heartbeat and other streams coming is not
         // a lost link; it is a stale stream, said so.
         let newest = self.stall.silence(v.newest_age(now), now);
-        let fcu_link = silent(0) < 3.0 && newest < timeout;
+        let fcu_link = silent(0) < FCU_HEARTBEAT_LOST && newest < timeout;
         let mut fcu_stream = silent(30) < timeout;
         if self.cfg.daemon.tick == TickSource::Telemetry {
             // Ticks come from HIGHRES_IMU: without it nothing can fly.
@@ -549,6 +557,10 @@ impl Companion {
         if link && !self.fcu_link {
             self.param_check = Default::default();
         }
+        if v.reboots != self.reboots_seen {
+            self.reboots_seen = v.reboots;
+            self.on_fcu_reboot(v, out);
+        }
         self.fcu_link = link;
         if !link {
             return;
@@ -583,6 +595,20 @@ impl Companion {
                     .push(to_fcu::param_set_int(self.fcu_system, name, value));
             }
         }
+    }
+
+    /// The FCU came up again: at its default stream rates, with whatever
+    /// parameters it booted with, disarmed.
+    fn on_fcu_reboot(&mut self, v: &FcuView, out: &mut Outbox) {
+        let was = f64::from(v.rebooted_at_ms.unwrap_or(0)) * 1e-3;
+        let now = f64::from(v.boot_ms.unwrap_or(0)) * 1e-3;
+        tracing::warn!(up_s = was, now_s = now, state = %self.sup.state(), "FCU rebooted (its time since boot went back): asking for its streams and parameters again");
+        out.say(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!("FCU rebooted (was up {was:.0} s): streams, params again"),
+        );
+        self.param_check = Default::default();
+        self.telemetry_changed = true;
     }
 
     /// A vehicle found in the air with nobody in control (this daemon
@@ -1042,6 +1068,7 @@ impl Companion {
             timing,
             ik_fallbacks: self.ik_fallbacks(),
             servo_ok: self.servo_up == Some(true),
+            servo_polls: Default::default(),
         }
     }
 

@@ -59,8 +59,18 @@ pub struct FcuView {
     /// The FCU's newest STATUSTEXT and when it arrived (ArduPilot says why
     /// it refused there: "Arm: LAND mode not armable").
     pub last_text: Option<(String, f64)>,
+    /// The FCU's time since boot (ATTITUDE), ms, and the reboots seen: that
+    /// clock going back by more than `REBOOT_CLOCK_BACK_MS`, with the time
+    /// it had reached.
+    pub boot_ms: Option<u32>,
+    pub reboots: u64,
+    pub rebooted_at_ms: Option<u32>,
     gravity: f64,
 }
+
+/// The FCU's clock going back this much is a reboot, ms: reordered frames
+/// on a jittery link go back a few ms.
+pub const REBOOT_CLOCK_BACK_MS: u32 = 1000;
 
 /// The FCU's answers kept for the companion to read (a burst of stream
 /// requests gets four at once).
@@ -143,6 +153,9 @@ impl FcuView {
             acks: 0,
             recent_acks: Default::default(),
             last_text: None,
+            boot_ms: None,
+            reboots: 0,
+            rebooted_at_ms: None,
             gravity,
         }
     }
@@ -218,6 +231,15 @@ impl FcuView {
                 );
             }
             MavMessage::ATTITUDE(d) => {
+                if let Some(last) = self.boot_ms {
+                    if d.time_boot_ms.saturating_add(REBOOT_CLOCK_BACK_MS) < last {
+                        // What the FCU said before is gone with it.
+                        self.reboots += 1;
+                        self.rebooted_at_ms = Some(last);
+                        self.params.clear();
+                    }
+                }
+                self.boot_ms = Some(d.time_boot_ms);
                 self.euler = frames::euler_ned_frd_to_nwu_flu([
                     f64::from(d.yaw),
                     f64::from(d.pitch),
@@ -384,5 +406,33 @@ mod tests {
             );
         }
         assert!((b.bias.x + VELOCITY_BIAS_MAX).abs() < 1e-12, "{:?}", b.bias);
+    }
+
+    #[test]
+    fn the_fcus_clock_going_back_is_a_reboot_and_a_reordered_frame_is_not() {
+        let h = MavHeader::default();
+        let att = |ms| {
+            MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: ms,
+                ..Default::default()
+            })
+        };
+        let mut v = FcuView::new(9.81);
+        v.params.insert("COM_OF_LOSS_T".into(), (0.5, 0.0));
+        for ms in [10_000, 10_004, 10_001, 10_008, 9_100] {
+            v.update(&h, &att(ms), 0.0);
+        }
+        assert_eq!(
+            v.reboots, 0,
+            "a few ms back is a reordered frame, 0.9 s a late one"
+        );
+        v.update(&h, &att(30), 0.0);
+        assert_eq!(
+            (v.reboots, v.rebooted_at_ms, v.boot_ms),
+            (1, Some(9_100), Some(30))
+        );
+        assert!(v.params.is_empty(), "its parameters are read again");
+        v.update(&h, &att(34), 0.0);
+        assert_eq!(v.reboots, 1);
     }
 }

@@ -11,6 +11,7 @@ use crate::kinematics::{ee_motion, fk, Q8};
 use crate::mav::dialect::*;
 use crate::mav::MavMessage;
 use crate::rotation::{matrix_to_euler_zyx, matrix_to_quaternion, so3_log};
+use crate::ssc32::poll_monitor::PollCounts;
 use crate::supervisor::State;
 use crate::trajectory::EeReference;
 use nalgebra::Vector3;
@@ -30,6 +31,8 @@ pub struct Sample {
     pub ik_fallbacks: u64,
     /// The servo controller answers its polls.
     pub servo_ok: bool,
+    /// What its polls found (the shell's servo port counts them).
+    pub servo_polls: PollCounts,
 }
 
 /// How the control task kept time over the last report period (the shell
@@ -145,6 +148,7 @@ pub fn report(cfg: &Config, s: &Sample, full: bool) -> Vec<MavMessage> {
     let ms = s.time_boot_ms;
     let l = &s.timing;
     let (p, r) = ee_pose(cfg, &s.m);
+    let bad = s.servo_polls.bad_replies + s.servo_polls.stray_bytes;
     let mut out = vec![
         ee_state(cfg, s),
         named_int("STATE", ms, i64::from(state_number(s.state))),
@@ -176,6 +180,8 @@ pub fn report(cfg: &Config, s: &Sample, full: bool) -> Vec<MavMessage> {
         named_int("OVERRUNS", ms, l.overruns as i64),
         named_int("IK_FALLBK", ms, s.ik_fallbacks as i64),
         named_int("SERVO_OK", ms, i64::from(s.servo_ok)),
+        named_int("SERVO_BAD", ms, bad as i64),
+        named_int("SERVO_MISS", ms, s.servo_polls.missed as i64),
     ]);
     if let Some(rf) = &s.reference {
         out.push(vect("EE_REF_ATT", ms, matrix_to_euler_zyx(&rf.r)));
@@ -229,6 +235,7 @@ mod tests {
             },
             ik_fallbacks: 0,
             servo_ok: true,
+            servo_polls: PollCounts::default(),
         };
         // The fast part is a subset of the full report.
         let fast = report(&cfg, &s, false);

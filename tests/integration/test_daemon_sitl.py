@@ -10,7 +10,8 @@ import termios
 import time
 import tty
 
-from conftest import BIN, REPO, Proc, command, heartbeats, mavutil, recv, score, vehicle_config, wait_for
+from conftest import (BIN, REPO, Proc, command, free_port, gcs_peer, heartbeats, mavutil, recv, score, vehicle_config,
+                      wait_for)
 
 M = mavutil.mavlink
 
@@ -456,3 +457,206 @@ def test_strict_lockstep_waits_for_the_daemon_and_a_silent_one_ends_the_run(rig_
     assert summary["answers"] >= summary["ticks"] - 2, summary
     assert 1.5 < waited < 10.0, waited
     print(f"strict lockstep: {summary['answers']} answers over {summary['ticks']} ticks; the silent daemon ended the run after {waited:.1f} s")
+
+
+# Faults scripted in time, at the SITL's simulated time (real time here):
+# (name, start, end, the SITL config's lines). The vehicle is hovering by
+# FAULTS_FROM; between faults it recovers for 3 s.
+FAULTS_FROM = 30.0
+FAULT_SCRIPT = [
+    ("servo line noise, 20 B/s", 0.0, 4.0,
+     'kind = "garbage"\nbytes_per_s = 20.0'),
+    ("servo replies lost, p 0.2", 7.0, 11.0,
+     'kind = "drop_replies"\nprobability = 0.2'),
+    ("servo line noise, 3000 B/s", 14.0, 18.0,
+     'kind = "garbage"\nbytes_per_s = 3000.0'),
+    ("servo line silent", 21.0, 25.0,
+     'kind = "silent"'),
+]
+LINK_FAULT = ("FCU link: 5 % loss, 5-15 ms", 28.0, 32.0)
+AFTER = 3.0
+
+
+def _fault_config(tmp_path):
+    cfg = (REPO / "config" / "sitl.toml").read_text()
+    for _, start, end, lines in FAULT_SCRIPT:
+        cfg += f"\n[[faults.servo]]\n{lines}\nat = {FAULTS_FROM + start}\nduration = {end - start}\n"
+    _, start, end = LINK_FAULT
+    cfg += (f"\n[faults.link]\nloss = 0.05\nlatency_ms = 5.0\njitter_ms = 10.0\nseed = 5\n"
+            f"from = {FAULTS_FROM + start}\nuntil = {FAULTS_FROM + end}\n")
+    path = tmp_path / "sitl-faults.toml"
+    path.write_text(cfg)
+    return path
+
+
+def test_faults_scripted_in_time_are_reported_held_and_recovered_from(rig_factory, tmp_path):
+    """Each fault in turn while hovering: the end-effector error during it and
+    in the 3 s after, and what the daemon said; the table of docs/reliability.md."""
+    rig = rig_factory(lockstep=False)
+    rig.start_sitl(config=_fault_config(tmp_path))
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way")
+    recv(gcs, "COMMAND_ACK", 60, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and m.result == M.MAV_RESULT_ACCEPTED, "hovering")
+    sim_t = 0.0
+    samples = []  # (sim t, EE error², SERVO_OK, state)
+    servo_ok, state, counts, texts = 1, 2, {}, []
+    end = FAULTS_FROM + LINK_FAULT[2] + AFTER
+    while sim_t < end:
+        m = gcs.recv_match(blocking=True, timeout=2)
+        assert m is not None, f"silence at sim t {sim_t:.1f}"
+        kind = m.get_type()
+        if m.get_srcComponent() == 1 and kind == "ATTITUDE":
+            sim_t = m.time_boot_ms / 1e3
+        elif m.get_srcComponent() != 191:
+            continue
+        elif kind == "HEARTBEAT":
+            state = m.custom_mode
+            assert state == 2, f"state {state} at sim t {sim_t:.1f}"
+        elif kind == "NAMED_VALUE_INT":
+            counts[m.name] = m.value
+            if m.name == "SERVO_OK":
+                servo_ok = m.value
+        elif kind == "STATUSTEXT":
+            texts.append((sim_t, m.text))
+        elif kind == "DEBUG_VECT" and m.name == "EE_ERR":
+            samples.append((sim_t, m.x ** 2 + m.y ** 2 + m.z ** 2, servo_ok))
+    assert sim_t > FAULTS_FROM, "no FCU time seen"
+    log = rig.daemon.text()
+    assert rig.daemon.stop() == 0
+    rig.sitl.stop()
+
+    def rms(a, b):
+        e = [s[1] for s in samples if a <= s[0] < b]
+        assert len(e) >= 5, (a, b, len(e))
+        return math.sqrt(sum(e) / len(e)) * 100
+
+    def ok_in(a, b):
+        return [s[2] for s in samples if a <= s[0] < b]
+
+    rows = [("hovering, no fault", FAULTS_FROM - 6, FAULTS_FROM, None)]
+    rows += [(name, FAULTS_FROM + s, FAULTS_FROM + e, None) for name, s, e, _ in FAULT_SCRIPT]
+    rows.append((LINK_FAULT[0], FAULTS_FROM + LINK_FAULT[1], FAULTS_FROM + LINK_FAULT[2], None))
+    print("\n| fault | EE RMS during, cm | in the 3 s after, cm | SERVO_OK during |")
+    print("|---|---|---|---|")
+    for name, a, b, _ in rows:
+        oks = ok_in(a, b)
+        after = rms(b, b + AFTER) if name != rows[0][0] else float("nan")
+        print(f"| {name} | {rms(a, b):.2f} | {after:.2f} | {min(oks)}–{max(oks)} |")
+        assert rms(a, b) < 3.0, (name, rms(a, b))
+    said = [t for _, t in texts]
+    print("STATUSTEXT:", texts)
+    print("counters:", {k: v for k, v in counts.items() if k.startswith("SERVO") or k.startswith("L0")})
+    # Light noise and a few lost replies are counted, not taken for a dead board.
+    assert counts["SERVO_BAD"] > 0 and counts["SERVO_MISS"] > 0, counts
+    assert min(ok_in(FAULTS_FROM + 0.5, FAULTS_FROM + 4.0)) == 1, "20 B/s of noise is not a dead board"
+    # Heavy noise and silence are: the arm degraded, said, and back.
+    for name, s, e, _ in FAULT_SCRIPT[2:]:
+        a, b = FAULTS_FROM + s, FAULTS_FROM + e
+        lost = [t for t, x in texts if "servo controller silent" in x and a <= t <= b + 0.5]
+        back = [t for t, x in texts if "servo controller answering again" in x and b <= t <= b + AFTER]
+        assert lost and back, (name, texts)
+        print(f"{name}: reported {lost[0] - a:.2f} s after it began, back {back[0] - b:.2f} s after it ended")
+    assert "to=FAILSAFE" not in log and "FCU link lost" not in log, log[-3000:]
+
+
+def test_an_fcu_reboot_on_the_ground_is_seen_and_the_vehicle_flies_after_it(rig_factory, tmp_path):
+    """The SITL's FCU reboots (silent 2 s, then as from power-on: default
+    streams, sequence and time since boot from zero); the daemon says so,
+    asks for its streams and checks the FCU's parameters again, and flies."""
+    reboot_at = 8.0
+    cfg = (REPO / "config" / "sitl.toml").read_text()
+    cfg += f'\n[[faults.fcu]]\nkind = "reboot"\nat = {reboot_at}\nboot_s = 2.0\n'
+    path = tmp_path / "sitl-reboot.toml"
+    path.write_text(cfg)
+    rig = rig_factory(lockstep=False)
+    rig.start_sitl(config=path)
+    rig.start_daemon()
+    gcs = rig.connect_gcs()
+    alive = lambda: heartbeats(gcs)
+    fcu_ms = recv(gcs, "ATTITUDE", 20, lambda m: m.get_srcComponent() == 1, "the FCU's attitude", tick=alive).time_boot_ms
+    assert fcu_ms < reboot_at * 1e3 - 2000, f"the FCU is {fcu_ms} ms up already: the reboot comes too soon"
+    # The reboot: its clock starts again.
+    before = fcu_ms
+    while True:
+        m = recv(gcs, "ATTITUDE", 15, lambda m: m.get_srcComponent() == 1, "the FCU's attitude", tick=alive)
+        if m.time_boot_ms < before:
+            t_back = time.monotonic()
+            break
+        before = m.time_boot_ms
+    text = recv(gcs, "STATUSTEXT", 5, lambda m: "FCU rebooted" in m.text, "the reboot reported", tick=alive)
+    print(f"said: {text.text!r}")
+    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way")
+    ack = recv(gcs, "COMMAND_ACK", 60, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and m.result != M.MAV_RESULT_IN_PROGRESS,
+               "the take-off's end", tick=alive)
+    assert ack.result == M.MAV_RESULT_ACCEPTED, ack
+    flying = time.monotonic() - t_back
+    log = rig.daemon.text()
+    assert log.count("FCU failsafe parameter text=FCU COM_OF_LOSS_T") >= 2, "the FCU's parameters were not read again"
+    print(f"FCU reboot on the ground: hovering {flying:.1f} s after it came back")
+
+
+def test_on_a_serial_fcu_link_setpoints_go_ahead_of_a_ground_station_flood(rig_factory, tmp_path):
+    """The FCU on a serial line (a pty read at 460800 baud, 46 kB/s) shared
+    with forwarded ground-station traffic: a loopback station floods the FCU
+    with PARAM_REQUEST_READ (~2000 frames/s, more than the line carries). The
+    companion's own frames have their own queue, ahead of forwarded ones, and
+    the writer keeps to the line's rate: the setpoints keep their latency."""
+    import threading
+    rig = rig_factory(lockstep=False)
+    line = tmp_path / "fcu-serial"
+    rig.start_sitl(extra=("--fcu-serial", str(line), "--fcu-baud", "460800"))
+    flood_port = free_port()
+    args = rig.daemon_args(gcs=[f"udpout:127.0.0.1:{rig.gcs_port}", f"udpin:127.0.0.1:{flood_port}"])
+    i = args.index("--fcu")
+    args[i + 1] = f"serial:{line}:460800"
+    rig.daemon = Proc(args, rig.tmp / "daemon.log")
+    gcs = rig.connect_gcs()
+    recv(gcs, "HEARTBEAT", 20, lambda m: m.get_srcComponent() == 191)
+    wait_for(lambda: command(gcs, M.MAV_CMD_NAV_TAKEOFF)[0].result == M.MAV_RESULT_IN_PROGRESS, 30, "takeoff under way")
+    recv(gcs, "COMMAND_ACK", 60, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF and m.result == M.MAV_RESULT_ACCEPTED, "hovering")
+
+    def ee_rms(seconds):
+        errors, end = [], time.monotonic() + seconds
+        while time.monotonic() < end:
+            m = recv(gcs, ["HEARTBEAT", "DEBUG_VECT"], 2, lambda m: m.get_srcComponent() == 191)
+            if m.get_type() == "HEARTBEAT":
+                assert m.custom_mode == 2, f"state {m.custom_mode}"
+            elif m.name == "EE_ERR":
+                errors.append(m.x ** 2 + m.y ** 2 + m.z ** 2)
+        return math.sqrt(sum(errors) / len(errors)) * 100
+
+    quiet = ee_rms(4.0)
+    flooder = gcs_peer(flood_port, 254)
+    stop, sent = threading.Event(), [0]
+
+    def flood():
+        while not stop.is_set():
+            for _ in range(20):
+                flooder.mav.param_request_read_send(1, 1, b"COM_OF_LOSS_T", -1)
+            sent[0] += 20
+            time.sleep(0.01)
+
+    t = threading.Thread(target=flood)
+    t0 = time.monotonic()
+    t.start()
+    try:
+        flooded = ee_rms(8.0)
+    finally:
+        stop.set()
+        t.join()
+    rate = sent[0] / (time.monotonic() - t0)
+    drops = recv(gcs, "NAMED_VALUE_INT", 12, lambda m: m.name == "L0DROP" and m.value > 0, "forwarded frames dropped")
+    log = rig.daemon.text()
+    assert rig.daemon.stop() == 0
+    rig.sitl.stop()
+    summary = json.loads((tmp_path / "sitl" / "summary.json").read_text())
+    print(f"serial FCU link at 460800 baud, {rate:.0f} forwarded frames/s for 8 s: EE error RMS {quiet:.2f} cm quiet, "
+          f"{flooded:.2f} cm flooded; setpoint latency median {summary['latency_median_ms']:.2f} ms, "
+          f"p99 {summary['latency_p99_ms']:.2f} ms over {summary['latency_samples']} samples; L0DROP {drops.value}")
+    assert rate > 1500, rate
+    assert "to=FAILSAFE" not in log, log[-3000:]
+    assert flooded < 3.0, (quiet, flooded)
+    # Before, one FIFO of 512 frames behind the flood: an impact landing 6 s in.
+    assert summary["latency_p99_ms"] < 25.0, summary

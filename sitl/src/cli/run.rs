@@ -30,6 +30,13 @@ pub struct Args {
     /// Where telemetry goes (host:port), instead of the file's.
     #[arg(long)]
     fcu_address: Option<String>,
+    /// The FCU's MAVLink on a serial line instead of UDP: a pty linked
+    /// here (the daemon's `--fcu serial:PATH:BAUD`).
+    #[arg(long)]
+    fcu_serial: Option<PathBuf>,
+    /// The serial line's baud rate: the SITL reads it at baud / 10 bytes/s.
+    #[arg(long, default_value_t = 921_600)]
+    fcu_baud: u32,
     /// Where the SSC-32 pty is linked, instead of the file's.
     #[arg(long)]
     servo_link: Option<String>,
@@ -71,6 +78,12 @@ pub fn run(a: Args) -> Result<(), Failure> {
             a.lockstep_timeout
         )));
     }
+    if !(1200..=4_000_000).contains(&a.fcu_baud) {
+        return Err(Failure::Input(anyhow!(
+            "--fcu-baud {}: must lie in [1200, 4000000]",
+            a.fcu_baud
+        )));
+    }
     let (cfg, vehicle) = SitlConfig::load(&a.config)?;
     let given = [
         a.link_loss,
@@ -88,6 +101,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
             duplicate: a.link_duplicate.unwrap_or(f.duplicate),
             corrupt: a.link_corrupt.unwrap_or(f.corrupt),
             seed: f.seed,
+            from: f.from,
+            until: f.until,
         }
     });
     if let Some(f) = &link_faults {
@@ -101,6 +116,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         duration: a.duration,
         out: a.out,
         fcu_address: a.fcu_address,
+        fcu_serial: a.fcu_serial.map(|p| (p, a.fcu_baud)),
         servo_link: a.servo_link,
         system_id: a.system_id,
         seed: a.seed,

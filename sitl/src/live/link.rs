@@ -1,6 +1,6 @@
-//! The FCU's UDP link: MAVLink frames to the daemon (and every peer that
-//! wrote to us), frames from them into the vehicle, and the lockstep wait
-//! for the answer to a sample.
+//! The FCU's link (UDP, or a serial line: `wire`): MAVLink frames to the
+//! daemon (and every peer that wrote to us), frames from them into the
+//! vehicle, and the lockstep wait for the answer to a sample.
 //!
 //! A tick's telemetry leaves as one datagram per peer (several frames, as
 //! ArduPilot's packetised UDP and PX4's network buffer send them), so a
@@ -9,6 +9,7 @@
 use super::link_faults::{FaultCounts, FaultyPipe, LinkFaults};
 use super::lockstep::Lockstep;
 use super::vehicle::Vehicle;
+use super::wire::{SerialLine, Wire};
 use aeromanip::flight::to_fcu;
 use aeromanip::mav::{encode, Decoder, MavHeader, MavMessage, AUTOPILOT_COMPONENT};
 use anyhow::Result;
@@ -16,7 +17,7 @@ use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
 pub struct Link {
-    sock: UdpSocket,
+    wire: Wire,
     target: SocketAddr,
     /// Peers that sent us something (replies go to them too).
     peers: Vec<SocketAddr>,
@@ -39,8 +40,18 @@ impl Link {
         use anyhow::Context;
         let sock = UdpSocket::bind(bind).with_context(|| format!("bind {bind}"))?;
         sock.set_nonblocking(true)?;
-        Ok(Link {
-            sock,
+        Ok(Link::on(Wire::Udp(sock), target, sys))
+    }
+
+    /// The link on a serial line (a pty) carrying `baud`.
+    pub fn serial(line: crate::pty::Pty, baud: u32, sys: u8) -> Link {
+        let wire = Wire::Serial(SerialLine::new(line, baud));
+        Link::on(wire, super::wire::SERIAL_PEER, sys)
+    }
+
+    fn on(wire: Wire, target: SocketAddr, sys: u8) -> Link {
+        Link {
+            wire,
             target,
             peers: Vec::new(),
             seq: 0,
@@ -51,7 +62,7 @@ impl Link {
             tick_ends: Vec::new(),
             faults: None,
             started: Instant::now(),
-        })
+        }
     }
 
     /// Faults on both directions from now on.
@@ -75,13 +86,26 @@ impl Link {
         let now = self.clock();
         if let Some((out, _)) = &mut self.faults {
             for (b, to) in out.due(now) {
-                let _ = self.sock.send_to(&b, to);
+                self.wire.send_to(&b, to);
             }
         }
     }
 
-    pub fn local_addr(&self) -> Result<SocketAddr> {
-        Ok(self.sock.local_addr()?)
+    /// Where the link is: its UDP address, or the serial line's pty.
+    pub fn describe(&self) -> Result<String> {
+        Ok(match &self.wire {
+            Wire::Udp(s) => format!("udp {}", s.local_addr()?),
+            Wire::Serial(l) => format!(
+                "serial {} -> {}",
+                l.pty.link.display(),
+                l.pty.slave_path.display()
+            ),
+        })
+    }
+
+    /// The FCU rebooted: its MAVLink sequence starts again.
+    pub fn restart_sequence(&mut self) {
+        self.seq = 0;
     }
 
     fn frame(&mut self, msg: &MavMessage) -> Vec<u8> {
@@ -106,9 +130,7 @@ impl Link {
                 out.offer((bytes, to), |d| &mut d.0, now);
                 self.flush_out();
             }
-            None => {
-                let _ = self.sock.send_to(&bytes, to);
-            }
+            None => self.wire.send_to(&bytes, to),
         }
     }
 
@@ -192,8 +214,8 @@ impl Link {
     /// `ms` (or a later one) was among it.
     pub fn drain(&mut self, t: f64, ms: u32, v: &mut Vehicle, ls: &mut Lockstep) -> bool {
         let mut arrived = Vec::new();
-        while let Ok((n, from)) = self.sock.recv_from(&mut self.buf) {
-            arrived.push((self.buf[..n].to_vec(), from));
+        while let Some(d) = self.wire.recv(&mut self.buf) {
+            arrived.push(d);
         }
         let mut answered = false;
         let now = self.clock();
@@ -261,8 +283,7 @@ impl Link {
     /// Waits until a datagram (or the `also` fd) can be read or `limit`
     /// passes, and says which.
     pub fn readable(&self, also: std::os::fd::RawFd, limit: Duration) -> Ready {
-        use std::os::fd::AsRawFd;
-        let mut p = [self.sock.as_raw_fd(), also].map(|fd| libc::pollfd {
+        let mut p = [self.wire.fd(), also].map(|fd| libc::pollfd {
             fd,
             events: libc::POLLIN,
             revents: 0,

@@ -26,6 +26,12 @@ pub struct LinkFaults {
     pub corrupt: f64,
     #[serde(default)]
     pub seed: u64,
+    /// The window the faults hold for, s of the run's wall clock (the
+    /// whole run by default).
+    #[serde(default)]
+    pub from: f64,
+    #[serde(default)]
+    pub until: Option<f64>,
 }
 
 impl LinkFaults {
@@ -56,7 +62,20 @@ impl LinkFaults {
                 return Err(format!("faults.link.{k} = {ms}: must lie in [0, 10000] ms"));
             }
         }
+        if !(self.from.is_finite() && self.from >= 0.0) {
+            return Err(format!("faults.link.from = {}: s, ≥ 0", self.from));
+        }
+        if let Some(u) = self.until.filter(|u| !(u.is_finite() && *u > self.from)) {
+            return Err(format!(
+                "faults.link.until = {u}: s, after from ({})",
+                self.from
+            ));
+        }
         Ok(())
+    }
+
+    fn on(&self, now: f64) -> bool {
+        now >= self.from && self.until.is_none_or(|u| now < u)
     }
 }
 
@@ -94,6 +113,11 @@ impl<T: Clone> FaultyPipe<T> {
     /// A datagram (`bytes` of `item`) offered at `now`.
     pub fn offer(&mut self, mut item: T, bytes: impl Fn(&mut T) -> &mut Vec<u8>, now: f64) {
         self.counts.offered += 1;
+        if !self.faults.on(now) {
+            self.order += 1;
+            self.queue.push((now, self.order, item));
+            return;
+        }
         if self.rng.uniform() < self.faults.loss {
             self.counts.lost += 1;
             return;
@@ -156,6 +180,7 @@ mod tests {
             duplicate: 0.05,
             corrupt: 0.05,
             seed: 3,
+            ..Default::default()
         };
         assert!(f.active() && f.check().is_ok());
         let run = || {
@@ -186,5 +211,33 @@ mod tests {
             ..Default::default()
         };
         assert!(bad.check().unwrap_err().contains("faults.link.loss"));
+        let bad = LinkFaults {
+            from: 5.0,
+            until: Some(5.0),
+            ..Default::default()
+        };
+        assert!(bad.check().unwrap_err().contains("faults.link.until = 5"));
+    }
+
+    #[test]
+    fn scripted_faults_hold_only_inside_their_window() {
+        let f = LinkFaults {
+            loss: 1.0,
+            from: 1.0,
+            until: Some(2.0),
+            ..Default::default()
+        };
+        let mut p = pipe(f);
+        for i in 0..300u32 {
+            p.offer(i.to_le_bytes().to_vec(), |b| b, f64::from(i) * 0.01);
+        }
+        let got: Vec<u32> = p
+            .due(3.0)
+            .iter()
+            .map(|b| u32::from_le_bytes(b[..4].try_into().unwrap()))
+            .collect();
+        let want: Vec<u32> = (0..100).chain(200..300).collect();
+        assert_eq!(got, want);
+        assert_eq!(p.counts.lost, 100);
     }
 }

@@ -7,11 +7,14 @@
 //! - [`link`]: the UDP link; [`lockstep`]: which samples wait for an answer;
 //! - `run` here: the loop that paces them in real time or in lockstep.
 
+pub mod fcu_faults;
 pub mod link;
 pub mod link_faults;
 pub mod lockstep;
+pub mod servo_faults;
 pub mod telemetry;
 pub mod vehicle;
+pub mod wire;
 
 use crate::fcu::control::FcuGains;
 use crate::fcu::LossAction;
@@ -76,6 +79,12 @@ pub struct Faults {
     /// The FCU's MAVLink link, both ways.
     #[serde(default)]
     pub link: link_faults::LinkFaults,
+    /// The SSC-32's line, each fault for its window of simulated time.
+    #[serde(default)]
+    pub servo: Vec<servo_faults::ServoFault>,
+    /// The FCU itself (a reboot), at simulated time.
+    #[serde(default)]
+    pub fcu: Vec<fcu_faults::FcuFault>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -167,6 +176,15 @@ impl SitlConfig {
             );
         }
         c.events.sort_by(|a, b| a.at().total_cmp(&b.at()));
+        for (i, f) in c.faults.servo.iter().enumerate() {
+            f.check(i)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        }
+        for (i, f) in c.faults.fcu.iter().enumerate() {
+            f.check(i)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        }
+        c.faults.fcu.sort_by(|a, b| a.at().total_cmp(&b.at()));
         Ok((c, vehicle))
     }
 }
@@ -181,6 +199,9 @@ pub struct RunArgs {
     pub duration: Option<f64>,
     pub out: Option<PathBuf>,
     pub fcu_address: Option<String>,
+    /// The FCU's link on a serial line instead: a pty linked here, read
+    /// at this baud rate.
+    pub fcu_serial: Option<(PathBuf, u32)>,
     pub servo_link: Option<String>,
     pub system_id: Option<u8>,
     pub seed: Option<u64>,
@@ -249,7 +270,16 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
     let target: SocketAddr = address
         .parse()
         .with_context(|| format!("fcu_address {address:?} is not host:port"))?;
-    let mut link = Link::open(&cfg.bind, target, sys)?;
+    let mut link = match &a.fcu_serial {
+        Some((path, baud)) => {
+            anyhow::ensure!(
+                !a.lockstep,
+                "a serial FCU link is read at its baud rate: real time only"
+            );
+            Link::serial(Pty::open(path)?, *baud, sys)
+        }
+        None => Link::open(&cfg.bind, target, sys)?,
+    };
     let mut faults = a
         .link_faults
         .clone()
@@ -260,9 +290,16 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
     }
     let faults = &faults;
     faults.check().map_err(|e| anyhow::anyhow!(e))?;
+    if !cfg.faults.servo.is_empty() {
+        eprintln!("sitl: servo line faults {:?}", cfg.faults.servo);
+    }
     anyhow::ensure!(
         !(faults.active() && a.lockstep),
         "link faults need real time: lockstep waits for every answer"
+    );
+    anyhow::ensure!(
+        cfg.faults.fcu.is_empty() || !a.lockstep,
+        "an FCU reboot needs real time: lockstep's samples are numbered by the simulated time"
     );
     if faults.active() {
         eprintln!("sitl: link faults {faults:?}");
@@ -271,8 +308,8 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
     let servo_link = PathBuf::from(a.servo_link.as_deref().unwrap_or(&cfg.servo_link));
     let pty = Pty::open(&servo_link)?;
     eprintln!(
-        "sitl: FCU system {sys} on udp {}, telemetry to {target}; SSC-32 on {} -> {}; {}",
-        link.local_addr()?,
+        "sitl: FCU system {sys} on {}, telemetry to {target}; SSC-32 on {} -> {}; {}",
+        link.describe()?,
         servo_link.display(),
         pty.slave_path.display(),
         if a.lockstep {
@@ -324,6 +361,13 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         v.events(t, dt);
         if !just_waited {
             feed_servo_line(&pty, &mut buf, &mut v);
+        }
+        if std::mem::take(&mut v.rebooted) {
+            link.restart_sequence();
+        }
+        let noise = v.servo_noise(dt);
+        if !noise.is_empty() {
+            pty.write_all(&noise);
         }
         v.step_servos(t, dt);
         let mut rotors = v.control(t, dt);

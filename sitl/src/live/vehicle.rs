@@ -3,6 +3,8 @@
 //! the timed events and the sensor noise. The live SITL feeds it bytes and
 //! messages from sockets and a pty; a test feeds it from memory.
 
+use super::fcu_faults::FcuFault;
+use super::servo_faults::ServoLineFaults;
 use super::telemetry::{self, Sensed};
 use super::{FcuSpec, ServoSpec, SitlConfig};
 use crate::fcu::control::{FcuController, FcuState};
@@ -23,9 +25,22 @@ pub const TRUTH_HEADER: &str = "t,x,y,z,psi,theta,phi,th1,th2,xe,ye,ze,psie,thet
 pub struct Vehicle {
     pub plant: Plant,
     pub fcu: Fcu,
+    /// A new FCU, as it is after power-on (`[[faults.fcu]]` reboots).
+    power_on: Box<dyn Fn() -> Fcu>,
+    reboots: Vec<FcuFault>,
+    /// Simulated time of the FCU's boot: its clock (time since boot).
+    boot_t: f64,
+    /// Rebooting until then: silent, deaf, motors off.
+    down_until: Option<f64>,
+    /// Set at a reboot, for the link to restart its sequence.
+    pub rebooted: bool,
     pub board: Board,
     /// The servo line carries nothing (MAV_CMD_INJECT_FAILURE, unit 102).
     pub servo_line_dead: bool,
+    /// Scripted faults on the line (`[[faults.servo]]`).
+    pub servo_faults: ServoLineFaults,
+    /// The simulated time of the current tick.
+    now: f64,
     /// What a dead line carried: read only to count its moves.
     lost_line: crate::ssc32_line::LineReader,
     lost_moves: u64,
@@ -61,6 +76,22 @@ pub fn fcu_controller(spec: &FcuSpec, vehicle: &Config) -> FcuController {
         v.arm_length,
         gamma,
     )
+}
+
+/// The emulated FCU as it comes up.
+fn fcu_at_power_on(cfg: &SitlConfig, vehicle: &Config, system_id: u8) -> Fcu {
+    let fcu = Fcu::new(
+        system_id,
+        cfg.fcu.com_of_loss_t,
+        cfg.fcu.loss_action,
+        cfg.fcu.injected_loss,
+        fcu_controller(&cfg.fcu, vehicle),
+        vehicle.environment.gravity,
+    );
+    match cfg.autopilot {
+        Personality::Px4 => fcu,
+        Personality::Ardupilot => fcu.ardupilot(cfg.fcu.ardupilot.clone()),
+    }
 }
 
 /// The arm's two hobby servos, each a position loop with finite stiffness.
@@ -107,26 +138,25 @@ impl Vehicle {
         q0[6] = cfg.start.joints_deg[0].to_radians();
         q0[7] = cfg.start.joints_deg[1].to_radians();
         let plant = Plant::new(pp, &q0, &Q8::zeros());
-        let ctl = fcu_controller(&cfg.fcu, vehicle);
-        let fcu = Fcu::new(
-            system_id,
-            cfg.fcu.com_of_loss_t,
-            cfg.fcu.loss_action,
-            cfg.fcu.injected_loss,
-            ctl,
-            vehicle.environment.gravity,
-        );
-        let fcu = match cfg.autopilot {
-            Personality::Px4 => fcu,
-            Personality::Ardupilot => fcu.ardupilot(cfg.fcu.ardupilot.clone()),
+        let power_on = {
+            let (cfg, vehicle) = (cfg.clone(), vehicle.clone());
+            Box::new(move || fcu_at_power_on(&cfg, &vehicle, system_id))
         };
+        let fcu = power_on();
         let s = &vehicle.servos;
         let servo = servo_physics(&cfg.servos, vehicle);
         Vehicle {
             plant,
             fcu,
             board: Board::default(),
+            power_on,
+            reboots: cfg.faults.fcu.clone(),
+            boot_t: 0.0,
+            down_until: None,
+            rebooted: false,
             servo_line_dead: false,
+            servo_faults: ServoLineFaults::new(cfg.faults.servo.clone(), seed),
+            now: 0.0,
             lost_line: Default::default(),
             lost_moves: 0,
             servo,
@@ -171,14 +201,46 @@ impl Vehicle {
 
     /// A message to the FCU; returns its replies.
     pub fn receive(&mut self, t: f64, from: (u8, u8), msg: &MavMessage) -> Vec<MavMessage> {
+        if self.down(t) {
+            return Vec::new();
+        }
         let est = self.estimate();
-        self.fcu.handle(t, from, msg, &est)
+        let tf = self.fcu_clock(t);
+        self.fcu.handle(tf, from, msg, &est)
+    }
+
+    /// The FCU's own clock at simulated time `t`: time since its boot.
+    fn fcu_clock(&self, t: f64) -> f64 {
+        (t - self.boot_t).max(0.0)
+    }
+
+    fn down(&self, t: f64) -> bool {
+        self.down_until.is_some_and(|u| t < u)
+    }
+
+    /// A scripted reboot due at `t`: power off now, up after `boot_s`.
+    fn reboot_if_due(&mut self, t: f64, dt: f64) {
+        while let Some(&FcuFault::Reboot { at, boot_s }) = self.reboots.first() {
+            if at > t + 0.5 * dt {
+                break;
+            }
+            self.reboots.remove(0);
+            let journal = std::mem::take(&mut self.fcu.journal);
+            self.fcu = (self.power_on)();
+            self.fcu.journal = journal;
+            self.fcu
+                .journal
+                .push((t, format!("event: FCU reboot, up in {boot_s} s")));
+            self.boot_t = t + boot_s;
+            self.down_until = Some(t + boot_s);
+            self.rebooted = true;
+        }
     }
 
     /// Bytes on the servo line; returns the board's reply. A dead line
     /// (injected) carries nothing either way: the board keeps its last pulses.
     pub fn servo_line(&mut self, bytes: &[u8]) -> Vec<u8> {
-        if self.servo_line_dead {
+        if self.servo_line_dead || self.servo_faults.silent(self.now) {
             // Lost, but counted: lockstep waits for every move written.
             let moves = self.lost_line.read(bytes).into_iter();
             self.lost_moves += moves
@@ -186,11 +248,19 @@ impl Vehicle {
                 .count() as u64;
             return Vec::new();
         }
-        self.board.input(bytes)
+        let reply = self.board.input(bytes);
+        self.servo_faults.reply(self.now, reply)
+    }
+
+    /// Line noise toward the daemon this tick (`[[faults.servo]]` garbage).
+    pub fn servo_noise(&mut self, dt: f64) -> Vec<u8> {
+        self.servo_faults.noise(self.now, dt)
     }
 
     /// Timed and injected events due at t.
     pub fn events(&mut self, t: f64, dt: f64) {
+        self.now = t;
+        self.reboot_if_due(t, dt);
         while self.next_event < self.events.len()
             && self.events[self.next_event].at() <= t + 0.5 * dt
         {
@@ -246,13 +316,21 @@ impl Vehicle {
     /// The FCU's control on this tick's estimate; `dt` 0 re-runs it with a
     /// setpoint that arrived after it ran. Returns the rotor commands.
     pub fn control(&mut self, t: f64, dt: f64) -> [f64; 4] {
+        if self.down(t) {
+            return [0.0; 4];
+        }
         let est = self.estimate();
-        self.fcu.control(t, dt, &est, self.plant.contacts())
+        let tf = self.fcu_clock(t);
+        self.fcu.control(tf, dt, &est, self.plant.contacts())
     }
 
     /// The telemetry due at t; HIGHRES_IMU (if due) last, so that a daemon
     /// ticking on it has the rest of the sample.
     pub fn telemetry(&mut self, t: f64) -> (Vec<MavMessage>, bool) {
+        if self.down(t) {
+            return (Vec::new(), false);
+        }
+        let t = self.fcu_clock(t);
         let mut out: Vec<MavMessage> = self.fcu.outbox.drain(..).collect();
         let mut imu = false;
         for id in self.fcu.due(t) {

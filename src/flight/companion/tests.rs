@@ -373,3 +373,65 @@ fn the_link_is_any_frame_and_a_stalled_attitude_stream_is_said_to_be_that() {
     let st = c.observe(&hb_only, t, true);
     assert!(st.fcu_link && !st.fcu_stream, "{st:?}");
 }
+
+#[test]
+fn three_heartbeats_lost_with_the_streams_coming_is_not_a_lost_link_five_are() {
+    let mut c = companion(crate::config::Config::embedded());
+    let mut t = 10.0;
+    for (gap, up) in [(3.1, true), (4.9, true), (5.05, false)] {
+        let mut v = view_at(10.0 + gap, true, false, 0);
+        v.seen.get_mut(&0).unwrap().last = 10.0;
+        while t < 10.0 + gap {
+            t += 0.004;
+            c.observe(&v, t, true);
+        }
+        let st = c.observe(&v, 10.0 + gap, true);
+        assert_eq!(st.fcu_link, up, "heartbeat {gap} s old: {st:?}");
+    }
+}
+
+#[test]
+fn an_fcu_reboot_is_said_once_and_its_streams_and_parameters_are_asked_for_again() {
+    let mut c = companion(crate::config::Config::embedded());
+    let param_reads = |out: &Outbox| {
+        out.to_fcu
+            .iter()
+            .filter(|m| matches!(m, MavMessage::PARAM_REQUEST_READ(_)))
+            .count()
+    };
+    let mut v = view_at(1.0, true, false, 0);
+    let mut t = 1.0;
+    let mut asked = 0;
+    while t < 3.0 {
+        asked += param_reads(&tick(&mut c, &v, t));
+        t += 0.004;
+        for s in v.seen.values_mut() {
+            s.last = t;
+        }
+    }
+    assert!(asked > 0, "the parameters are read at connect");
+    c.telemetry_changed = false;
+    // The view saw the FCU's clock go back (and forgot its parameters).
+    v.reboots = 1;
+    v.rebooted_at_ms = Some(8_000);
+    let out = tick(&mut c, &v, t);
+    let said: Vec<String> = texts(&out)
+        .into_iter()
+        .filter(|s| s.contains("FCU rebooted"))
+        .collect();
+    assert_eq!(
+        said,
+        vec!["FCU rebooted (was up 8 s): streams, params again".to_string()]
+    );
+    assert!(c.telemetry_changed, "the streams are asked for again");
+    let mut again = param_reads(&out);
+    for k in 1..500 {
+        let out = tick(&mut c, &v, t + k as f64 * 0.004);
+        assert!(
+            !texts(&out).iter().any(|s| s.contains("FCU rebooted")),
+            "said once"
+        );
+        again += param_reads(&out);
+    }
+    assert!(again > 0, "the parameters are read again");
+}

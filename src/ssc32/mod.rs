@@ -5,6 +5,8 @@
 //! ends with CR; ESC before CR cancels the command. The board gives no reply
 //! to a malformed command; the parser counts them instead.
 
+pub mod poll_monitor;
+
 use std::fmt::Write as _;
 
 pub const CR: u8 = b'\r';
