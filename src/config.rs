@@ -649,37 +649,53 @@ impl Config {
     }
 
     /// The vehicle, the arm, the limits and the gains.
+    /// The physical bounds are wide (a multirotor of 0.1–50 kg, the range of
+    /// NOM_MASS): they catch a wrong unit or a typo, not an odd vehicle.
     fn check_vehicle(&self, v: &mut Checker) {
-        v.positive("environment.gravity", self.environment.gravity);
+        let table = crate::params::ParamTable::new(1);
+        v.in_range_open_low("environment.gravity", self.environment.gravity, 0.0, 30.0);
         let veh = &self.vehicle;
-        v.positive("vehicle.mass", veh.mass);
-        v.positive("vehicle.arm_length", veh.arm_length);
+        v.parameter_range(&table, "vehicle.mass", "NOM_MASS", veh.mass);
+        v.in_range_open_low("vehicle.arm_length", veh.arm_length, 0.0, 5.0);
         v.inertia("vehicle.inertia", &veh.inertia, true);
-        v.non_negative("vehicle.rotor_inertia", veh.rotor_inertia);
-        for i in 0..4 {
-            v.positive(&format!("vehicle.kf[{i}]"), veh.kf[i]);
-            v.positive(&format!("vehicle.km[{i}]"), veh.km[i]);
+        for (i, j) in veh.inertia.iter().enumerate() {
+            v.in_range_open_low(&format!("vehicle.inertia[{i}]"), *j, 0.0, 100.0);
         }
-        v.positive("vehicle.max_rotor_thrust", veh.max_rotor_thrust);
+        v.in_range("vehicle.rotor_inertia", veh.rotor_inertia, 0.0, 1.0);
+        for i in 0..4 {
+            v.in_range_open_low(&format!("vehicle.kf[{i}]"), veh.kf[i], 0.0, 1e-2);
+            v.in_range_open_low(&format!("vehicle.km[{i}]"), veh.km[i], 0.0, 1e-3);
+        }
+        v.in_range_open_low(
+            "vehicle.max_rotor_thrust",
+            veh.max_rotor_thrust,
+            0.0,
+            1000.0,
+        );
         let arm = &self.arm;
-        v.positive("arm.l0", arm.l0);
-        v.positive("arm.l1", arm.l1);
-        v.positive("arm.l2", arm.l2);
-        v.non_negative("arm.m0", arm.m0);
-        v.positive("arm.m1", arm.m1);
-        v.positive("arm.m2", arm.m2);
+        v.in_range_open_low("arm.l0", arm.l0, 0.0, 5.0);
+        v.in_range_open_low("arm.l1", arm.l1, 0.0, 5.0);
+        v.in_range_open_low("arm.l2", arm.l2, 0.0, 5.0);
+        v.in_range("arm.m0", arm.m0, 0.0, 50.0);
+        v.in_range_open_low("arm.m1", arm.m1, 0.0, 50.0);
+        v.in_range_open_low("arm.m2", arm.m2, 0.0, 50.0);
         v.in_range("arm.link1_com_fraction", arm.link1_com_fraction, 0.0, 1.0);
         v.in_range("arm.link2_com_fraction", arm.link2_com_fraction, 0.0, 1.0);
         v.inertia("arm.link1_inertia", &arm.link1_inertia, false);
         v.inertia("arm.link2_inertia", &arm.link2_inertia, false);
-        v.non_negative("arm.max_payload", arm.max_payload);
+        for (name, inertia) in [("link1", arm.link1_inertia), ("link2", arm.link2_inertia)] {
+            for (i, j) in inertia.iter().enumerate() {
+                v.in_range(&format!("arm.{name}_inertia[{i}]"), *j, 0.0, 100.0);
+            }
+        }
+        v.in_range("arm.max_payload", arm.max_payload, 0.0, 100.0);
 
         let lim = &self.limits;
         v.interval("limits.theta1_deg", lim.theta1, -360.0, 360.0);
         v.interval("limits.theta2_deg", lim.theta2, -360.0, 360.0);
         v.in_range_open_low("limits.max_tilt_deg", lim.max_tilt, 0.0, 90.0);
-        v.positive("limits.joint_torque[0]", lim.joint_torque[0]);
-        v.positive("limits.joint_torque[1]", lim.joint_torque[1]);
+        v.in_range_open_low("limits.joint_torque[0]", lim.joint_torque[0], 0.0, 1000.0);
+        v.in_range_open_low("limits.joint_torque[1]", lim.joint_torque[1], 0.0, 1000.0);
 
         check_gains(v, "control", &self.control);
     }
@@ -700,7 +716,15 @@ impl Config {
                 -5000.0,
                 7500.0,
             );
-            v.positive(&format!("{name}.us_per_rad"), servo.us_per_rad);
+            let n = &name[name.len() - 1..];
+            let table = crate::params::ParamTable::new(1);
+            let param = format!("SRV{n}_US_RAD");
+            v.parameter_range(
+                &table,
+                &format!("{name}.us_per_rad"),
+                &param,
+                servo.us_per_rad,
+            );
             if servo.direction != 1 && servo.direction != -1 {
                 v.fail(
                     &format!("{name}.direction"),
@@ -709,9 +733,10 @@ impl Config {
                 );
             }
             v.interval(&format!("{name}.travel_us"), servo.travel_us, 500.0, 2500.0);
-            v.positive(&format!("{name}.speed_deg_s"), servo.speed);
+            let param = format!("SRV{n}_SPEED");
+            v.parameter_range(&table, &format!("{name}.speed_deg_s"), &param, servo.speed);
             if let Some(k) = servo.stiffness_nm_per_rad {
-                v.positive(&format!("{name}.stiffness_nm_per_rad"), k);
+                v.in_range_open_low(&format!("{name}.stiffness_nm_per_rad"), k, 0.0, 1e4);
             }
             // The joint limits must be reachable by the servo, or the IK would
             // accept targets the arm cannot take.
@@ -800,7 +825,23 @@ impl Config {
         }
         // A rate below 1 Hz is a typo, and its period overflows timers.
         v.in_range("daemon.servo_rate_hz", d.servo_rate_hz, 1.0, 500.0);
-        v.positive("daemon.servo_baud", f64::from(d.servo_baud));
+        for (i, &sys) in d.signing.allowed_systems.iter().enumerate() {
+            if sys == 0 {
+                v.fail(
+                    &format!("daemon.signing.allowed_systems[{i}]"),
+                    0.0,
+                    "system 0 is the broadcast id, never a sender: must lie in [1, 255]".into(),
+                );
+            }
+        }
+        // The SSC-32's (and SSC-32U's) baud rates.
+        if ![2400, 9600, 38400, 57600, 115200].contains(&d.servo_baud) {
+            v.fail(
+                "daemon.servo_baud",
+                f64::from(d.servo_baud),
+                "must be one of 2400, 9600, 38400, 57600, 115200 (the SSC-32's rates)".into(),
+            );
+        }
         let mut addrs = vec![("daemon.fcu".to_string(), d.fcu.clone())];
         for (i, g) in d.gcs.iter().enumerate() {
             addrs.push((format!("daemon.gcs[{i}]"), g.address.clone()));
@@ -938,18 +979,31 @@ fn check_exposure(v: &mut Checker, d: &DaemonSettings) {
 }
 
 /// Every gain positive and finite; `table` names the TOML table in messages.
+/// Each gain > 0 and within its MAVLink parameter's range.
 fn check_gains(v: &mut Checker, table: &str, c: &ControlGains) {
-    for (name, vals) in [
-        ("mn_zeta", &c.mn_zeta[..]),
-        ("kp_zeta", &c.kp_zeta[..]),
-        ("kd_zeta", &c.kd_zeta[..]),
-        ("mn_sigma", &c.mn_sigma[..]),
-        ("kp_sigma", &c.kp_sigma[..]),
-        ("kd_sigma", &c.kd_sigma[..]),
-        ("dob_bandwidth", &c.dob_bandwidth[..]),
+    use crate::params::{AXES, DOB_AXES};
+    let params = crate::params::ParamTable::new(1);
+    let joints = ["1", "2"];
+    for (name, vals, param, axes) in [
+        ("mn_zeta", &c.mn_zeta[..], "ZETA_MN", &AXES[..]),
+        ("kp_zeta", &c.kp_zeta[..], "ZETA_KP", &AXES[..]),
+        ("kd_zeta", &c.kd_zeta[..], "ZETA_KD", &AXES[..]),
+        ("mn_sigma", &c.mn_sigma[..], "SIG_MN", &joints[..]),
+        ("kp_sigma", &c.kp_sigma[..], "SIG_KP", &joints[..]),
+        ("kd_sigma", &c.kd_sigma[..], "SIG_KD", &joints[..]),
+        (
+            "dob_bandwidth",
+            &c.dob_bandwidth[..],
+            "DOB_BW",
+            &DOB_AXES[..],
+        ),
     ] {
         for (i, x) in vals.iter().enumerate() {
-            v.positive(&format!("{table}.{name}[{i}]"), *x);
+            let key = format!("{table}.{name}[{i}]");
+            v.positive(&key, *x);
+            if *x > 0.0 {
+                v.parameter_range(&params, &key, &format!("{param}_{}", axes[i]), *x);
+            }
         }
     }
     if let Some(b) = c.ik_sigma_bandwidth {
@@ -1342,7 +1396,9 @@ mod tests {
             + 1;
         assert_eq!(
             err,
-            format!("test.toml:{line}: vehicle.mass = -1: must be greater than 0")
+            format!(
+                "test.toml:{line}: vehicle.mass = -1: must lie in [0.1, 50] (the range of parameter NOM_MASS)"
+            )
         );
     }
 
@@ -1358,7 +1414,7 @@ mod tests {
         let err = Config::from_toml_str(&text, "t.toml")
             .unwrap_err()
             .to_string();
-        assert!(err.contains("arm.l1 = 0: must be greater than 0"), "{err}");
+        assert!(err.contains("arm.l1 = 0: must lie in (0, 5]"), "{err}");
         assert!(
             err.contains("limits.theta2_deg = [80, -80]: minimum must be below maximum"),
             "{err}"

@@ -96,7 +96,9 @@ pub enum Refusal {
     Inconsistent { id: String, value: f64, why: String },
 }
 
-const AXES: [&str; 6] = ["X", "Y", "Z", "PSI", "THE", "PHI"];
+/// The ζ loops' axes and the observers', as parameter names end.
+pub const AXES: [&str; 6] = ["X", "Y", "Z", "PSI", "THE", "PHI"];
+pub const DOB_AXES: [&str; 8] = ["X", "Y", "Z", "PSI", "THE", "PHI", "TH1", "TH2"];
 const DEG: f64 = std::f64::consts::PI / 180.0;
 
 /// The parameter set of one configuration (fixed once built).
@@ -341,8 +343,7 @@ fn loop_gains(b: &mut Builder) {
 fn model(b: &mut Builder) {
     use ParamType::*;
     use Settable::*;
-    let dob = ["X", "Y", "Z", "PSI", "THE", "PHI", "TH1", "TH2"];
-    for (i, ax) in dob.iter().enumerate() {
+    for (i, ax) in DOB_AXES.iter().enumerate() {
         b.add(
             format!("DOB_BW_{ax}"),
             Real32,

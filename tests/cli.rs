@@ -118,6 +118,38 @@ fn ik_inverts_fk_and_reports_unreachable_targets() {
     assert_eq!(o.status.code(), Some(2));
 }
 
+#[test]
+fn ik_refuses_numbers_out_of_range_naming_the_field() {
+    let cases = [
+        (
+            r#"{"p_e":[1e308,0,1],"euler_e_zyx":[0,0,0],"sigma":[0,0]}"#,
+            "p_e[0] = 1e308: must be finite and within ±1e4 m",
+        ),
+        (
+            r#"{"p_e":[0,0,1],"euler_e_zyx":[0,0,0],"sigma":[0,2.0]}"#,
+            "sigma[1] = 2: must be finite and within ±π/2 rad",
+        ),
+        (
+            r#"{"p_e":[0,0,1],"euler_e_zyx":[0,1e9,0],"sigma":[0,0]}"#,
+            "euler_e_zyx[1] = 1e9:",
+        ),
+        (
+            r#"{"p_e":[0,0,1],"euler_e_zyx":[0,0,0],"sigma":[0,0],"theta1_near":-1e20}"#,
+            "theta1_near = -1e20:",
+        ),
+    ];
+    for (input, want) in cases {
+        let o = run_with_stdin(&["ik"], &format!("{input}\n"));
+        assert_eq!(o.status.code(), Some(2), "{input}");
+        let l = lines(&o);
+        let e = l[0]["error"].as_str().unwrap();
+        assert!(
+            e.starts_with("line 1: ") && e.contains(want),
+            "{input}: {e}"
+        );
+    }
+}
+
 fn ik_track(args: &[&str], dir: &Path) -> (Output, Value, PathBuf) {
     let csv = dir.join("out.csv");
     let mut all = vec!["ik-track"];
@@ -207,7 +239,7 @@ fn bad_configuration_and_arguments_exit_2_with_the_reason() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains(&format!(
-            "bad.toml:{line}: arm.l2 = -0.085: must be greater than 0"
+            "bad.toml:{line}: arm.l2 = -0.085: must lie in (0, 5]"
         )),
         "{err}"
     );
@@ -269,6 +301,26 @@ fn run_refuses_out_of_range_rates_from_the_command_line_with_the_files_range() {
         assert!(!o.status.success(), "{args:?} started");
         assert!(err.contains(want), "{args:?}: {err}");
     }
+}
+
+#[test]
+fn run_refuses_a_state_directory_it_cannot_write() {
+    let o = bin()
+        .args([
+            "run",
+            "--state-dir",
+            "/proc/self",
+            "--fcu",
+            "udpin:127.0.0.1:0",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "started: {err}");
+    assert!(
+        err.contains("daemon.state_dir /proc/self: not a directory this daemon can write"),
+        "{err}"
+    );
 }
 
 #[test]

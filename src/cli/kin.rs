@@ -36,6 +36,36 @@ struct FkOut {
     euler_e_zyx: [f64; 3],
 }
 
+/// How far from the world origin a pose may be, m: further, f64 has no
+/// millimetres left to solve in (and no vehicle flies there).
+const MAX_POSITION: f64 = 1e4;
+
+/// Each number of an IK request finite and in its range, else which is not.
+fn check_ik_input(i: &IkIn) -> Result<(), String> {
+    use std::f64::consts::{FRAC_PI_2, TAU};
+    let mut fields: Vec<(String, f64, f64, &str)> = Vec::new();
+    fields.extend((0..3).map(|k| (format!("p_e[{k}]"), i.p_e[k], MAX_POSITION, "1e4 m")));
+    if let Some(e) = i.euler_e_zyx {
+        fields.extend((0..3).map(|k| (format!("euler_e_zyx[{k}]"), e[k], TAU, "2π rad")));
+    }
+    // σ is (θ, φ): ZYX Euler angles are singular at ±90°.
+    fields.extend((0..2).map(|k| (format!("sigma[{k}]"), i.sigma[k], FRAC_PI_2, "π/2 rad")));
+    if let Some(t) = i.theta1_near {
+        fields.push(("theta1_near".into(), t, TAU, "2π rad"));
+    }
+    for (name, v, limit, text) in fields {
+        if !(v.is_finite() && v.abs() < limit) {
+            let v = if v.is_finite() && v.abs() >= 1e6 {
+                format!("{v:e}")
+            } else {
+                format!("{v}")
+            };
+            return Err(format!("{name} = {v}: must be finite and within ±{text}"));
+        }
+    }
+    Ok(())
+}
+
 fn rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
     std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
 }
@@ -141,6 +171,7 @@ pub fn ik(cfg: &Config) -> anyhow::Result<ExitCode> {
     };
     stream(|line| {
         let input: IkIn = serde_json::from_str(line).map_err(|e| (true, e.to_string()))?;
+        check_ik_input(&input).map_err(|e| (true, e))?;
         let r = match (input.r_e, input.euler_e_zyx) {
             (Some(m), None) => {
                 let r = Matrix3::from_fn(|i, j| m[i][j]);

@@ -118,6 +118,23 @@ fn signing_key(cfg: &Config, src: &Source) -> Result<Option<SigningKey>> {
     Ok(s.passphrase.as_deref().map(SigningKey::from_passphrase))
 }
 
+/// The state directory must take a file now: parameter writes, the signing
+/// clock and the replay table go there, and a write that fails in flight
+/// would lose an acknowledged value (`/proc/self` opens, but takes none).
+fn writable_state_dir(dir: &std::path::Path) -> Result<()> {
+    let probe = dir.join(format!(".aeromanip.probe-{}", std::process::id()));
+    let tried = std::fs::create_dir_all(dir).and_then(|()| {
+        std::fs::write(&probe, b"probe")?;
+        std::fs::remove_file(&probe)
+    });
+    tried.with_context(|| {
+        format!(
+            "daemon.state_dir {}: not a directory this daemon can write (parameters, signing clock, replay table)",
+            dir.display()
+        )
+    })
+}
+
 /// Start every task; returns the handle and a future that ends with them.
 pub async fn start(
     mut cfg: Config,
@@ -127,6 +144,7 @@ pub async fn start(
     crate::files::apply_gains(&mut cfg, &opts.source)?;
     let mut trajectories = crate::files::trajectories(&cfg, &opts.source)?;
     let state_dir = opts.source.path(&cfg.daemon.state_dir);
+    writable_state_dir(&state_dir)?;
     offer_uploads(&cfg, &state_dir.join("trajectories"), &mut trajectories);
     let table = ParamTable::new(trajectories.len());
     let param_path = state_dir.join("aeromanip.params");
