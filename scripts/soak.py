@@ -135,8 +135,9 @@ def soak(a, d, daemon, stations):
         for i, s in enumerate(stations):
             while (m := s.recv_match(blocking=False)) is not None:
                 if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191:
-                    worst_gap[i] = max(worst_gap[i], now - last_hb[i])
-                    last_hb[i] = now
+                    at = time.monotonic()
+                    worst_gap[i] = max(worst_gap[i], at - last_hb[i])
+                    last_hb[i] = at
                     if m.custom_mode != 2 and len(problems) < 20:
                         problems.append(f"station {i}: state {m.custom_mode} at {now - t0:.1f} s")
         if now >= next_sample:

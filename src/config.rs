@@ -630,6 +630,40 @@ impl Config {
         self.ik.initial_theta1 *= r;
     }
 
+    /// What the serial lines must carry fits them: the setpoints in 70 % of
+    /// a serial FCU link (the rest for forwarded traffic), the arm's moves
+    /// in half of the SSC-32's line (its polls and replies share it). More
+    /// and the queue fills and drops, or the board looks silent.
+    fn check_line_capacity(&self, v: &mut Checker) {
+        let d = &self.daemon;
+        if let Some(baud) = serial_baud(&d.fcu) {
+            let need = d.rate_hz * SETPOINT_BYTES;
+            let line = f64::from(baud) / 10.0;
+            if need > 0.7 * line {
+                v.fail(
+                    "daemon.rate_hz",
+                    d.rate_hz,
+                    format!(
+                        "its setpoints (~{SETPOINT_BYTES} B each, {need:.0} B/s) need more than 70 % of the serial FCU link's {line:.0} B/s ({}): lower the rate or raise the baud",
+                        d.fcu
+                    ),
+                );
+            }
+        }
+        let need = d.servo_rate_hz * SERVO_MOVE_BYTES;
+        let line = f64::from(d.servo_baud) / 10.0;
+        if d.servo_baud > 0 && need > 0.5 * line {
+            v.fail(
+                "daemon.servo_rate_hz",
+                d.servo_rate_hz,
+                format!(
+                    "its moves (~{SERVO_MOVE_BYTES} B each, {need:.0} B/s) need more than half of the servo line's {line:.0} B/s (servo_baud {})",
+                    d.servo_baud
+                ),
+            );
+        }
+    }
+
     /// The daemon's keys checked again, after the command line changed
     /// some: the same ranges as in a file.
     pub fn check_daemon_keys(&self) -> Vec<Problem> {
@@ -825,6 +859,7 @@ impl Config {
         }
         // A rate below 1 Hz is a typo, and its period overflows timers.
         v.in_range("daemon.servo_rate_hz", d.servo_rate_hz, 1.0, 500.0);
+        self.check_line_capacity(v);
         for (i, &sys) in d.signing.allowed_systems.iter().enumerate() {
             if sys == 0 {
                 v.fail(
@@ -1009,6 +1044,18 @@ fn check_gains(v: &mut Checker, table: &str, c: &ControlGains) {
     if let Some(b) = c.ik_sigma_bandwidth {
         v.in_range_open_low(&format!("{table}.ik_sigma_bandwidth"), b, 0.0, 1000.0);
     }
+}
+
+/// A SET_ATTITUDE_TARGET frame, signed, bytes.
+const SETPOINT_BYTES: f64 = 64.0;
+/// An SSC-32 group move of three channels with speeds and a time, bytes.
+const SERVO_MOVE_BYTES: f64 = 40.0;
+
+/// The baud rate of a `serial:PATH:BAUD[:rtscts]` address.
+pub fn serial_baud(addr: &str) -> Option<u32> {
+    let rest = addr.strip_prefix("serial:")?;
+    let rest = rest.strip_suffix(":rtscts").unwrap_or(rest);
+    rest.rsplit_once(':')?.1.parse().ok()
 }
 
 /// A controller tuning in a file of its own: the `[control]` table of the
@@ -1400,6 +1447,28 @@ mod tests {
                 "test.toml:{line}: vehicle.mass = -1: must lie in [0.1, 50] (the range of parameter NOM_MASS)"
             )
         );
+    }
+
+    #[test]
+    fn serial_lines_too_slow_for_the_setpoints_or_the_arms_moves_are_refused() {
+        let fcu = r#"fcu = "udpin:127.0.0.1:14540""#;
+        let err = refused(fcu, r#"fcu = "serial:/dev/ttyS1:57600""#);
+        assert!(
+            err.contains("daemon.rate_hz = 250: its setpoints (~64 B each, 16000 B/s) need more than 70 % of the serial FCU link's 5760 B/s"),
+            "{err}"
+        );
+        let ok = EMBEDDED_PELICAN.replacen(fcu, r#"fcu = "serial:/dev/ttyS1:921600:rtscts""#, 1);
+        assert!(Config::from_toml_str(&ok, "t.toml").is_ok());
+        let err = refused("servo_baud = 115200", "servo_baud = 9600");
+        assert!(
+            err.contains("daemon.servo_rate_hz = 50: its moves (~40 B each, 2000 B/s) need more than half of the servo line's 960 B/s"),
+            "{err}"
+        );
+        assert_eq!(
+            serial_baud("serial:/dev/ttyS1:921600:rtscts"),
+            Some(921_600)
+        );
+        assert_eq!(serial_baud("udpin:0.0.0.0:14550"), None);
     }
 
     #[test]

@@ -189,7 +189,10 @@ async fn listen(addr: &str, wait: Duration) -> Result<Option<serde_json::Value>>
                 &hb,
             );
             seq = seq.wrapping_add(1);
-            opened.tx.send(&f.bytes, to, true).await;
+            opened
+                .tx
+                .send(&f.bytes, to, crate::daemon::serial_queue::Class::Own)
+                .await;
         }
         let Ok(Some(i)) = tokio::time::timeout(Duration::from_millis(500), rx.recv()).await else {
             continue;

@@ -491,9 +491,12 @@ impl ControlTask {
             );
         }
         if !self.streams_requested || again {
+            let hz = self.core.config().daemon.telemetry_hz;
+            if !self.streams_requested {
+                tracing::info!(hz, "asking the FCU for the streams the loops need");
+            }
             self.streams_requested = true;
             self.last_stream_request = now;
-            let hz = self.core.config().daemon.telemetry_hz;
             out.to_fcu.extend(to_fcu::stream_requests(sys, hz));
         }
     }

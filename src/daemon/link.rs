@@ -9,7 +9,7 @@
 //! A reader sends every datagram (or serial read) to the router as an
 //! [`Inbound`]; the router writes through the [`LinkTx`].
 
-use super::serial_queue::{Pacer, SerialQueue};
+use super::serial_queue::{Class, Pacer, SerialQueue};
 use anyhow::{bail, Context, Result};
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -47,9 +47,9 @@ pub enum LinkTx {
 }
 
 impl LinkTx {
-    /// `own`: the companion's own frame (on a serial line it goes ahead of
-    /// forwarded traffic).
-    pub async fn send(&self, bytes: &[u8], to: SocketAddr, own: bool) -> bool {
+    /// `class`: what the frame is to a serial line's queue (its setpoint and
+    /// its own frames go ahead of forwarded traffic).
+    pub async fn send(&self, bytes: &[u8], to: SocketAddr, class: Class) -> bool {
         match self {
             // A connected udpout is told "refused" (an earlier datagram's
             // ICMP error) while nobody listens yet: not a drop of ours.
@@ -57,7 +57,7 @@ impl LinkTx {
                 Ok(_) => true,
                 Err(e) => e.kind() == std::io::ErrorKind::ConnectionRefused,
             },
-            LinkTx::Serial(q) => q.push(bytes.to_vec(), own),
+            LinkTx::Serial(q) => q.push(bytes.to_vec(), class),
         }
     }
 }
@@ -261,6 +261,7 @@ fn open_serial(
                 Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
                 Err(e) => {
                     tracing::warn!(error = %e, "serial MAVLink link: write failed");
+                    to_write.close();
                     break;
                 }
             }
@@ -407,7 +408,7 @@ mod tests {
             },
             &hb,
         );
-        assert!(ep.tx.send(&out_frame, SERIAL_PEER, true).await);
+        assert!(ep.tx.send(&out_frame, SERIAL_PEER, Class::Own).await);
         let mut out = vec![0u8; bytes.len()];
         let mut n = 0;
         let end = std::time::Instant::now() + std::time::Duration::from_secs(5);

@@ -8,6 +8,7 @@
 use super::control::Snapshot;
 use super::heartbeat_cadence::GcsHeartbeat;
 use super::link::{Inbound, Kind, Opened, SERIAL_PEER};
+use super::serial_queue::Class;
 use super::tlog::Tlog;
 use super::{CommandRequest, Shared, TargetUpdate};
 use aeromanip::config::Reach;
@@ -30,6 +31,9 @@ use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// SET_ATTITUDE_TARGET's id: the companion's setpoint.
+const SET_ATTITUDE_TARGET: u32 = 82;
 use tokio::sync::{mpsc, watch};
 
 /// One peer on one link.
@@ -1156,11 +1160,18 @@ impl Router {
         let us = unix_us();
         let now = self.shared.now();
         let from = (f.system_id(), f.component_id());
-        let own = from == (self.own(), COMPANION_COMPONENT);
         let id = f.message_id();
+        let class = match (from == (self.own(), COMPANION_COMPONENT), id) {
+            (true, SET_ATTITUDE_TARGET) => Class::Setpoint,
+            (true, _) => Class::Own,
+            (false, _) => Class::Forwarded,
+        };
         // An addressed frame (an answer) is never held back. Only frames for a
-        // ground station are looked at (not the setpoints to the FCU).
-        let paced = ports.iter().any(|p| !self.links[p.0].is_fcu)
+        // ground station are looked at (not the setpoints to the FCU). Ours
+        // held for the FCU's heartbeat goes with it, or not at all: it must
+        // not take the HEARTBEAT budget the FCU's needs.
+        let paced = !self.holding
+            && ports.iter().any(|p| !self.links[p.0].is_fcu)
             && MavMessage::default_message_from_id(id).is_some()
             && f.decode()
                 .is_ok_and(|m| m.target_system_id().is_none_or(|s| s == 0));
@@ -1170,57 +1181,69 @@ impl Router {
             let li = port.0;
             if paced && !self.links[li].is_fcu && !self.budget.pass(port, id, instance, now) {
                 self.links[li].stats.thinned += 1;
+                // Ours held for this frame would go alone, and be the latest.
+                self.held.retain(|(p, _)| *p != port);
                 continue;
             }
-            // An unknown message's CRC cannot be redone: it goes as it came.
-            let known = MavMessage::default_message_from_id(f.message_id()).is_some();
-            let seq = if known {
-                self.sequencer.next(port, from, f.sequence())
-            } else {
-                f.sequence()
-            };
-            let renumbered;
-            let g = if seq == f.sequence() {
-                f
-            } else {
-                renumbered = f.with_sequence(seq);
-                &renumbered
-            };
-            let signed = match (&self.key, self.links[li].verifier.policy()) {
-                (Some(k), p) if p != Policy::Off => {
-                    let ts = self.clock.next(timestamp_from_unix_us(us));
-                    Some(k.sign(g, self.links[li].link_id, ts))
-                }
-                _ => None,
-            };
-            let l = &mut self.links[li];
+            let bytes = self.frame_for(port, f, us);
             if !logged.contains(&li) {
                 logged.push(li);
-                if let Some(t) = &mut l.tlog {
+                if let Some(t) = &mut self.links[li].tlog {
                     let _ = t.write_frame(us, now, f, true);
                 }
             }
-            let bytes = signed.as_ref().map_or(&g.bytes, |s| &s.bytes);
             if self.holding {
-                self.held.push((port, bytes.clone()));
+                self.held.push((port, bytes));
                 continue;
             }
-            let joined;
-            let bytes = match self.held.iter().position(|(p, _)| *p == port) {
-                Some(i) => {
-                    let (_, mut first) = self.held.swap_remove(i);
-                    first.extend_from_slice(bytes);
-                    joined = first;
-                    l.stats.tx += 1;
-                    &joined
-                }
-                None => bytes,
-            };
-            if l.opened.tx.send(bytes, port.1, own).await {
+            let bytes = self.join_held(port, bytes);
+            let l = &mut self.links[li];
+            if l.opened.tx.send(&bytes, port.1, class).await {
                 l.stats.tx += 1;
             } else {
                 l.stats.dropped += 1;
             }
+        }
+    }
+
+    /// The frame's bytes for one port: renumbered in that peer's sequence
+    /// for its sender, signed for that link.
+    fn frame_for(&mut self, port: Port, f: &RawFrame, us: u64) -> Vec<u8> {
+        // An unknown message's CRC cannot be redone: it goes as it came.
+        let known = MavMessage::default_message_from_id(f.message_id()).is_some();
+        let seq = if known {
+            self.sequencer
+                .next(port, (f.system_id(), f.component_id()), f.sequence())
+        } else {
+            f.sequence()
+        };
+        let renumbered;
+        let g = if seq == f.sequence() {
+            f
+        } else {
+            renumbered = f.with_sequence(seq);
+            &renumbered
+        };
+        match (&self.key, self.links[port.0].verifier.policy()) {
+            (Some(k), p) if p != Policy::Off => {
+                let ts = self.clock.next(timestamp_from_unix_us(us));
+                k.sign(g, self.links[port.0].link_id, ts).bytes
+            }
+            _ => g.bytes.clone(),
+        }
+    }
+
+    /// Bytes held for `port` (ours, ahead of the FCU's heartbeat) go first,
+    /// in the same datagram.
+    fn join_held(&mut self, port: Port, bytes: Vec<u8>) -> Vec<u8> {
+        match self.held.iter().position(|(p, _)| *p == port) {
+            Some(i) => {
+                let (_, mut first) = self.held.swap_remove(i);
+                first.extend_from_slice(&bytes);
+                self.links[port.0].stats.tx += 1;
+                first
+            }
+            None => bytes,
         }
     }
 
@@ -1253,7 +1276,7 @@ impl Router {
     async fn flush_held(&mut self) {
         for (port, bytes) in std::mem::take(&mut self.held) {
             let l = &mut self.links[port.0];
-            if l.opened.tx.send(&bytes, port.1, true).await {
+            if l.opened.tx.send(&bytes, port.1, Class::Own).await {
                 l.stats.tx += 1;
             } else {
                 l.stats.dropped += 1;
@@ -1282,7 +1305,8 @@ impl Router {
     }
 
     /// Per-link counters as NAMED_VALUE_INT `L<i>RX`, `L<i>TX`, `L<i>BAD`,
-    /// `L<i>SIG`, `L<i>DROP`, `L<i>POL`, `L<i>FLOOD`, `L<i>UNK`, every
+    /// `L<i>SIG`, `L<i>DROP`, `L<i>POL`, `L<i>FLOOD`, `L<i>UNK` (and
+    /// `L<i>STALE` on a serial line), every
     /// LINK_STATS_EVERY seconds.
     async fn link_stats(&mut self) {
         let ms = self.started.elapsed().as_millis() as u32;
@@ -1293,15 +1317,14 @@ impl Router {
             vals.push((format!("L{i}TX"), l.stats.tx));
             vals.push((format!("L{i}BAD"), l.bad_frames()));
             vals.push((format!("L{i}SIG"), c.rejected()));
-            // Own frames a serial line's queue let newer ones replace.
-            let stale = match &l.opened.tx {
-                super::link::LinkTx::Serial(q) => q.own_dropped(),
-                super::link::LinkTx::Udp(_) => 0,
-            };
             vals.push((
                 format!("L{i}DROP"),
-                l.stats.unroutable + l.stats.dropped + l.stats.looped + c.not_allowed + stale,
+                l.stats.unroutable + l.stats.dropped + l.stats.looped + c.not_allowed,
             ));
+            // Setpoints a serial line's queue let a newer one replace.
+            if let super::link::LinkTx::Serial(q) = &l.opened.tx {
+                vals.push((format!("L{i}STALE"), q.stale()));
+            }
             vals.push((format!("L{i}POL"), l.stats.refused));
             vals.push((format!("L{i}FLOOD"), l.stats.flood));
             vals.push((format!("L{i}UNK"), l.stats.unknown));

@@ -1,27 +1,78 @@
-//! The frames waiting for a serial MAVLink line, in two queues: the
-//! companion's own (setpoints, its commands) go first, forwarded ground
-//! station traffic after. On a line shared with a ground station (the FCU's
-//! telemetry port at 921600 baud) a parameter download or a flooding peer
-//! would otherwise queue ahead of the setpoints, and a setpoint 0.3 s late
-//! is worse than none. Each queue is bounded: the own queue drops its
-//! oldest (a newer setpoint replaces a stale one), the forwarded queue
-//! refuses the newest (counted by the router as a drop).
+//! The frames waiting for a serial MAVLink line. On a line shared with a
+//! ground station (the FCU's telemetry port at 921600 baud) a parameter
+//! download or a flooding peer would otherwise queue ahead of the
+//! setpoints, and a setpoint 0.3 s late is worse than none. So:
+//! - the setpoint waits in a slot of one: a newer one replaces it (counted
+//!   as stale);
+//! - the companion's other frames (its commands: a failsafe's AUTO.LAND,
+//!   the hold asked on SIGTERM) wait in a FIFO that refuses only when full;
+//! - forwarded frames wait in a FIFO of their own, refused when full, and
+//!   get at least one write in `FORWARDED_EVERY` while waiting, so that an
+//!   operator's command through the companion is never starved by the
+//!   companion's own traffic.
+//!
+//! The writer keeps to the line's rate (`Pacer`).
 
 use std::collections::VecDeque;
 use std::sync::{Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-/// Own frames waiting at most: 64 frames, ~60 ms of 1 kHz setpoints.
+/// The companion's own non-setpoint frames waiting at most.
 pub const OWN_DEPTH: usize = 64;
 /// Forwarded frames waiting at most (about 0.15 s at 921600 baud).
 pub const FORWARDED_DEPTH: usize = 256;
+/// A waiting forwarded frame goes at least once in this many writes.
+pub const FORWARDED_EVERY: u32 = 4;
+
+/// What a frame is to the queue.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Class {
+    /// The companion's setpoint: only the newest matters.
+    Setpoint,
+    /// The companion's other frames.
+    Own,
+    /// A ground station's, on its way to the FCU.
+    Forwarded,
+}
 
 #[derive(Debug, Default)]
 struct Queues {
+    setpoint: Option<Vec<u8>>,
     own: VecDeque<Vec<u8>>,
     forwarded: VecDeque<Vec<u8>>,
-    /// Own frames pushed out by newer ones.
-    own_dropped: u64,
+    /// Writes since a forwarded frame went.
+    since_forwarded: u32,
+    /// Setpoints replaced before they went.
+    stale: u64,
+    /// The writer is gone (the line failed).
+    closed: bool,
+}
+
+impl Queues {
+    fn is_empty(&self) -> bool {
+        self.setpoint.is_none() && self.own.is_empty() && self.forwarded.is_empty()
+    }
+
+    fn next(&mut self) -> Option<Vec<u8>> {
+        let forwarded_due = self.since_forwarded + 1 >= FORWARDED_EVERY;
+        let b = if forwarded_due && !self.forwarded.is_empty() {
+            self.forwarded.pop_front()
+        } else {
+            self.setpoint
+                .take()
+                .or_else(|| self.own.pop_front())
+                .or_else(|| self.forwarded.pop_front())
+        };
+        if b.is_some() {
+            // Counted from the last forwarded write (or a write with none waiting).
+            if forwarded_due || self.forwarded.is_empty() {
+                self.since_forwarded = 0;
+            } else {
+                self.since_forwarded += 1;
+            }
+        }
+        b
+    }
 }
 
 #[derive(Debug, Default)]
@@ -31,45 +82,53 @@ pub struct SerialQueue {
 }
 
 impl SerialQueue {
-    /// Queue a frame; false if it was refused (the forwarded queue full).
-    pub fn push(&self, bytes: Vec<u8>, own: bool) -> bool {
+    /// Queue a frame; false if it was refused (its FIFO full, or the line
+    /// closed).
+    pub fn push(&self, bytes: Vec<u8>, class: Class) -> bool {
         let mut q = self.q.lock().unwrap();
-        if own {
-            if q.own.len() >= OWN_DEPTH {
-                q.own.pop_front();
-                q.own_dropped += 1;
-            }
-            q.own.push_back(bytes);
-        } else if q.forwarded.len() >= FORWARDED_DEPTH {
+        if q.closed {
             return false;
-        } else {
-            q.forwarded.push_back(bytes);
+        }
+        match class {
+            Class::Setpoint => {
+                if q.setpoint.replace(bytes).is_some() {
+                    q.stale += 1;
+                }
+            }
+            Class::Own if q.own.len() < OWN_DEPTH => q.own.push_back(bytes),
+            Class::Forwarded if q.forwarded.len() < FORWARDED_DEPTH => q.forwarded.push_back(bytes),
+            Class::Own | Class::Forwarded => return false,
         }
         drop(q);
         self.ready.notify_one();
         true
     }
 
-    /// The next frame to write, own frames first; waits up to `wait`.
-    /// None on a timeout.
+    /// The next frame to write; waits up to `wait`. None on a timeout.
     pub fn pop(&self, wait: Duration) -> Option<Vec<u8>> {
         let q = self.q.lock().unwrap();
         let (mut q, _) = self
             .ready
-            .wait_timeout_while(q, wait, |q| q.own.is_empty() && q.forwarded.is_empty())
+            .wait_timeout_while(q, wait, |q| q.is_empty() && !q.closed)
             .unwrap();
-        q.own.pop_front().or_else(|| q.forwarded.pop_front())
+        q.next()
     }
 
-    pub fn own_dropped(&self) -> u64 {
-        self.q.lock().unwrap().own_dropped
+    /// The writer is gone: every later frame is refused (and counted).
+    pub fn close(&self) {
+        self.q.lock().unwrap().closed = true;
+    }
+
+    /// Setpoints a newer one replaced before the line took them.
+    pub fn stale(&self) -> u64 {
+        self.q.lock().unwrap().stale
     }
 }
 
 /// The line's own rate: frames leave the queue no faster than the line
 /// carries them (`baud / 10` bytes/s, 8N1), so that the kernel's buffer
 /// (a UART's 4 KiB, a pty's 64 KiB) never holds a backlog the queue's
-/// priority cannot reorder.
+/// order cannot reach.
 #[derive(Debug, Clone)]
 pub struct Pacer {
     bytes_per_s: f64,
@@ -115,23 +174,79 @@ mod tests {
     use super::*;
     use std::sync::Arc;
 
+    fn drain(q: &SerialQueue) -> Vec<Vec<u8>> {
+        std::iter::from_fn(|| q.pop(Duration::ZERO)).collect()
+    }
+
     #[test]
-    fn own_frames_go_ahead_of_any_backlog_of_forwarded_ones() {
+    fn the_setpoint_and_own_frames_go_ahead_of_a_forwarded_backlog_which_still_moves() {
         let q = SerialQueue::default();
         for i in 0..FORWARDED_DEPTH {
-            assert!(q.push(vec![0, i as u8], false));
+            assert!(q.push(vec![0, i as u8], Class::Forwarded));
         }
         assert!(
-            !q.push(vec![0, 255], false),
+            !q.push(vec![0, 255], Class::Forwarded),
             "the forwarded queue is full: refused"
         );
-        assert!(q.push(vec![1, 0], true), "an own frame is never refused");
-        assert_eq!(q.pop(Duration::ZERO), Some(vec![1, 0]));
-        assert_eq!(
-            q.pop(Duration::ZERO),
-            Some(vec![0, 0]),
-            "then the backlog, in order"
+        assert!(q.push(vec![2, 0], Class::Setpoint));
+        assert!(q.push(vec![1, 0], Class::Own));
+        assert!(q.push(vec![1, 1], Class::Own));
+        let out = drain(&q);
+        assert_eq!(out[..3], [vec![2, 0], vec![1, 0], vec![1, 1]]);
+        assert_eq!(out[3], vec![0, 0], "then the backlog, in order");
+        assert_eq!(out.len(), 3 + FORWARDED_DEPTH);
+    }
+
+    #[test]
+    fn a_setpoint_stream_faster_than_the_line_leaves_forwarded_frames_their_share() {
+        let q = SerialQueue::default();
+        for i in 0..10 {
+            q.push(vec![0, i], Class::Forwarded);
+        }
+        // A setpoint is always waiting: forwarded frames still get 1 in 4.
+        let mut forwarded = 0;
+        for k in 0..40u8 {
+            q.push(vec![2, k], Class::Setpoint);
+            if q.pop(Duration::ZERO).unwrap()[0] == 0 {
+                forwarded += 1;
+            }
+        }
+        assert_eq!(forwarded, 10);
+        // Each forwarded write left its setpoint to be replaced (the last one waits).
+        assert_eq!(q.stale(), 9);
+    }
+
+    #[test]
+    fn only_the_newest_setpoint_waits_and_the_companions_commands_are_never_displaced() {
+        let q = SerialQueue::default();
+        q.push(vec![1, 7], Class::Own);
+        for i in 0..5 {
+            q.push(vec![2, i], Class::Setpoint);
+        }
+        assert_eq!(q.stale(), 4);
+        assert_eq!(drain(&q), vec![vec![2, 4], vec![1, 7]]);
+        for i in 0..OWN_DEPTH {
+            assert!(q.push(vec![1, i as u8], Class::Own));
+        }
+        assert!(
+            !q.push(vec![1, 255], Class::Own),
+            "full: refused, not pushing one out"
         );
+        assert_eq!(drain(&q)[0], vec![1, 0]);
+    }
+
+    #[test]
+    fn the_writer_waits_for_a_frame_and_a_closed_line_refuses_everything() {
+        let q = Arc::new(SerialQueue::default());
+        assert_eq!(q.pop(Duration::from_millis(5)), None, "a timeout");
+        let w = {
+            let q = q.clone();
+            std::thread::spawn(move || q.pop(Duration::from_secs(5)))
+        };
+        q.push(vec![7], Class::Forwarded);
+        assert_eq!(w.join().unwrap(), Some(vec![7]));
+        q.close();
+        assert!(!q.push(vec![8], Class::Setpoint) && !q.push(vec![8], Class::Own));
     }
 
     #[test]
@@ -160,27 +275,5 @@ mod tests {
         assert_eq!(p.free_in(later), Duration::ZERO);
         p.sent(513);
         assert!(p.free_in(later) > Duration::ZERO);
-    }
-
-    #[test]
-    fn a_full_own_queue_keeps_the_newest_frames() {
-        let q = SerialQueue::default();
-        for i in 0..OWN_DEPTH + 10 {
-            q.push(vec![i as u8], true);
-        }
-        assert_eq!(q.own_dropped(), 10);
-        assert_eq!(q.pop(Duration::ZERO), Some(vec![10]));
-    }
-
-    #[test]
-    fn the_writer_waits_for_a_frame() {
-        let q = Arc::new(SerialQueue::default());
-        assert_eq!(q.pop(Duration::from_millis(5)), None, "a timeout");
-        let w = {
-            let q = q.clone();
-            std::thread::spawn(move || q.pop(Duration::from_secs(5)))
-        };
-        q.push(vec![7], false);
-        assert_eq!(w.join().unwrap(), Some(vec![7]));
     }
 }

@@ -3,7 +3,7 @@
 //! whole, plausible reply counts: `ssc32::poll_monitor`), and holds the arm
 //! where it is when told to stop.
 
-use aeromanip::ssc32::poll_monitor::{PollCounts, PollMonitor};
+use aeromanip::ssc32::poll_monitor::{reply_window, PollCounts, PollMonitor};
 use aeromanip::ssc32::{encode, Command};
 use std::io::{Read, Write};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -37,7 +37,7 @@ pub fn spawn(path: String, baud: u32, channels: Vec<u8>) -> ServoPort {
     let poll_counts = polls.clone();
     let handle = std::thread::spawn(move || {
         let clock = Instant::now();
-        let mut monitor = PollMonitor::new(channels.len());
+        let mut monitor = PollMonitor::new(channels.len(), reply_window(baud, channels.len()));
         let mut port: Option<Box<dyn serialport::SerialPort>> = None;
         let mut last_poll = Instant::now() - Duration::from_secs(10);
         let mut last_try = Instant::now() - Duration::from_secs(10);

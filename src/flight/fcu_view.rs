@@ -237,6 +237,7 @@ impl FcuView {
                         self.reboots += 1;
                         self.rebooted_at_ms = Some(last);
                         self.params.clear();
+                        self.velocity_bias = VelocityBias::default();
                     }
                 }
                 self.boot_ms = Some(d.time_boot_ms);

@@ -13,9 +13,17 @@
 //! carries garbage (a loose ground, the wrong baud rate) is not taken for a
 //! live board. Time is an argument: seconds of any monotonic clock.
 
-/// How long after a poll its reply may take to arrive, s (at 9600 baud
-/// three bytes take 3 ms; the board answers within a millisecond).
+/// How long after a poll its reply may take to arrive at least, s (the
+/// board answers within a millisecond; the rest is the serial stack).
 pub const REPLY_WINDOW: f64 = 0.05;
+
+/// The reply window at `baud`: what may be on the line ahead of the poll (a
+/// group move, about 40 B), the poll and its reply, plus 20 ms; at least
+/// `REPLY_WINDOW`. At 2400 baud that is 0.25 s.
+pub fn reply_window(baud: u32, channels: usize) -> f64 {
+    let bytes = 40 + 4 + 4 * channels;
+    (bytes as f64 * 10.0 / f64::from(baud.max(300)) + 0.02).max(REPLY_WINDOW)
+}
 
 /// The board counts as silent after this long without a good reply, s
 /// (three polls at 2 Hz).
@@ -38,6 +46,8 @@ pub struct PollCounts {
 #[derive(Debug, Clone)]
 pub struct PollMonitor {
     channels: usize,
+    /// s a reply may take.
+    window: f64,
     hulls: Vec<Hull>,
     latest: Vec<Option<u16>>,
     /// The open poll: when it went and what has come for it.
@@ -87,11 +97,12 @@ impl Hull {
 }
 
 impl PollMonitor {
-    /// Polls that ask for `channels` channels.
-    pub fn new(channels: usize) -> Self {
+    /// Polls that ask for `channels` channels, each reply within `window` s.
+    pub fn new(channels: usize, window: f64) -> Self {
         let channels = channels.max(1);
         PollMonitor {
             channels,
+            window,
             hulls: vec![Hull::default(); channels],
             latest: vec![None; channels],
             open: None,
@@ -147,7 +158,7 @@ impl PollMonitor {
         let Some((sent, got)) = &self.open else {
             return;
         };
-        if always || t - sent > REPLY_WINDOW {
+        if always || t - sent > self.window {
             if got.is_empty() {
                 self.counts.missed += 1;
             } else {
@@ -185,7 +196,7 @@ mod tests {
 
     #[test]
     fn a_board_that_answers_every_poll_is_answering_with_nothing_counted_against_it() {
-        let mut m = PollMonitor::new(2);
+        let mut m = PollMonitor::new(2, REPLY_WINDOW);
         assert!(!m.answering(0.0), "nothing heard yet");
         run(&mut m, 0.0, 5.0, |_| vec![150, 200]);
         assert!(m.answering(5.0));
@@ -198,7 +209,7 @@ mod tests {
 
     #[test]
     fn garbage_is_counted_and_never_taken_for_an_answer() {
-        let mut m = PollMonitor::new(2);
+        let mut m = PollMonitor::new(2, REPLY_WINDOW);
         run(&mut m, 0.0, 2.0, |_| vec![150, 200]);
         // A line of noise: bytes between the polls, and replies out of range.
         for k in 0..10 {
@@ -219,7 +230,7 @@ mod tests {
 
     #[test]
     fn replies_dropped_now_and_then_are_counted_but_three_in_a_row_are_silence() {
-        let mut m = PollMonitor::new(2);
+        let mut m = PollMonitor::new(2, REPLY_WINDOW);
         run(&mut m, 0.0, 10.0, |k| {
             if k % 3 == 1 {
                 vec![]
@@ -229,7 +240,7 @@ mod tests {
         });
         assert!(m.answering(10.0));
         assert_eq!(m.counts().missed, 7, "polls 1, 4, 7, …, 19 of 20");
-        let mut m = PollMonitor::new(2);
+        let mut m = PollMonitor::new(2, REPLY_WINDOW);
         run(&mut m, 0.0, 1.0, |_| vec![150, 200]);
         run(&mut m, 1.0, 1.5, |_| vec![]);
         assert!(m.answering(2.0), "the last answer (at 0.502 s) 1.498 s ago");
@@ -238,7 +249,7 @@ mod tests {
 
     #[test]
     fn a_reply_is_where_the_board_can_be_and_noise_that_looks_like_pulses_is_not() {
-        let mut m = PollMonitor::new(2);
+        let mut m = PollMonitor::new(2, REPLY_WINDOW);
         m.target(0, 1500);
         m.target(1, 2000);
         m.polled(0.0);
@@ -288,8 +299,19 @@ mod tests {
     }
 
     #[test]
+    fn a_slow_line_gets_a_longer_window() {
+        assert_eq!(reply_window(115_200, 2), REPLY_WINDOW);
+        let w = reply_window(2400, 2);
+        assert!((w - (52.0 * 10.0 / 2400.0 + 0.02)).abs() < 1e-12, "{w}");
+        let mut m = PollMonitor::new(2, w);
+        m.polled(0.0);
+        m.received(0.2, &[150, 200]);
+        assert_eq!(m.counts().replies, 1, "0.2 s is in time at 2400 baud");
+    }
+
+    #[test]
     fn a_reply_split_across_reads_counts_and_one_that_comes_short_or_late_does_not() {
-        let mut m = PollMonitor::new(3);
+        let mut m = PollMonitor::new(3, REPLY_WINDOW);
         m.polled(0.0);
         m.received(0.001, &[150]);
         m.received(0.003, &[200, 0]);

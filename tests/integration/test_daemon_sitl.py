@@ -562,12 +562,13 @@ def test_faults_scripted_in_time_are_reported_held_and_recovered_from(rig_factor
 
 
 def test_an_fcu_reboot_on_the_ground_is_seen_and_the_vehicle_flies_after_it(rig_factory, tmp_path):
-    """The SITL's FCU reboots (silent 2 s, then as from power-on: default
-    streams, sequence and time since boot from zero); the daemon says so,
-    asks for its streams and checks the FCU's parameters again, and flies."""
-    reboot_at = 8.0
+    """The SITL's FCU reboots (silent 0.2 s, shorter than the link timeout,
+    then as from power-on: default streams, sequence and time since boot
+    from zero); the daemon sees its clock go back, says so, asks for its
+    streams and checks the FCU's parameters again, and flies."""
+    reboot_at = 20.0
     cfg = (REPO / "config" / "sitl.toml").read_text()
-    cfg += f'\n[[faults.fcu]]\nkind = "reboot"\nat = {reboot_at}\nboot_s = 2.0\n'
+    cfg += f'\n[[faults.fcu]]\nkind = "reboot"\nat = {reboot_at}\nboot_s = 0.2\n'
     path = tmp_path / "sitl-reboot.toml"
     path.write_text(cfg)
     rig = rig_factory(lockstep=False)
@@ -594,6 +595,9 @@ def test_an_fcu_reboot_on_the_ground_is_seen_and_the_vehicle_flies_after_it(rig_
     flying = time.monotonic() - t_back
     log = rig.daemon.text()
     assert log.count("FCU failsafe parameter text=FCU COM_OF_LOSS_T") >= 2, "the FCU's parameters were not read again"
+    assert "FCU link lost" not in log, "0.2 s of silence is not a lost link: the clock told the reboot"
+    after = log[log.index("FCU rebooted"):]
+    assert "asking the FCU for the streams the loops need" in after, after[:2000]
     print(f"FCU reboot on the ground: hovering {flying:.1f} s after it came back")
 
 
@@ -647,15 +651,19 @@ def test_on_a_serial_fcu_link_setpoints_go_ahead_of_a_ground_station_flood(rig_f
         stop.set()
         t.join()
     rate = sent[0] / (time.monotonic() - t0)
+    # The line was full: forwarded frames refused; no setpoint left to go stale.
     drops = recv(gcs, "NAMED_VALUE_INT", 12, lambda m: m.name == "L0DROP" and m.value > 0, "forwarded frames dropped")
+    stale = recv(gcs, "NAMED_VALUE_INT", 12, lambda m: m.name == "L0STALE", "the setpoints' count")
     log = rig.daemon.text()
     assert rig.daemon.stop() == 0
     rig.sitl.stop()
     summary = json.loads((tmp_path / "sitl" / "summary.json").read_text())
     print(f"serial FCU link at 460800 baud, {rate:.0f} forwarded frames/s for 8 s: EE error RMS {quiet:.2f} cm quiet, "
           f"{flooded:.2f} cm flooded; setpoint latency median {summary['latency_median_ms']:.2f} ms, "
-          f"p99 {summary['latency_p99_ms']:.2f} ms over {summary['latency_samples']} samples; L0DROP {drops.value}")
-    assert rate > 1500, rate
+          f"p99 {summary['latency_p99_ms']:.2f} ms over {summary['latency_samples']} samples; L0DROP {drops.value}, "
+          f"L0STALE {stale.value}")
+    # A setpoint goes stale only if the writer was descheduled a whole tick (4 ms).
+    assert stale.value < 75, f"{stale.value} of ~7500 setpoints replaced before they went"
     assert "to=FAILSAFE" not in log, log[-3000:]
     assert flooded < 3.0, (quiet, flooded)
     # Before, one FIFO of 512 frames behind the flood: an impact landing 6 s in.

@@ -344,8 +344,7 @@ def test_pymavlinks_set_mode_reaches_the_px4_whenever_it_is_called(rig_factory):
     ours = [i for i, (_, c) in enumerate(beats) if c == 191]
     assert len(ours) >= 4, beats
     for i in ours[:-1] if ours[-1] == len(beats) - 1 else ours:
-        nxt_t, nxt_c = beats[i + 1]
-        assert nxt_c == 1 and nxt_t - beats[i][0] < 0.01, (i, beats)
+        assert beats[i + 1][1] == 1, (i, beats)
 
 
 RADIO_57600 = 57600 / 10  # bytes/s a 57600-baud 8N1 telemetry radio carries

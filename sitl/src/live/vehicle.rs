@@ -205,8 +205,19 @@ impl Vehicle {
             return Vec::new();
         }
         let est = self.estimate();
+        self.on_fcu_clock(t, |fcu, tf| fcu.handle(tf, from, msg, &est))
+    }
+
+    /// `f` on the FCU at its own clock; what it journals is stamped with
+    /// simulated time, as the vehicle's own entries are.
+    fn on_fcu_clock<R>(&mut self, t: f64, f: impl FnOnce(&mut Fcu, f64) -> R) -> R {
+        let n = self.fcu.journal.len();
         let tf = self.fcu_clock(t);
-        self.fcu.handle(tf, from, msg, &est)
+        let r = f(&mut self.fcu, tf);
+        for e in &mut self.fcu.journal[n..] {
+            e.0 += t - tf;
+        }
+        r
     }
 
     /// The FCU's own clock at simulated time `t`: time since its boot.
@@ -320,8 +331,8 @@ impl Vehicle {
             return [0.0; 4];
         }
         let est = self.estimate();
-        let tf = self.fcu_clock(t);
-        self.fcu.control(tf, dt, &est, self.plant.contacts())
+        let contacts = self.plant.contacts();
+        self.on_fcu_clock(t, |fcu, tf| fcu.control(tf, dt, &est, contacts))
     }
 
     /// The telemetry due at t; HIGHRES_IMU (if due) last, so that a daemon

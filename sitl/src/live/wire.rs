@@ -13,8 +13,11 @@ use std::time::Instant;
 pub const SERIAL_PEER: SocketAddr =
     SocketAddr::new(std::net::IpAddr::V4(std::net::Ipv4Addr::UNSPECIFIED), 0);
 
-/// A UART's receive FIFO and driver buffer: what may arrive at once, bytes.
-const BURST: f64 = 256.0;
+/// What the line may have carried while the loop was late, bytes: the
+/// receiving tty's buffer (4 KiB), as a UART keeps receiving while its
+/// reader is busy. Less would slow the line below its baud on a loaded
+/// machine.
+const BURST: f64 = 4096.0;
 
 pub enum Wire {
     Udp(UdpSocket),
