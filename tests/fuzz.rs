@@ -33,11 +33,16 @@ fn well_formed(f: &RawFrame) -> Result<(), TestCaseError> {
     Ok(())
 }
 
-/// Seeded: the same cases on every run and machine.
+/// Seeded: the same cases on every run and machine. The long run sets
+/// `AEROMANIP_FUZZ_CASES` (cases per target) and `AEROMANIP_FUZZ_SEED`
+/// (docs/reliability.md, "Fuzzing").
 fn seeded(cases: u32) -> ProptestConfig {
+    let env = |name: &str| std::env::var(name).ok().and_then(|v| v.parse::<u64>().ok());
     ProptestConfig {
-        cases,
-        rng_seed: proptest::test_runner::RngSeed::Fixed(20_261_220),
+        cases: env("AEROMANIP_FUZZ_CASES").map_or(cases, |n| n.min(u64::from(u32::MAX)) as u32),
+        rng_seed: proptest::test_runner::RngSeed::Fixed(
+            env("AEROMANIP_FUZZ_SEED").unwrap_or(20_261_220),
+        ),
         failure_persistence: None,
         ..ProptestConfig::default()
     }

@@ -111,6 +111,51 @@ impl Pty {
     }
 }
 
+/// The servo line's pty, which a scripted hangup closes and links again
+/// (`[[faults.servo]] kind = "hangup"`). Closed, it reads nothing, takes
+/// nothing, and has no fd to wait on (-1, which poll ignores).
+pub struct Line {
+    link: PathBuf,
+    pty: Option<Pty>,
+}
+
+impl Line {
+    pub fn open(link: &Path) -> Result<Line> {
+        Ok(Line {
+            link: link.to_path_buf(),
+            pty: Some(Pty::open(link)?),
+        })
+    }
+
+    pub fn slave_path(&self) -> Option<&Path> {
+        self.pty.as_ref().map(|p| p.slave_path.as_path())
+    }
+
+    pub fn fd(&self) -> std::os::fd::RawFd {
+        self.pty.as_ref().map_or(-1, Pty::fd)
+    }
+
+    pub fn read_available(&self, buf: &mut [u8]) -> usize {
+        self.pty.as_ref().map_or(0, |p| p.read_available(buf))
+    }
+
+    pub fn write_all(&self, bytes: &[u8]) {
+        if let Some(p) = &self.pty {
+            p.write_all(bytes);
+        }
+    }
+
+    /// Hung up or linked: returns whether that changed.
+    pub fn set_hung_up(&mut self, hung: bool) -> Result<bool> {
+        match (&self.pty, hung) {
+            (Some(_), true) => self.pty = None,
+            (None, false) => self.pty = Some(Pty::open(&self.link)?),
+            _ => return Ok(false),
+        }
+        Ok(true)
+    }
+}
+
 impl Drop for Pty {
     fn drop(&mut self) {
         let _ = std::fs::remove_file(&self.link);

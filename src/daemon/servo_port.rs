@@ -5,7 +5,7 @@
 
 use aeromanip::ssc32::poll_monitor::{reply_window, PollCounts, PollMonitor};
 use aeromanip::ssc32::{encode, Command};
-use std::io::{Read, Write};
+use std::io::Write;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -95,19 +95,15 @@ pub fn spawn(path: String, baud: u32, channels: Vec<u8>) -> ServoPort {
                 count.fetch_add(1, Ordering::Release);
             }
             if let Some(p) = port.as_mut() {
-                if last_poll.elapsed() > Duration::from_millis(500) {
-                    last_poll = Instant::now();
-                    let _ = p.write_all(&encode(&Command::QueryPulse {
-                        channels: channels.clone(),
-                    }));
-                    monitor.polled(clock.elapsed().as_secs_f64());
-                }
-                let mut buf = [0u8; 64];
-                if let Ok(n) = p.read(&mut buf) {
-                    monitor.received(clock.elapsed().as_secs_f64(), &buf[..n]);
+                let polled =
+                    poll_and_read(p.as_mut(), &mut monitor, &mut last_poll, &channels, clock);
+                if let Err(e) = polled {
+                    tracing::warn!(error = %e, "servo line failed; reopening");
+                    port = None;
                 }
             }
-            let answering = monitor.answering(clock.elapsed().as_secs_f64());
+            // A line that failed is silent now, not after the poll's timeout.
+            let answering = port.is_some() && monitor.answering(clock.elapsed().as_secs_f64());
             flag.store(answering, Ordering::Relaxed);
             *poll_counts.lock().unwrap() = monitor.counts();
             if closed {
@@ -123,5 +119,44 @@ pub fn spawn(path: String, baud: u32, channels: Vec<u8>) -> ServoPort {
         written,
         polls,
         handle,
+    }
+}
+
+/// A QP poll when one is due, and whatever the board said. An I/O error,
+/// or the end of the line (a hung-up tty reads 0 bytes), means the port
+/// must be opened again: a USB adapter unplugged and back comes up anew.
+fn poll_and_read(
+    p: &mut dyn serialport::SerialPort,
+    monitor: &mut PollMonitor,
+    last_poll: &mut Instant,
+    channels: &[u8],
+    clock: Instant,
+) -> std::io::Result<()> {
+    if last_poll.elapsed() > Duration::from_millis(500) {
+        *last_poll = Instant::now();
+        p.write_all(&encode(&Command::QueryPulse {
+            channels: channels.to_vec(),
+        }))?;
+        monitor.polled(clock.elapsed().as_secs_f64());
+    }
+    let mut buf = [0u8; 64];
+    match p.read(&mut buf) {
+        Ok(0) => Err(std::io::Error::new(
+            std::io::ErrorKind::UnexpectedEof,
+            "the line hung up",
+        )),
+        Ok(n) => {
+            monitor.received(clock.elapsed().as_secs_f64(), &buf[..n]);
+            Ok(())
+        }
+        Err(e)
+            if matches!(
+                e.kind(),
+                std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock
+            ) =>
+        {
+            Ok(())
+        }
+        Err(e) => Err(e),
     }
 }

@@ -306,10 +306,14 @@ impl Companion {
         // a lost link; it is a stale stream, said so.
         let newest = self.stall.silence(v.newest_age(now), now);
         let fcu_link = silent(0) < FCU_HEARTBEAT_LOST && newest < timeout;
-        let mut fcu_stream = silent(30) < timeout;
+        // A stream is stale only while other frames still come: when the
+        // FCU dies its last ATTITUDE may precede its last frame by a few
+        // ms, and that is a lost link, not a stale stream.
+        let others_coming = newest < 0.5 * timeout;
+        let mut fcu_stream = silent(30) < timeout || !others_coming;
         if self.cfg.daemon.tick == TickSource::Telemetry {
             // Ticks come from HIGHRES_IMU: without it nothing can fly.
-            fcu_stream &= silent(105) < timeout;
+            fcu_stream &= silent(105) < timeout || !others_coming;
         }
         self.fcu_system = v.system_id.unwrap_or(1);
         let (position_age, landed_state_age) =

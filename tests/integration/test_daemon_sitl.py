@@ -472,8 +472,10 @@ FAULT_SCRIPT = [
      'kind = "garbage"\nbytes_per_s = 3000.0'),
     ("servo line silent", 21.0, 25.0,
      'kind = "silent"'),
+    ("servo line hung up (pty closed, linked again)", 28.0, 32.0,
+     'kind = "hangup"'),
 ]
-LINK_FAULT = ("FCU link: 5 % loss, 5-15 ms", 28.0, 32.0)
+LINK_FAULT = ("FCU link: 5 % loss, 5-15 ms", 35.0, 39.0)
 AFTER = 3.0
 
 
@@ -554,8 +556,9 @@ def test_faults_scripted_in_time_are_reported_held_and_recovered_from(rig_factor
     # Heavy noise and silence are: the arm degraded, said, and back.
     for name, s, e, _ in FAULT_SCRIPT[2:]:
         a, b = FAULTS_FROM + s, FAULTS_FROM + e
-        lost = [t for t, x in texts if "servo controller silent" in x and a <= t <= b + 0.5]
-        back = [t for t, x in texts if "servo controller answering again" in x and b <= t <= b + AFTER]
+        # (The FCU time seen here is its forwarded ATTITUDE's, 10 Hz: up to 0.1 s old.)
+        lost = [t for t, x in texts if "servo controller silent" in x and a - 0.2 <= t <= b + 0.5]
+        back = [t for t, x in texts if "servo controller answering again" in x and b - 0.2 <= t <= b + AFTER]
         assert lost and back, (name, texts)
         print(f"{name}: reported {lost[0] - a:.2f} s after it began, back {back[0] - b:.2f} s after it ended")
     assert "to=FAILSAFE" not in log and "FCU link lost" not in log, log[-3000:]

@@ -19,7 +19,7 @@ pub mod wire;
 use crate::fcu::control::FcuGains;
 use crate::fcu::LossAction;
 use crate::plant::contact::Ground;
-use crate::pty::Pty;
+use crate::pty::{Line, Pty};
 use crate::sim::scenario::{Event, NoiseSpec};
 use aeromanip::config::Config;
 use aeromanip::control::ThrustCurve;
@@ -301,17 +301,26 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         cfg.faults.fcu.is_empty() || !a.lockstep,
         "an FCU reboot needs real time: lockstep's samples are numbered by the simulated time"
     );
+    anyhow::ensure!(
+        !(a.lockstep
+            && cfg
+                .faults
+                .servo
+                .iter()
+                .any(|f| matches!(f, servo_faults::ServoFault::Hangup { .. }))),
+        "a servo-line hangup needs real time: lockstep counts every move the board takes"
+    );
     if faults.active() {
         eprintln!("sitl: link faults {faults:?}");
     }
     link.inject(faults);
     let servo_link = PathBuf::from(a.servo_link.as_deref().unwrap_or(&cfg.servo_link));
-    let pty = Pty::open(&servo_link)?;
+    let mut pty = Line::open(&servo_link)?;
     eprintln!(
         "sitl: FCU system {sys} on {}, telemetry to {target}; SSC-32 on {} -> {}; {}",
         link.describe()?,
         servo_link.display(),
-        pty.slave_path.display(),
+        pty.slave_path().unwrap_or(Path::new("-")).display(),
         if a.lockstep {
             "lockstep".to_string()
         } else {
@@ -364,6 +373,13 @@ pub fn run(cfg: &SitlConfig, vehicle: &Config, a: &RunArgs) -> Result<Summary> {
         }
         if std::mem::take(&mut v.rebooted) {
             link.restart_sequence();
+        }
+        let hung = v.servo_faults.hung_up(t);
+        if pty.set_hung_up(hung)? {
+            eprintln!(
+                "sitl: servo line {} at t = {t:.3} s",
+                if hung { "hung up" } else { "linked again" }
+            );
         }
         let noise = v.servo_noise(dt);
         if !noise.is_empty() {
@@ -457,7 +473,7 @@ fn hold_at_start(
     link: &mut Link,
     v: &mut Vehicle,
     ls: &mut Lockstep,
-    pty: &Pty,
+    pty: &Line,
     buf: &mut [u8],
     limit: Duration,
     stop: &dyn Fn() -> bool,
@@ -496,7 +512,7 @@ fn hold_at_start(
 const HOLD_LIMIT: Duration = Duration::from_secs(60);
 
 /// What the SSC-32 line holds, into the board; its answers back.
-fn feed_servo_line(pty: &Pty, buf: &mut [u8], v: &mut Vehicle) {
+fn feed_servo_line(pty: &Line, buf: &mut [u8], v: &mut Vehicle) {
     let n = pty.read_available(buf);
     if n > 0 {
         let reply = v.servo_line(&buf[..n]);

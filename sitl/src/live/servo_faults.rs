@@ -1,6 +1,7 @@
 //! Faults on the SSC-32's serial line, scripted in time (`[[faults.servo]]`
 //! in the SITL config, at simulated time): the line silent either way, line
-//! noise from the board's side, and replies lost. Seeded, so a run repeats.
+//! noise from the board's side, replies lost, and the line hung up (the pty
+//! closed, then linked again). Seeded, so a run repeats.
 
 use crate::sim::noise::Rng;
 use serde::Deserialize;
@@ -10,6 +11,9 @@ use serde::Deserialize;
 pub enum ServoFault {
     /// Nothing either way; the board keeps its last pulses.
     Silent { at: f64, duration: f64 },
+    /// The pty closed (the daemon's side reads EIO), a new one linked at the
+    /// same path after `duration`, as a USB adapter unplugged and back.
+    Hangup { at: f64, duration: f64 },
     /// Random bytes toward the daemon, `bytes_per_s` on average.
     Garbage {
         at: f64,
@@ -28,6 +32,7 @@ impl ServoFault {
     fn window(&self) -> (f64, f64) {
         match *self {
             ServoFault::Silent { at, duration }
+            | ServoFault::Hangup { at, duration }
             | ServoFault::Garbage { at, duration, .. }
             | ServoFault::DropReplies { at, duration, .. } => (at, duration),
         }
@@ -96,6 +101,12 @@ impl ServoLineFaults {
         self.faults
             .iter()
             .any(|f| matches!(f, ServoFault::Silent { .. }) && f.on(t))
+    }
+
+    pub fn hung_up(&self, t: f64) -> bool {
+        self.faults
+            .iter()
+            .any(|f| matches!(f, ServoFault::Hangup { .. }) && f.on(t))
     }
 
     /// The board's reply at `t`, or nothing if it is lost.
@@ -189,6 +200,19 @@ mod tests {
             .count();
         assert!((620..=780).contains(&kept), "{kept} of 1000 kept at p 0.3");
         assert_eq!(f.counts.replies_dropped as usize, 1000 - kept);
+    }
+
+    #[test]
+    fn a_hangup_holds_for_its_window() {
+        let f = ServoLineFaults::new(
+            vec![ServoFault::Hangup {
+                at: 2.0,
+                duration: 0.5,
+            }],
+            1,
+        );
+        assert!(!f.hung_up(1.99) && f.hung_up(2.0) && f.hung_up(2.49) && !f.hung_up(2.5));
+        assert!(!f.silent(2.2), "hung up is not silent: the line is gone");
     }
 
     #[test]

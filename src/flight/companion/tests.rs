@@ -375,6 +375,25 @@ fn the_link_is_any_frame_and_a_stalled_attitude_stream_is_said_to_be_that() {
 }
 
 #[test]
+fn an_fcu_that_dies_is_a_lost_link_even_when_its_last_attitude_came_first() {
+    let mut c = companion(crate::config::Config::embedded());
+    let timeout = c.cfg.daemon.link_timeout;
+    let mut v = view_at(10.0, true, false, 0);
+    // Its last ATTITUDE 5 ms before its last frame, then nothing.
+    v.seen.get_mut(&30).unwrap().last = 10.0 - 0.005;
+    let mut t = 10.0;
+    while t < 10.0 + 2.0 * timeout {
+        t += 0.004;
+        let st = c.observe(&v, t, true);
+        assert!(
+            st.fcu_stream || !st.fcu_link,
+            "stale before lost at {t}: {st:?}"
+        );
+    }
+    assert!(!c.observe(&v, t, true).fcu_link);
+}
+
+#[test]
 fn three_heartbeats_lost_with_the_streams_coming_is_not_a_lost_link_five_are() {
     let mut c = companion(crate::config::Config::embedded());
     let mut t = 10.0;
