@@ -739,9 +739,10 @@ impl Config {
         let lim = &self.limits;
         let d2r = std::f64::consts::PI / 180.0;
         let s = &self.servos;
-        for (name, servo, range) in [
-            ("servos.joint1", &s.joint1, lim.theta1),
-            ("servos.joint2", &s.joint2, lim.theta2),
+        let table = crate::params::ParamTable::new(1);
+        for (name, n, servo, range) in [
+            ("servos.joint1", 1, &s.joint1, lim.theta1),
+            ("servos.joint2", 2, &s.joint2, lim.theta2),
         ] {
             v.channel(&format!("{name}.channel"), servo.channel);
             v.in_range(
@@ -750,8 +751,6 @@ impl Config {
                 -5000.0,
                 7500.0,
             );
-            let n = &name[name.len() - 1..];
-            let table = crate::params::ParamTable::new(1);
             let param = format!("SRV{n}_US_RAD");
             v.parameter_range(
                 &table,

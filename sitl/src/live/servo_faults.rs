@@ -97,25 +97,26 @@ impl ServoLineFaults {
         }
     }
 
+    /// The faults holding at `t`.
+    fn on_at(&self, t: f64) -> impl Iterator<Item = ServoFault> + '_ {
+        self.faults.iter().copied().filter(move |f| f.on(t))
+    }
+
     pub fn silent(&self, t: f64) -> bool {
-        self.faults
-            .iter()
-            .any(|f| matches!(f, ServoFault::Silent { .. }) && f.on(t))
+        self.on_at(t)
+            .any(|f| matches!(f, ServoFault::Silent { .. }))
     }
 
     pub fn hung_up(&self, t: f64) -> bool {
-        self.faults
-            .iter()
-            .any(|f| matches!(f, ServoFault::Hangup { .. }) && f.on(t))
+        self.on_at(t)
+            .any(|f| matches!(f, ServoFault::Hangup { .. }))
     }
 
     /// The board's reply at `t`, or nothing if it is lost.
     pub fn reply(&mut self, t: f64, reply: Vec<u8>) -> Vec<u8> {
         let p = self
-            .faults
-            .iter()
-            .filter(|f| f.on(t))
-            .filter_map(|f| match *f {
+            .on_at(t)
+            .filter_map(|f| match f {
                 ServoFault::DropReplies { probability, .. } => Some(probability),
                 _ => None,
             })
@@ -130,10 +131,8 @@ impl ServoLineFaults {
     /// The line noise of a tick of `dt` ending at `t`.
     pub fn noise(&mut self, t: f64, dt: f64) -> Vec<u8> {
         let rate: f64 = self
-            .faults
-            .iter()
-            .filter(|f| f.on(t))
-            .filter_map(|f| match *f {
+            .on_at(t)
+            .filter_map(|f| match f {
                 ServoFault::Garbage { bytes_per_s, .. } => Some(bytes_per_s),
                 _ => None,
             })
